@@ -1,0 +1,37 @@
+//! Shared types and traits of vigil.
+//!
+//! # Brief overview
+//! - [`Env`] is a seeded simulated environment: [`Env::reset`] takes a seed and returns an observation,
+//!   [`Env::step`] takes an action and returns a [`Step`] (observation, reward, `terminated`, `truncated`,
+//!   info). The episode length comes from the environment's config, not from a constant.
+//! - [`ActionChunk`] is a `[h, A]` block of actions predicted at one policy inference step, and
+//!   [`ChunkBatch`] a `[B, h, A]` batch of sampled chunks (what STAC compares across steps).
+//! - [`Episode`] records one rollout: its seed, per-step observations, actions, rewards and outcome.
+//! - [`rng`] holds the seeded random-number helpers: [`rng::seeded`] for vigil's own streams and
+//!   [`rng::NumpyGenerator`], a bit-exact re-implementation of `numpy.random.Generator(PCG64(seed))`, so that
+//!   vigil draws PushT resets exactly as gym-pusht does for the same seed.
+//! - [`Error`] is the one error enum of this crate; every variant carries the offending values.
+//!
+//! ```
+//! use vigil_core::{ActionChunk, rng::NumpyGenerator};
+//!
+//! // gymnasium's `np_random(0)` and vigil draw the same numbers.
+//! let mut g = NumpyGenerator::from_seed(0);
+//! let x = g.integers(50, 450);
+//! assert!((50..450).contains(&x));
+//!
+//! let chunk = ActionChunk::new(vec![0.0; 16 * 2], 16, 2).unwrap();
+//! assert_eq!(chunk.action(3), &[0.0, 0.0]);
+//! ```
+#![warn(missing_docs)]
+
+mod chunk;
+mod env;
+mod episode;
+mod error;
+pub mod rng;
+
+pub use chunk::{ActionChunk, ChunkBatch};
+pub use env::{Env, Step};
+pub use episode::{Episode, EpisodeOutcome};
+pub use error::{Error, Result};

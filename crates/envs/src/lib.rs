@@ -1,0 +1,85 @@
+//! Simulated domains of vigil.
+//!
+//! # Brief overview
+//! - [`pusht`]: the PushT domain on rapier2d, faithful to gym-pusht 0.1.8 (physics, coverage, resets drawn
+//!   exactly as gym-pusht draws them), with observations ([`pusht::PushTObs`]: state, keypoints, optional
+//!   96 x 96 image), a renderer, named out-of-distribution [`pusht::Variation`]s and a scripted expert.
+//! - [`EnvError`] is this crate's one error enum.
+//!
+//! ```
+//! use vigil_core::Env as _;
+//! use vigil_envs::pusht::{PushTConfig, PushTEnv};
+//!
+//! let mut env = PushTEnv::new(PushTConfig::default());
+//! let obs = env.reset(0);
+//! // Push towards the block for one control step (10 physics substeps at 100 Hz).
+//! let step = env.step(&[obs.state[2], obs.state[3]]).unwrap();
+//! assert!((0.0..=1.0).contains(&step.reward));
+//! ```
+#![warn(missing_docs)]
+
+pub mod pusht;
+
+/// Errors of `vigil-envs`. Every variant carries the offending values.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum EnvError {
+    /// An action has the wrong length or a non-finite value.
+    #[error("action {action:?} is invalid: {reason}")]
+    InvalidAction {
+        /// The action as given.
+        action: Vec<f64>,
+        /// What is wrong with it.
+        reason: &'static str,
+    },
+    /// A state vector has the wrong length or a non-finite value.
+    #[error("{field} = {value:?} is invalid: {reason}")]
+    InvalidState {
+        /// Which field (e.g. "initial_state").
+        field: &'static str,
+        /// The value as given.
+        value: Vec<f64>,
+        /// What is wrong with it.
+        reason: &'static str,
+    },
+    /// `step` before `reset`.
+    #[error("step called before reset")]
+    NotReset,
+    /// An unknown variation name.
+    #[error("unknown variation `{name}` (known: {known})")]
+    UnknownVariation {
+        /// The name given.
+        name: String,
+        /// The known names.
+        known: String,
+    },
+    /// A config value out of its range.
+    #[error("config field `{field}` = {value} is invalid: {reason}")]
+    InvalidConfig {
+        /// The field.
+        field: &'static str,
+        /// The value, formatted.
+        value: String,
+        /// What is allowed.
+        reason: &'static str,
+    },
+    /// Writing a file (GIF, PNG) failed.
+    #[error("writing {path}: {source}")]
+    Io {
+        /// The file.
+        path: std::path::PathBuf,
+        /// The cause.
+        source: std::io::Error,
+    },
+    /// Encoding an image failed.
+    #[error("encoding {what}: {reason}")]
+    Encode {
+        /// What was being encoded.
+        what: &'static str,
+        /// The encoder's message.
+        reason: String,
+    },
+}
+
+/// `Result` with [`EnvError`].
+pub type Result<T, E = EnvError> = std::result::Result<T, E>;

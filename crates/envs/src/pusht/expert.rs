@@ -1,0 +1,1 @@
+//! The scripted PushT expert (in progress).
