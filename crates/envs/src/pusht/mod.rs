@@ -15,6 +15,7 @@
 //! - [`Variation`]s: named, seeded physical changes for out-of-distribution tests.
 //! - [`expert`]: the scripted expert that writes demonstrations.
 
+pub mod bench;
 pub mod expert;
 pub mod geometry;
 mod physics;
@@ -146,7 +147,8 @@ pub struct PushTState {
     pub block: Pose2,
 }
 
-/// The PushT environment.
+/// The PushT environment. `Clone` copies the whole simulator state (planners simulate from copies).
+#[derive(Clone)]
 pub struct PushTEnv {
     config: PushTConfig,
     params: VariationParams,

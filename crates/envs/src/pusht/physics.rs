@@ -36,7 +36,9 @@ pub struct PhysicsConfig {
     /// Fraction of the block's velocity kept per second, as pymunk's `space.damping` (reference: 0, the
     /// velocity is zeroed every substep).
     pub block_damping: f64,
-    /// Contact solver iterations (pymunk's `space.iterations` is 10).
+    /// rapier solver iterations per substep (rapier's default, 4; each is a sub-substep of its TGS-soft
+    /// solver). pymunk's 10 are Gauss-Seidel sweeps, not the same thing; 4 gives the same fidelity as 10 here
+    /// (`results/pusht-fidelity.md`) at about twice the speed.
     pub solver_iterations: usize,
     /// rapier's length unit in pixels (scales its tolerances: allowed penetration 0.005 units, predictive
     /// contact distance 0.02 units). 20 px puts the allowed penetration at pymunk's collision slop (0.1 px).
@@ -55,7 +57,7 @@ impl Default for PhysicsConfig {
             k_p: 100.0,
             k_v: 20.0,
             block_damping: 0.0,
-            solver_iterations: 10,
+            solver_iterations: 4,
             length_unit_px: 20.0,
             skip_contact_free_substeps: true,
         }
@@ -79,6 +81,7 @@ pub(crate) struct Physics {
     agent: RigidBodyHandle,
     block: RigidBodyHandle,
     block_bounding_radius: f64,
+    local_rects: [[[f64; 2]; 4]; 2],
     local_cog: [f64; 2],
     /// Substeps on which the solver ran / was skipped (diagnostics).
     pub(crate) solver_substeps: u64,
@@ -171,6 +174,7 @@ impl Physics {
             agent,
             block,
             block_bounding_radius: shape.bounding_radius(),
+            local_rects: shape.local_rects(),
             local_cog,
             solver_substeps: 0,
             skipped_substeps: 0,
@@ -254,15 +258,26 @@ impl Physics {
 
     /// True when, this substep, the agent cannot come near the block and the block is clear of the walls.
     fn contact_free(&self, agent_pos: [f64; 2], agent_vel: [f64; 2]) -> bool {
-        let cog = self.block_cog_world();
         let travel = agent_vel[0].hypot(agent_vel[1]) * self.config.dt_secs;
-        let margin = 2.0 + 4.0 * f64::from(self.params.prediction_distance());
-        let reach = AGENT_RADIUS + self.block_bounding_radius + travel + margin;
-        let d = (agent_pos[0] - cog[0]).hypot(agent_pos[1] - cog[1]);
+        let margin = 1.0 + 4.0 * f64::from(self.params.prediction_distance());
+        // Distance from the agent's centre to the T (the nearer of its two rectangles), in the block frame.
+        let local = self.block_pose().inverse_transform_point(agent_pos);
+        let gap = self
+            .local_rects
+            .iter()
+            .map(|r| {
+                let dx = (r[0][0] - local[0]).max(local[0] - r[2][0]).max(0.0);
+                let dy = (r[0][1] - local[1]).max(local[1] - r[2][1]).max(0.0);
+                dx.hypot(dy)
+            })
+            .fold(f64::INFINITY, f64::min);
+        if gap <= AGENT_RADIUS + travel + margin {
+            return false;
+        }
+        let cog = self.block_cog_world();
         let wall_lo = 5.0 + f64::from(WALL_RADIUS) + self.block_bounding_radius + margin;
         let wall_hi = 506.0 - f64::from(WALL_RADIUS) - self.block_bounding_radius - margin;
-        let clear_of_walls = (wall_lo..=wall_hi).contains(&cog[0]) && (wall_lo..=wall_hi).contains(&cog[1]);
-        d > reach && clear_of_walls
+        (wall_lo..=wall_hi).contains(&cog[0]) && (wall_lo..=wall_hi).contains(&cog[1])
     }
 
     fn block_cog_world(&self) -> [f64; 2] {
@@ -286,6 +301,33 @@ impl Physics {
         let b = &self.bodies[self.block];
         let t = b.translation();
         Pose2::new(f64::from(t.x), f64::from(t.y), f64::from(b.rotation().angle()))
+    }
+}
+
+impl Clone for Physics {
+    /// A full copy of the world (the pipeline's scratch buffers are made anew): planners simulate from it.
+    fn clone(&self) -> Self {
+        Self {
+            config: self.config,
+            params: self.params,
+            pipeline: PhysicsPipeline::new(),
+            islands: self.islands.clone(),
+            broad_phase: self.broad_phase.clone(),
+            narrow_phase: self.narrow_phase.clone(),
+            bodies: self.bodies.clone(),
+            colliders: self.colliders.clone(),
+            impulse_joints: self.impulse_joints.clone(),
+            multibody_joints: self.multibody_joints.clone(),
+            soft_bodies: self.soft_bodies.clone(),
+            ccd: self.ccd.clone(),
+            agent: self.agent,
+            block: self.block,
+            block_bounding_radius: self.block_bounding_radius,
+            local_rects: self.local_rects,
+            local_cog: self.local_cog,
+            solver_substeps: self.solver_substeps,
+            skipped_substeps: self.skipped_substeps,
+        }
     }
 }
 
