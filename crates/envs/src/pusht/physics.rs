@@ -274,14 +274,14 @@ impl Physics {
         if gap <= AGENT_RADIUS + travel + margin {
             return false;
         }
-        let cog = self.block_cog_world();
-        let wall_lo = 5.0 + f64::from(WALL_RADIUS) + self.block_bounding_radius + margin;
-        let wall_hi = 506.0 - f64::from(WALL_RADIUS) - self.block_bounding_radius - margin;
-        (wall_lo..=wall_hi).contains(&cog[0]) && (wall_lo..=wall_hi).contains(&cog[1])
-    }
-
-    fn block_cog_world(&self) -> [f64; 2] {
-        self.block_pose().transform_point(self.local_cog)
+        // The block touches no wall: every corner is clear of the walls' inner faces (5 + 2, 506 - 2).
+        let pose = self.block_pose();
+        let lo = 5.0 + f64::from(WALL_RADIUS) + margin;
+        let hi = 506.0 - f64::from(WALL_RADIUS) - margin;
+        self.local_rects.iter().flatten().all(|v| {
+            let w = pose.transform_point(*v);
+            (lo..=hi).contains(&w[0]) && (lo..=hi).contains(&w[1])
+        })
     }
 
     /// Agent position, pixels.
