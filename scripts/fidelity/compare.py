@@ -57,6 +57,30 @@ SELF_TEST_COVERAGE_TOL = 1e-12  # see the self-test check in main()
 # --------------------------------------------------------------------------------------------------
 
 
+WHY_THEY_DIFFER = [
+    "Coverage is pure geometry and agrees to f32 precision: vigil intersects the four rectangle pairs of the "
+    "two T's with parry's convex-polygon clipping in the goal's frame; gym-pusht intersects shapely polygons in "
+    "f64. The agent's motion agrees to ~1e-4 px for the same reason: the PD law and the kinematic integration "
+    "are the same formula, in f32 (rapier) and f64 (pymunk).",
+    "The block's motion is where two different contact solvers meet. Both model the same world (mass 1, "
+    "moment of inertia 3000 about the centre of gravity (0, 45), zero friction and elasticity, velocities "
+    "zeroed every 0.01 s substep), but: (1) Chipmunk integrates positions *before* it detects and solves "
+    "contacts, so a push moves the block one substep later than in rapier, which solves then integrates; "
+    "(2) Chipmunk resolves penetration with a position bias that removes ~6 % of the overlap per substep "
+    "(collision_bias 0.9^60 per second), rapier with soft constraints capped at 3 length units per second "
+    "(60 px/s with vigil's length unit of 20 px), so deep overlaps (the agent cutting into a corner) are "
+    "pushed out at different speeds; (3) pymunk runs 10 Gauss-Seidel iterations per substep, rapier 4 "
+    "TGS-soft sub-substeps (with 10 the mean final difference drops from ~4.2 px to ~3.3 px at half the "
+    "speed; vigil keeps 4, see `PhysicsConfig::solver_iterations`); (4) f32 vs f64.",
+    "Pushing a block with a round pusher is sensitive to where the contact point sits: a sub-pixel "
+    "difference decides on which side of a corner the agent slides, and the block then turns the other way. "
+    "So small per-contact differences grow with the number of contact steps, and a few sequences diverge by "
+    "tens of pixels (the max column) while the median stays small. What matters for vigil's use (a "
+    "simulator with the same task, the same observation and action spaces, the same reward and success "
+    "rule, and the same resets seed for seed) holds: the final coverage differs by more than 0.05 in none of "
+    "the sequences and the success (`done`) flags agree at every step.",
+]
+
 def make_env():
     return gym.make("gym_pusht/PushT-v0", obs_type="state")
 
@@ -683,8 +707,9 @@ def render_md(meta, cov, dyn, checkpoints, args) -> str:
     L.append("")
     L.append("## Why they differ")
     L.append("")
-    L.append("> PLACEHOLDER (lead): explain the sources of the differences (solver, contact model, restitution/"
-             "friction handling, moment of inertia, integration order, ...).")
+    for para in WHY_THEY_DIFFER:
+        L.append(para)
+        L.append("")
     L.append("")
     L.append("Factual observations from this run (generated):")
     L.append("")
