@@ -1,0 +1,162 @@
+//! `vigil bench pusht`: simulator throughput against gym-pusht, measured in the same run.
+
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+use anyhow::{Context as _, bail};
+use clap::Subcommand;
+use serde::Serialize;
+use vigil_envs::pusht::PushTConfig;
+use vigil_envs::pusht::bench::{Throughput, random_rollout, random_rollout_parallel};
+
+use crate::util::print_json;
+
+/// Benchmarks.
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// PushT control steps per second (10 physics substeps each): vigil single-threaded, vigil with one env
+    /// per core, and gym-pusht 0.1.8 (single-threaded, through the fidelity venv) in the same run.
+    Pusht(PushtArgs),
+}
+
+/// `vigil bench pusht` options.
+#[derive(Debug, clap::Args)]
+pub struct PushtArgs {
+    /// Control steps per timing.
+    #[arg(long, default_value_t = 20_000)]
+    steps: u64,
+    /// Timings per engine; medians are reported.
+    #[arg(long, default_value_t = 5)]
+    repeats: usize,
+    /// Seed of the random actions.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Python of the gym-pusht venv (default: $VIGIL_FIDELITY_VENV/bin/python or .venv-fidelity/bin/python;
+    /// made by `bash scripts/fidelity/setup.sh`).
+    #[arg(long)]
+    gym_python: Option<PathBuf>,
+    /// Skip the gym-pusht baseline.
+    #[arg(long)]
+    no_gym: bool,
+    /// Print JSON.
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(Debug, Serialize)]
+struct Report {
+    steps_per_timing: u64,
+    repeats: usize,
+    vigil_single_thread: Summary,
+    vigil_parallel: Summary,
+    threads: usize,
+    gym_pusht_single_thread: Option<Summary>,
+    ratio_single_thread_vs_gym: Option<f64>,
+    ratio_parallel_vs_gym: Option<f64>,
+    gym_note: Option<String>,
+}
+
+#[derive(Debug, Serialize)]
+struct Summary {
+    median_steps_per_sec: f64,
+    min_steps_per_sec: f64,
+    max_steps_per_sec: f64,
+}
+
+fn summarize(mut v: Vec<f64>) -> Summary {
+    v.sort_by(f64::total_cmp);
+    let n = v.len();
+    let median = if n == 0 { f64::NAN } else if n % 2 == 1 { v[n / 2] } else { (v[n / 2 - 1] + v[n / 2]) / 2.0 };
+    Summary {
+        median_steps_per_sec: median,
+        min_steps_per_sec: v.first().copied().unwrap_or(f64::NAN),
+        max_steps_per_sec: v.last().copied().unwrap_or(f64::NAN),
+    }
+}
+
+fn default_gym_python() -> PathBuf {
+    std::env::var_os("VIGIL_FIDELITY_VENV")
+        .map_or_else(|| PathBuf::from(".venv-fidelity"), PathBuf::from)
+        .join("bin/python")
+}
+
+fn gym_bench(python: &Path, steps: u64, repeats: usize, seed: u64) -> anyhow::Result<Vec<f64>> {
+    let script = Path::new("scripts/fidelity/bench_gym_pusht.py");
+    if !script.exists() {
+        bail!("{} not found: run from the repository root", script.display());
+    }
+    let out = std::process::Command::new(python)
+        .arg(script)
+        .args(["--steps", &steps.to_string(), "--seed", &seed.to_string(), "--repeats", &repeats.to_string()])
+        .output()
+        .with_context(|| format!("running {} {}", python.display(), script.display()))?;
+    if !out.status.success() {
+        bail!("{} failed: {}", script.display(), String::from_utf8_lossy(&out.stderr));
+    }
+    let text = String::from_utf8_lossy(&out.stdout);
+    let v: serde_json::Value = text
+        .lines()
+        .rev()
+        .find_map(|l| serde_json::from_str(l).ok())
+        .with_context(|| format!("no JSON line in the output of {}: {text}", script.display()))?;
+    if let Some(all) = v.get("repeats_steps_per_sec").and_then(|a| a.as_array()) {
+        return Ok(all.iter().filter_map(serde_json::Value::as_f64).collect());
+    }
+    v.get("median_of_5_steps_per_sec")
+        .or_else(|| v.get("steps_per_sec"))
+        .and_then(serde_json::Value::as_f64)
+        .map(|x| vec![x])
+        .with_context(|| format!("no steps_per_sec in {v}"))
+}
+
+/// Runs a benchmark.
+pub fn run(command: Command) -> anyhow::Result<ExitCode> {
+    let Command::Pusht(args) = command;
+    let config = PushTConfig::default();
+    let threads = std::thread::available_parallelism().map_or(1, std::num::NonZero::get);
+    let repeats = args.repeats.max(1);
+    // Warm-up.
+    random_rollout(&config, args.steps.min(2_000), args.seed);
+    let single: Vec<Throughput> = (0..repeats).map(|_| random_rollout(&config, args.steps, args.seed)).collect();
+    let par: Vec<Throughput> =
+        (0..repeats).map(|_| random_rollout_parallel(&config, args.steps, threads, args.seed)).collect();
+    let (gym, gym_note) = if args.no_gym {
+        (None, Some("skipped (--no-gym)".to_owned()))
+    } else {
+        let python = args.gym_python.clone().unwrap_or_else(default_gym_python);
+        if python.exists() {
+            (Some(gym_bench(&python, args.steps, repeats, args.seed)?), None)
+        } else {
+            (None, Some(format!("{} not found: run `bash scripts/fidelity/setup.sh` for the gym-pusht baseline", python.display())))
+        }
+    };
+    let vs = summarize(single.iter().map(|t| t.steps_per_sec).collect());
+    let vp = summarize(par.iter().map(|t| t.steps_per_sec).collect());
+    let g = gym.map(summarize);
+    let report = Report {
+        steps_per_timing: args.steps,
+        repeats,
+        ratio_single_thread_vs_gym: g.as_ref().map(|g| vs.median_steps_per_sec / g.median_steps_per_sec),
+        ratio_parallel_vs_gym: g.as_ref().map(|g| vp.median_steps_per_sec / g.median_steps_per_sec),
+        vigil_single_thread: vs,
+        vigil_parallel: vp,
+        threads,
+        gym_pusht_single_thread: g,
+        gym_note,
+    };
+    if args.json {
+        print_json(&report)?;
+    } else {
+        println!("PushT control steps per second (10 substeps each), medians of {repeats} x {} steps:", args.steps);
+        println!("  vigil, 1 thread          {:>10.0}", report.vigil_single_thread.median_steps_per_sec);
+        println!("  vigil, {threads} envs on {threads} threads {:>10.0}", report.vigil_parallel.median_steps_per_sec);
+        match (&report.gym_pusht_single_thread, report.ratio_single_thread_vs_gym, report.ratio_parallel_vs_gym) {
+            (Some(g), Some(r1), Some(rp)) => {
+                println!("  gym-pusht 0.1.8, 1 thread {:>9.0}", g.median_steps_per_sec);
+                println!("  ratio vigil/gym: {r1:.1}x single-threaded, {rp:.1}x with {threads} envs");
+            }
+            _ => println!("  gym-pusht: {}", report.gym_note.as_deref().unwrap_or("not measured")),
+        }
+    }
+    Ok(ExitCode::SUCCESS)
+}

@@ -1,0 +1,85 @@
+//! `vigil`: the command-line program of the vigil toolkit, a thin layer over its libraries.
+//!
+//! Exit codes: 0 success; 1 an error (printed with its causes); 2 bad usage (clap); 3 `dataset validate`
+//! found problems.
+
+mod bench;
+mod collect;
+mod dataset;
+mod pusht;
+mod quickstart;
+mod util;
+
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+
+/// vigil keeps learned robot policies reliable at deployment time.
+#[derive(Debug, Parser)]
+#[command(name = "vigil", version, about, long_about = None)]
+struct Cli {
+    /// Log level filter for stderr (e.g. `info`, `debug`, `vigil_envs=trace`); also `RUST_LOG`.
+    #[arg(long, global = true, default_value = "warn")]
+    log: String,
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// The most complete end-to-end pipeline so far, on the embedded defaults: collect expert
+    /// demonstrations, validate the dataset, write a GIF.
+    Quickstart(quickstart::Args),
+    /// Inspect and validate datasets (LeRobot v2.1 layout).
+    #[command(subcommand)]
+    Dataset(dataset::Command),
+    /// The PushT domain: variations, replaying actions, coverage of poses.
+    #[command(subcommand)]
+    Pusht(pusht::Command),
+    /// Collect demonstrations with a scripted expert.
+    #[command(subcommand)]
+    Collect(collect::CollectCommand),
+    /// Evaluate a scripted expert.
+    #[command(subcommand)]
+    Expert(collect::ExpertCommand),
+    /// Benchmarks that print ratios against a baseline measured in the same run.
+    #[command(subcommand)]
+    Bench(bench::Command),
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    init_logging(&cli.log);
+    match run(cli.command) {
+        Ok(code) => code,
+        Err(err) => {
+            if is_broken_pipe(&err) {
+                return ExitCode::SUCCESS;
+            }
+            eprintln!("error: {err:#}");
+            ExitCode::from(1)
+        }
+    }
+}
+
+fn run(command: Command) -> anyhow::Result<ExitCode> {
+    match command {
+        Command::Quickstart(args) => quickstart::run(&args),
+        Command::Dataset(c) => dataset::run(c),
+        Command::Pusht(c) => pusht::run(c),
+        Command::Collect(c) => collect::run_collect(c),
+        Command::Expert(c) => collect::run_expert(c),
+        Command::Bench(c) => bench::run(c),
+    }
+}
+
+fn init_logging(level: &str) {
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .or_else(|_| tracing_subscriber::EnvFilter::try_new(level))
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn"));
+    tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).init();
+}
+
+fn is_broken_pipe(err: &anyhow::Error) -> bool {
+    err.chain().any(|e| e.downcast_ref::<std::io::Error>().is_some_and(|io| io.kind() == std::io::ErrorKind::BrokenPipe))
+}
