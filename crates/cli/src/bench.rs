@@ -47,30 +47,37 @@ pub struct PushtArgs {
 struct Report {
     steps_per_timing: u64,
     repeats: usize,
-    vigil_single_thread: Summary,
-    vigil_parallel: Summary,
+    vigil_single_thread_steps_per_sec: Summary,
+    vigil_parallel_steps_per_sec: Summary,
     threads: usize,
-    gym_pusht_single_thread: Option<Summary>,
+    gym_pusht_single_thread_steps_per_sec: Option<Summary>,
     ratio_single_thread_vs_gym: Option<f64>,
     ratio_parallel_vs_gym: Option<f64>,
     gym_note: Option<String>,
 }
 
+/// Steps per second over the repeats.
 #[derive(Debug, Serialize)]
 struct Summary {
-    median_steps_per_sec: f64,
-    min_steps_per_sec: f64,
-    max_steps_per_sec: f64,
+    median: f64,
+    min: f64,
+    max: f64,
 }
 
 fn summarize(mut v: Vec<f64>) -> Summary {
     v.sort_by(f64::total_cmp);
     let n = v.len();
-    let median = if n == 0 { f64::NAN } else if n % 2 == 1 { v[n / 2] } else { (v[n / 2 - 1] + v[n / 2]) / 2.0 };
+    let median = if n == 0 {
+        f64::NAN
+    } else if n % 2 == 1 {
+        v[n / 2]
+    } else {
+        f64::midpoint(v[n / 2 - 1], v[n / 2])
+    };
     Summary {
-        median_steps_per_sec: median,
-        min_steps_per_sec: v.first().copied().unwrap_or(f64::NAN),
-        max_steps_per_sec: v.last().copied().unwrap_or(f64::NAN),
+        median,
+        min: v.first().copied().unwrap_or(f64::NAN),
+        max: v.last().copied().unwrap_or(f64::NAN),
     }
 }
 
@@ -83,15 +90,29 @@ fn default_gym_python() -> PathBuf {
 fn gym_bench(python: &Path, steps: u64, repeats: usize, seed: u64) -> anyhow::Result<Vec<f64>> {
     let script = Path::new("scripts/fidelity/bench_gym_pusht.py");
     if !script.exists() {
-        bail!("{} not found: run from the repository root", script.display());
+        bail!(
+            "{} not found: run from the repository root",
+            script.display()
+        );
     }
     let out = std::process::Command::new(python)
         .arg(script)
-        .args(["--steps", &steps.to_string(), "--seed", &seed.to_string(), "--repeats", &repeats.to_string()])
+        .args([
+            "--steps",
+            &steps.to_string(),
+            "--seed",
+            &seed.to_string(),
+            "--repeats",
+            &repeats.to_string(),
+        ])
         .output()
         .with_context(|| format!("running {} {}", python.display(), script.display()))?;
     if !out.status.success() {
-        bail!("{} failed: {}", script.display(), String::from_utf8_lossy(&out.stderr));
+        bail!(
+            "{} failed: {}",
+            script.display(),
+            String::from_utf8_lossy(&out.stderr)
+        );
     }
     let text = String::from_utf8_lossy(&out.stdout);
     let v: serde_json::Value = text
@@ -117,17 +138,29 @@ pub fn run(command: Command) -> anyhow::Result<ExitCode> {
     let repeats = args.repeats.max(1);
     // Warm-up.
     random_rollout(&config, args.steps.min(2_000), args.seed);
-    let single: Vec<Throughput> = (0..repeats).map(|_| random_rollout(&config, args.steps, args.seed)).collect();
-    let par: Vec<Throughput> =
-        (0..repeats).map(|_| random_rollout_parallel(&config, args.steps, threads, args.seed)).collect();
+    let single: Vec<Throughput> = (0..repeats)
+        .map(|_| random_rollout(&config, args.steps, args.seed))
+        .collect();
+    let par: Vec<Throughput> = (0..repeats)
+        .map(|_| random_rollout_parallel(&config, args.steps, threads, args.seed))
+        .collect();
     let (gym, gym_note) = if args.no_gym {
         (None, Some("skipped (--no-gym)".to_owned()))
     } else {
         let python = args.gym_python.clone().unwrap_or_else(default_gym_python);
         if python.exists() {
-            (Some(gym_bench(&python, args.steps, repeats, args.seed)?), None)
+            (
+                Some(gym_bench(&python, args.steps, repeats, args.seed)?),
+                None,
+            )
         } else {
-            (None, Some(format!("{} not found: run `bash scripts/fidelity/setup.sh` for the gym-pusht baseline", python.display())))
+            (
+                None,
+                Some(format!(
+                    "{} not found: run `bash scripts/fidelity/setup.sh` for the gym-pusht baseline",
+                    python.display()
+                )),
+            )
         }
     };
     let vs = summarize(single.iter().map(|t| t.steps_per_sec).collect());
@@ -136,26 +169,44 @@ pub fn run(command: Command) -> anyhow::Result<ExitCode> {
     let report = Report {
         steps_per_timing: args.steps,
         repeats,
-        ratio_single_thread_vs_gym: g.as_ref().map(|g| vs.median_steps_per_sec / g.median_steps_per_sec),
-        ratio_parallel_vs_gym: g.as_ref().map(|g| vp.median_steps_per_sec / g.median_steps_per_sec),
-        vigil_single_thread: vs,
-        vigil_parallel: vp,
+        ratio_single_thread_vs_gym: g.as_ref().map(|g| vs.median / g.median),
+        ratio_parallel_vs_gym: g.as_ref().map(|g| vp.median / g.median),
+        vigil_single_thread_steps_per_sec: vs,
+        vigil_parallel_steps_per_sec: vp,
         threads,
-        gym_pusht_single_thread: g,
+        gym_pusht_single_thread_steps_per_sec: g,
         gym_note,
     };
     if args.json {
         print_json(&report)?;
     } else {
-        println!("PushT control steps per second (10 substeps each), medians of {repeats} x {} steps:", args.steps);
-        println!("  vigil, 1 thread          {:>10.0}", report.vigil_single_thread.median_steps_per_sec);
-        println!("  vigil, {threads} envs on {threads} threads {:>10.0}", report.vigil_parallel.median_steps_per_sec);
-        match (&report.gym_pusht_single_thread, report.ratio_single_thread_vs_gym, report.ratio_parallel_vs_gym) {
+        println!(
+            "PushT control steps per second (10 substeps each), medians of {repeats} x {} steps:",
+            args.steps
+        );
+        println!(
+            "  vigil, 1 thread          {:>10.0}",
+            report.vigil_single_thread_steps_per_sec.median
+        );
+        println!(
+            "  vigil, {threads} envs on {threads} threads {:>10.0}",
+            report.vigil_parallel_steps_per_sec.median
+        );
+        match (
+            &report.gym_pusht_single_thread_steps_per_sec,
+            report.ratio_single_thread_vs_gym,
+            report.ratio_parallel_vs_gym,
+        ) {
             (Some(g), Some(r1), Some(rp)) => {
-                println!("  gym-pusht 0.1.8, 1 thread {:>9.0}", g.median_steps_per_sec);
-                println!("  ratio vigil/gym: {r1:.1}x single-threaded, {rp:.1}x with {threads} envs");
+                println!("  gym-pusht 0.1.8, 1 thread {:>9.0}", g.median);
+                println!(
+                    "  ratio vigil/gym: {r1:.1}x single-threaded, {rp:.1}x with {threads} envs"
+                );
             }
-            _ => println!("  gym-pusht: {}", report.gym_note.as_deref().unwrap_or("not measured")),
+            _ => println!(
+                "  gym-pusht: {}",
+                report.gym_note.as_deref().unwrap_or("not measured")
+            ),
         }
     }
     Ok(ExitCode::SUCCESS)

@@ -122,9 +122,16 @@ pub struct Recorded {
 fn resolve(args: &EpisodeArgs, images: bool) -> anyhow::Result<(PushTConfig, ExpertConfig)> {
     let variation = Variation::from_name(&args.variation)?;
     let quality = Quality::from_name(&args.quality)?;
-    let env = PushTConfig { variation, observe_image: images, ..PushTConfig::default() };
+    let env = PushTConfig {
+        variation,
+        observe_image: images,
+        ..PushTConfig::default()
+    };
     env.validate()?;
-    let expert = ExpertConfig { quality, ..ExpertConfig::default() };
+    let expert = ExpertConfig {
+        quality,
+        ..ExpertConfig::default()
+    };
     Ok((env, expert))
 }
 
@@ -185,50 +192,105 @@ pub fn record_episode(
     }
     let params = env.variation_params();
     buffer.extra.insert("seed".into(), seed.into());
-    buffer.extra.insert("variation".into(), env_config.variation.name().into());
-    buffer.extra.insert("variation_params".into(), serde_json::to_value(params)?);
-    buffer.extra.insert("quality".into(), expert_config.quality.name().into());
-    buffer.extra.insert("expert".into(), "pusht-sampling-planner".into());
+    buffer
+        .extra
+        .insert("variation".into(), env_config.variation.name().into());
+    buffer
+        .extra
+        .insert("variation_params".into(), serde_json::to_value(params)?);
+    buffer
+        .extra
+        .insert("quality".into(), expert_config.quality.name().into());
+    buffer
+        .extra
+        .insert("expert".into(), "pusht-sampling-planner".into());
     buffer.extra.insert("max_coverage".into(), json!(max_cov));
-    buffer.extra.insert("final_coverage".into(), json!(final_cov));
-    Ok(Recorded { seed, success, max_coverage: max_cov, steps, buffer })
+    buffer
+        .extra
+        .insert("final_coverage".into(), json!(final_cov));
+    Ok(Recorded {
+        seed,
+        success,
+        max_coverage: max_cov,
+        steps,
+        buffer,
+    })
 }
 
 /// The dataset spec of PushT demonstrations.
 pub fn pusht_spec(images: bool) -> DatasetSpec {
-    let names = |n: &[&str]| serde_json::Value::from(n.iter().map(|s| (*s).to_owned()).collect::<Vec<_>>());
+    let names =
+        |n: &[&str]| serde_json::Value::from(n.iter().map(|s| (*s).to_owned()).collect::<Vec<_>>());
     let mut spec = DatasetSpec::new(10, "pusht")
         .with_feature(
             "observation.state",
-            FeatureSpec::new(DType::Float32, [5])
-                .with_names(names(&["agent_x", "agent_y", "block_x", "block_y", "block_angle"])),
+            FeatureSpec::new(DType::Float32, [5]).with_names(names(&[
+                "agent_x",
+                "agent_y",
+                "block_x",
+                "block_y",
+                "block_angle",
+            ])),
         )
-        .with_feature("observation.keypoints", FeatureSpec::new(DType::Float32, [20]))
-        .with_feature("action", FeatureSpec::new(DType::Float32, [2]).with_names(names(&["target_x", "target_y"])))
+        .with_feature(
+            "observation.keypoints",
+            FeatureSpec::new(DType::Float32, [20]),
+        )
+        .with_feature(
+            "action",
+            FeatureSpec::new(DType::Float32, [2]).with_names(names(&["target_x", "target_y"])),
+        )
         .with_feature("next.reward", FeatureSpec::new(DType::Float32, [1]))
         .with_feature("next.coverage", FeatureSpec::new(DType::Float32, [1]))
         .with_feature("next.done", FeatureSpec::new(DType::Bool, [1]))
         .with_feature("next.success", FeatureSpec::new(DType::Bool, [1]));
     if images {
-        spec = spec.with_feature("observation.image", FeatureSpec::new(DType::Image, [96, 96, 3]));
+        spec = spec.with_feature(
+            "observation.image",
+            FeatureSpec::new(DType::Image, [96, 96, 3]),
+        );
     }
     spec
 }
 
 fn pool(threads: Option<usize>) -> anyhow::Result<rayon::ThreadPool> {
-    let n = threads.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, std::num::NonZero::get));
-    rayon::ThreadPoolBuilder::new().num_threads(n.max(1)).build().context("starting worker threads")
+    let n = threads
+        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, std::num::NonZero::get));
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(n.max(1))
+        .build()
+        .context("starting worker threads")
+}
+
+/// Summary of one collected episode.
+#[derive(Debug, Clone, Copy)]
+pub struct Collected {
+    /// Reset seed.
+    pub seed: u64,
+    /// Success.
+    pub success: bool,
+    /// Steps.
+    pub steps: usize,
+    /// Largest coverage reached.
+    pub max_coverage: f64,
 }
 
 /// Collects `args.episodes` episodes into the dataset at `out`; returns the recorded summaries.
-pub fn collect(args: &CollectArgs, command_line: &str) -> anyhow::Result<Vec<(u64, bool, f64, usize)>> {
+pub fn collect(args: &CollectArgs, command_line: &str) -> anyhow::Result<Vec<Collected>> {
     let (env_config, expert_config) = resolve(&args.episodes, args.images)?;
     let spec = pusht_spec(args.images);
     let mut writer = if args.resume && vigil_data::staging_dir(&args.out)?.exists() {
-        DatasetWriter::resume(&args.out).with_context(|| format!("resuming {}", args.out.display()))?
+        DatasetWriter::resume(&args.out)
+            .with_context(|| format!("resuming {}", args.out.display()))?
     } else {
-        DatasetWriter::create_with(&args.out, spec, vigil_data::WriteOptions { overwrite: args.overwrite })
-            .with_context(|| format!("creating dataset {}", args.out.display()))?
+        DatasetWriter::create_with(
+            &args.out,
+            spec,
+            vigil_data::WriteOptions {
+                overwrite: args.overwrite,
+            },
+        )
+        .with_context(|| format!("creating dataset {}", args.out.display()))?
     };
     let done = writer.num_episodes();
     let total = args.episodes.episodes;
@@ -242,12 +304,22 @@ pub fn collect(args: &CollectArgs, command_line: &str) -> anyhow::Result<Vec<(u6
         let end = (next + batch).min(total);
         let seeds: Vec<u64> = (next..end).map(|i| args.episodes.seed + i as u64).collect();
         let recorded: Vec<anyhow::Result<Recorded>> = pool.install(|| {
-            seeds.par_iter().map(|&s| record_episode(&env_config, &expert_config, s)).collect()
+            seeds
+                .par_iter()
+                .map(|&s| record_episode(&env_config, &expert_config, s))
+                .collect()
         });
         for r in recorded {
             let r = r?;
-            writer.add_episode(&r.buffer).with_context(|| format!("writing the episode of seed {}", r.seed))?;
-            summaries.push((r.seed, r.success, r.max_coverage, r.steps));
+            writer
+                .add_episode(&r.buffer)
+                .with_context(|| format!("writing the episode of seed {}", r.seed))?;
+            summaries.push(Collected {
+                seed: r.seed,
+                success: r.success,
+                steps: r.steps,
+                max_coverage: r.max_coverage,
+            });
             bar.inc(1);
         }
         next = end;
@@ -263,8 +335,13 @@ pub fn collect(args: &CollectArgs, command_line: &str) -> anyhow::Result<Vec<(u6
         expert: expert_config,
         images: args.images,
     };
-    write_atomic(&staging.join("meta/vigil_run.json"), &serde_json::to_vec_pretty(&resolved)?)?;
-    writer.finish().with_context(|| format!("publishing {}", args.out.display()))?;
+    write_atomic(
+        &staging.join("meta/vigil_run.json"),
+        &serde_json::to_vec_pretty(&resolved)?,
+    )?;
+    writer
+        .finish()
+        .with_context(|| format!("publishing {}", args.out.display()))?;
     Ok(summaries)
 }
 
@@ -274,18 +351,37 @@ pub fn run_collect(command: CollectCommand) -> anyhow::Result<ExitCode> {
     let started = Instant::now();
     let line = std::env::args().collect::<Vec<_>>().join(" ");
     let summaries = collect(&args, &line)?;
-    let n = summaries.len().max(1);
-    let successes = summaries.iter().filter(|s| s.1).count();
+    let n = summaries.len().max(1) as f64;
+    let successes = summaries.iter().filter(|s| s.success).count();
+    let failed: Vec<u64> = summaries
+        .iter()
+        .filter(|s| !s.success)
+        .map(|s| s.seed)
+        .collect();
     eprintln!(
-        "wrote {} ({} new episodes this run, {} successful, {:.1} s); `vigil dataset info {}` summarises it",
+        "wrote {}: {} new episodes ({} successful, mean {:.0} steps, mean max coverage {:.3}) in {:.1} s",
         args.out.display(),
         summaries.len(),
         successes,
+        summaries.iter().map(|s| s.steps as f64).sum::<f64>() / n,
+        summaries.iter().map(|s| s.max_coverage).sum::<f64>() / n,
         started.elapsed().as_secs_f64(),
-        args.out.display()
     );
-    let _ = n;
+    if !failed.is_empty() {
+        eprintln!("unsuccessful seeds (kept in the dataset, success = false): {failed:?}");
+    }
+    eprintln!("`vigil dataset info {}` summarises it", args.out.display());
     Ok(ExitCode::SUCCESS)
+}
+
+/// The outcome of one evaluated episode.
+#[derive(Debug, Clone, Copy)]
+struct Outcome {
+    seed: u64,
+    success: bool,
+    max_coverage: f64,
+    final_coverage: f64,
+    steps: usize,
 }
 
 /// Summary of an expert evaluation.
@@ -319,7 +415,7 @@ pub fn evaluate(args: &EpisodeArgs) -> anyhow::Result<ExpertReport> {
     let pool = pool(args.threads)?;
     let bar = progress(args.episodes as u64, "episodes");
     let started = Instant::now();
-    let results: Vec<anyhow::Result<(u64, bool, f64, f64, usize)>> = pool.install(|| {
+    let results: Vec<anyhow::Result<Outcome>> = pool.install(|| {
         (0..args.episodes)
             .into_par_iter()
             .map(|i| {
@@ -334,20 +430,28 @@ pub fn evaluate(args: &EpisodeArgs) -> anyhow::Result<ExpertReport> {
     let results: Vec<_> = results.into_iter().collect::<anyhow::Result<_>>()?;
     let n = results.len().max(1) as f64;
     Ok(ExpertReport {
-        success_rate: results.iter().filter(|r| r.1).count() as f64 / n,
-        mean_coverage: results.iter().map(|r| r.2).sum::<f64>() / n,
-        mean_final_coverage: results.iter().map(|r| r.3).sum::<f64>() / n,
-        mean_steps: results.iter().map(|r| r.4 as f64).sum::<f64>() / n,
+        success_rate: results.iter().filter(|r| r.success).count() as f64 / n,
+        mean_coverage: results.iter().map(|r| r.max_coverage).sum::<f64>() / n,
+        mean_final_coverage: results.iter().map(|r| r.final_coverage).sum::<f64>() / n,
+        mean_steps: results.iter().map(|r| r.steps as f64).sum::<f64>() / n,
         episodes: results.len(),
         seed: args.seed,
         quality: expert_config.quality.name().to_owned(),
         variation: env_config.variation.name().to_owned(),
         seconds: started.elapsed().as_secs_f64(),
-        failed_seeds: results.iter().filter(|r| !r.1).map(|r| r.0).collect(),
+        failed_seeds: results
+            .iter()
+            .filter(|r| !r.success)
+            .map(|r| r.seed)
+            .collect(),
     })
 }
 
-fn run_episode(env_config: &PushTConfig, expert_config: &ExpertConfig, seed: u64) -> anyhow::Result<(u64, bool, f64, f64, usize)> {
+fn run_episode(
+    env_config: &PushTConfig,
+    expert_config: &ExpertConfig,
+    seed: u64,
+) -> anyhow::Result<Outcome> {
     let mut env = PushTEnv::try_new(env_config.clone())?;
     let mut expert = PushTExpert::new(expert_config.clone(), vigil_core::rng::derive_seed(seed, 1));
     env.reset(seed);
@@ -366,7 +470,13 @@ fn run_episode(env_config: &PushTConfig, expert_config: &ExpertConfig, seed: u64
             break;
         }
     }
-    Ok((seed, success, max_cov, fin, steps))
+    Ok(Outcome {
+        seed,
+        success,
+        max_coverage: max_cov,
+        final_coverage: fin,
+        steps,
+    })
 }
 
 /// `vigil expert ...`.
@@ -407,20 +517,30 @@ pub struct Replayed {
 /// GIF of it; checks the replayed states against the recorded ones.
 pub fn replay_episode_gif(dataset: &Path, index: usize, gif: &Path) -> anyhow::Result<Replayed> {
     let ds = vigil_data::Dataset::open(dataset)?;
-    let meta = ds.episodes().get(index).with_context(|| format!("{}: no episode {index}", dataset.display()))?;
+    let meta = ds
+        .episodes()
+        .get(index)
+        .with_context(|| format!("{}: no episode {index}", dataset.display()))?;
     let seed = meta
         .extra
         .get("seed")
         .and_then(serde_json::Value::as_u64)
         .with_context(|| format!("{}: episode {index} has no `seed` field", dataset.display()))?;
-    let variation = match meta.extra.get("variation").and_then(serde_json::Value::as_str) {
+    let variation = match meta
+        .extra
+        .get("variation")
+        .and_then(serde_json::Value::as_str)
+    {
         Some(name) => Variation::from_name(name)?,
         None => Variation::Default,
     };
     let episode = ds.read_episode(index)?;
     let actions = episode.f32_column("action")?;
     let states = episode.f32_column("observation.state")?;
-    let mut env = PushTEnv::try_new(PushTConfig { variation, ..PushTConfig::default() })?;
+    let mut env = PushTEnv::try_new(PushTConfig {
+        variation,
+        ..PushTConfig::default()
+    })?;
     env.reset(seed);
     let mut frames = vec![env.render(256, false)];
     let mut max_err = 0.0_f64;
@@ -444,5 +564,8 @@ pub fn replay_episode_gif(dataset: &Path, index: usize, gif: &Path) -> anyhow::R
         }
     }
     vigil_envs::pusht::write_gif(gif, &frames, env.control_hz())?;
-    Ok(Replayed { steps, max_state_error: max_err })
+    Ok(Replayed {
+        steps,
+        max_state_error: max_err,
+    })
 }

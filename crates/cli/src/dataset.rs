@@ -36,9 +36,11 @@ pub fn run(command: Command) -> anyhow::Result<ExitCode> {
     match command {
         Command::Info { path, json } => info(&path, json),
         Command::Validate { path, json } => {
-            let report = validate(&path).with_context(|| format!("validating {}", path.display()))?;
+            let report =
+                validate(&path).with_context(|| format!("validating {}", path.display()))?;
             if json {
-                let problems: Vec<String> = report.problems().iter().map(ToString::to_string).collect();
+                let problems: Vec<String> =
+                    report.problems().iter().map(ToString::to_string).collect();
                 print_json(&json!({
                     "path": path,
                     "valid": report.is_valid(),
@@ -49,7 +51,11 @@ pub fn run(command: Command) -> anyhow::Result<ExitCode> {
             } else {
                 println!("{report}");
             }
-            Ok(if report.is_valid() { ExitCode::SUCCESS } else { ExitCode::from(3) })
+            Ok(if report.is_valid() {
+                ExitCode::SUCCESS
+            } else {
+                ExitCode::from(3)
+            })
         }
     }
 }
@@ -58,7 +64,8 @@ fn info(path: &std::path::Path, as_json: bool) -> anyhow::Result<ExitCode> {
     let ds = Dataset::open(path).with_context(|| format!("opening dataset {}", path.display()))?;
     let info = ds.info();
     let known: Vec<bool> = ds.episodes().iter().filter_map(|e| e.success).collect();
-    let success_rate = (!known.is_empty()).then(|| known.iter().filter(|s| **s).count() as f64 / known.len() as f64);
+    let success_rate = (!known.is_empty())
+        .then(|| known.iter().filter(|s| **s).count() as f64 / known.len() as f64);
     let count_by = |key: &str| {
         let mut m = std::collections::BTreeMap::<String, usize>::new();
         for e in ds.episodes() {
@@ -96,9 +103,17 @@ fn info(path: &std::path::Path, as_json: bool) -> anyhow::Result<ExitCode> {
         info.robot_type.as_deref().unwrap_or("-"),
         info.fps
     );
-    println!("  {} episodes, {} frames, {} tasks", info.total_episodes, info.total_frames, info.total_tasks);
+    println!(
+        "  {} episodes, {} frames, {} tasks",
+        info.total_episodes, info.total_frames, info.total_tasks
+    );
     if let Some(rate) = success_rate {
-        println!("  success {:.1} % ({} of {} episodes report it)", 100.0 * rate, known.len(), info.total_episodes);
+        println!(
+            "  success {:.1} % ({} of {} episodes report it)",
+            100.0 * rate,
+            known.len(),
+            info.total_episodes
+        );
     }
     if !variations.is_empty() {
         println!("  variations {variations:?}");

@@ -80,12 +80,20 @@ pub fn run(command: Command) -> anyhow::Result<ExitCode> {
                 print_json(&json!({ "variations": list }))?;
             } else {
                 for v in Variation::ALL {
-                    let tag = if v.in_distribution() { "in-dist" } else { "OOD" };
+                    let tag = if v.in_distribution() {
+                        "in-dist"
+                    } else {
+                        "OOD"
+                    };
                     println!("{:<16} {tag:<8} {}", v.name(), v.description());
                 }
             }
         }
-        Command::Replay { input, variation, gif } => replay(&input, &variation, gif.as_deref())?,
+        Command::Replay {
+            input,
+            variation,
+            gif,
+        } => replay(&input, &variation, gif.as_deref())?,
         Command::Coverage { input, variation } => {
             let file: CoverageFile = read_json(&input)?;
             let variation = Variation::from_name(&variation)?;
@@ -93,7 +101,10 @@ pub fn run(command: Command) -> anyhow::Result<ExitCode> {
             let mut out = Vec::with_capacity(file.poses.len());
             for (i, p) in file.poses.iter().enumerate() {
                 let [x, y, a] = p.as_slice() else {
-                    bail!("{}: poses[{i}] = {p:?} must be [block_x, block_y, block_angle]", input.display());
+                    bail!(
+                        "{}: poses[{i}] = {p:?} must be [block_x, block_y, block_angle]",
+                        input.display()
+                    );
                 };
                 if !(x.is_finite() && y.is_finite() && a.is_finite()) {
                     bail!("{}: poses[{i}] = {p:?} must be finite", input.display());
@@ -106,7 +117,11 @@ pub fn run(command: Command) -> anyhow::Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
-fn replay(input: &std::path::Path, variation: &str, gif: Option<&std::path::Path>) -> anyhow::Result<()> {
+fn replay(
+    input: &std::path::Path,
+    variation: &str,
+    gif: Option<&std::path::Path>,
+) -> anyhow::Result<()> {
     let file: ReplayFile = read_json(input)?;
     let state: [f64; 5] = file.initial_state.as_slice().try_into().map_err(|_| {
         anyhow::anyhow!(
@@ -132,7 +147,9 @@ fn replay(input: &std::path::Path, variation: &str, gif: Option<&std::path::Path
     }
     let mut out = std::io::stdout().lock();
     for (i, a) in file.actions.iter().enumerate() {
-        let step = env.step(a).with_context(|| format!("{}: actions[{i}] = {a:?}", input.display()))?;
+        let step = env
+            .step(a)
+            .with_context(|| format!("{}: actions[{i}] = {a:?}", input.display()))?;
         let line = json!({
             "step": i,
             "state": step.obs.state,

@@ -8,8 +8,8 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Instant;
 
-use anyhow::{Context as _, bail};
 use crate::collect::{CollectArgs, EpisodeArgs, collect, replay_episode_gif};
+use anyhow::{Context as _, bail};
 
 /// `vigil quickstart` options.
 #[derive(Debug, clap::Args)]
@@ -28,9 +28,15 @@ pub struct Args {
 /// Runs the quickstart.
 pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
     let started = Instant::now();
-    std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("creating {}", args.out.display()))?;
     let demos = args.out.join("pusht-demos");
-    println!("[1/3] collecting {} PushT demonstrations with the scripted expert (seeds {}..{})", args.episodes, args.seed, args.seed + args.episodes as u64);
+    println!(
+        "[1/3] collecting {} PushT demonstrations with the scripted expert (seeds {}..{})",
+        args.episodes,
+        args.seed,
+        args.seed + args.episodes as u64
+    );
     let collect_args = CollectArgs {
         episodes: EpisodeArgs {
             episodes: args.episodes,
@@ -45,8 +51,12 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
         overwrite: true,
     };
     let summaries = collect(&collect_args, "vigil quickstart")?;
-    let successes = summaries.iter().filter(|s| s.1).count();
-    println!("      {successes}/{} succeeded; dataset at {}", summaries.len(), demos.display());
+    let successes = summaries.iter().filter(|s| s.success).count();
+    println!(
+        "      {successes}/{} succeeded; dataset at {}",
+        summaries.len(),
+        demos.display()
+    );
 
     println!("[2/3] validating the dataset");
     let report = vigil_data::validate(&demos)?;
@@ -65,6 +75,10 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
         replay.max_state_error
     );
 
-    println!("done in {:.1} s. Next: `vigil dataset info {}`", started.elapsed().as_secs_f64(), demos.display());
+    println!(
+        "done in {:.1} s. Next: `vigil dataset info {}`",
+        started.elapsed().as_secs_f64(),
+        demos.display()
+    );
     Ok(ExitCode::SUCCESS)
 }

@@ -4,7 +4,10 @@ use std::path::Path;
 use std::process::{Command, Output};
 
 fn vigil(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_vigil")).args(args).output().expect("vigil runs")
+    Command::new(env!("CARGO_BIN_EXE_vigil"))
+        .args(args)
+        .output()
+        .expect("vigil runs")
 }
 
 fn stdout(o: &Output) -> String {
@@ -26,8 +29,22 @@ fn variations_lists_every_variation() {
     let o = vigil(&["pusht", "variations", "--json"]);
     assert!(o.status.success(), "{}", stderr(&o));
     let v: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
-    let names: Vec<&str> = v["variations"].as_array().unwrap().iter().map(|x| x["name"].as_str().unwrap()).collect();
-    assert_eq!(names, ["default", "scale-id", "scale-ood", "mass-shift", "friction-shift"]);
+    let names: Vec<&str> = v["variations"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|x| x["name"].as_str().unwrap())
+        .collect();
+    assert_eq!(
+        names,
+        [
+            "default",
+            "scale-id",
+            "scale-ood",
+            "mass-shift",
+            "friction-shift"
+        ]
+    );
 }
 
 #[test]
@@ -40,14 +57,20 @@ fn replay_prints_one_line_per_step_and_is_deterministic() {
     );
     let a = vigil(&["pusht", "replay", "--input", &f]);
     assert!(a.status.success(), "{}", stderr(&a));
-    let lines: Vec<serde_json::Value> = stdout(&a).lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+    let lines: Vec<serde_json::Value> = stdout(&a)
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
     assert_eq!(lines.len(), 4);
     for (i, l) in lines.iter().enumerate() {
         assert_eq!(l["step"], i);
         assert_eq!(l["state"].as_array().unwrap().len(), 5);
         let r = l["reward"].as_f64().unwrap();
         let c = l["coverage"].as_f64().unwrap();
-        assert!((r - (c / 0.95).min(1.0)).abs() < 1e-12, "reward = clip(coverage / 0.95)");
+        assert!(
+            (r - (c / 0.95).min(1.0)).abs() < 1e-12,
+            "reward = clip(coverage / 0.95)"
+        );
         assert!(l["done"].is_boolean());
     }
     // Not legacy: step 0's block pose is the initial one unless the agent reached it.
@@ -63,7 +86,11 @@ fn replay_legacy_reset_rotates_about_the_centre_of_gravity() {
     // As gym-pusht's docstring example ([0, 10, 20, 30, 1.0] -> block (57.866196, 50.686398)), moved off the
     // walls (which the settling substep would push the block out of): the origin ends at
     // (x + 45 sin 1, y + 45 - 45 cos 1).
-    let f = write(tmp.path(), "r.json", r#"{"initial_state": [100, 110, 300, 330, 1.0], "actions": [[100, 110]], "legacy_reset": true}"#);
+    let f = write(
+        tmp.path(),
+        "r.json",
+        r#"{"initial_state": [100, 110, 300, 330, 1.0], "actions": [[100, 110]], "legacy_reset": true}"#,
+    );
     let o = vigil(&["pusht", "replay", "--input", &f]);
     assert!(o.status.success(), "{}", stderr(&o));
     let l: serde_json::Value = serde_json::from_str(stdout(&o).lines().next().unwrap()).unwrap();
@@ -75,17 +102,31 @@ fn replay_legacy_reset_rotates_about_the_centre_of_gravity() {
 #[test]
 fn bad_inputs_name_the_file_and_the_value() {
     let tmp = tempfile::tempdir().unwrap();
-    let f = write(tmp.path(), "short.json", r#"{"initial_state": [1, 2, 3], "actions": []}"#);
+    let f = write(
+        tmp.path(),
+        "short.json",
+        r#"{"initial_state": [1, 2, 3], "actions": []}"#,
+    );
     let o = vigil(&["pusht", "replay", "--input", &f]);
     assert_eq!(o.status.code(), Some(1));
     let e = stderr(&o);
-    assert!(e.contains("short.json") && e.contains("initial_state") && e.contains("[1.0, 2.0, 3.0]"), "{e}");
+    assert!(
+        e.contains("short.json") && e.contains("initial_state") && e.contains("[1.0, 2.0, 3.0]"),
+        "{e}"
+    );
 
-    let f = write(tmp.path(), "nan.json", r#"{"initial_state": [1, 2, 300, 300, 0], "actions": [[1, 2], [3]]}"#);
+    let f = write(
+        tmp.path(),
+        "nan.json",
+        r#"{"initial_state": [1, 2, 300, 300, 0], "actions": [[1, 2], [3]]}"#,
+    );
     let o = vigil(&["pusht", "replay", "--input", &f]);
     assert_eq!(o.status.code(), Some(1));
     let e = stderr(&o);
-    assert!(e.contains("nan.json") && e.contains("actions[1]") && e.contains("[3.0]"), "{e}");
+    assert!(
+        e.contains("nan.json") && e.contains("actions[1]") && e.contains("[3.0]"),
+        "{e}"
+    );
 
     let f = write(tmp.path(), "broken.json", "{not json");
     let o = vigil(&["pusht", "coverage", "--input", &f]);
@@ -97,13 +138,21 @@ fn bad_inputs_name_the_file_and_the_value() {
 
     let o = vigil(&["pusht", "coverage", "--input", "/nonexistent/poses.json"]);
     assert_eq!(o.status.code(), Some(1));
-    assert!(stderr(&o).contains("/nonexistent/poses.json"), "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains("/nonexistent/poses.json"),
+        "{}",
+        stderr(&o)
+    );
 }
 
 #[test]
 fn coverage_of_the_goal_is_one() {
     let tmp = tempfile::tempdir().unwrap();
-    let f = write(tmp.path(), "p.json", r#"{"poses": [[256, 256, 0.7853981633974483], [100, 100, 0]]}"#);
+    let f = write(
+        tmp.path(),
+        "p.json",
+        r#"{"poses": [[256, 256, 0.7853981633974483], [100, 100, 0]]}"#,
+    );
     let o = vigil(&["pusht", "coverage", "--input", &f]);
     assert!(o.status.success(), "{}", stderr(&o));
     let v: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
@@ -117,9 +166,22 @@ fn collect_validate_info_and_broken_dataset_exit_codes() {
     let tmp = tempfile::tempdir().unwrap();
     let out = tmp.path().join("demos");
     let out_s = out.to_string_lossy().into_owned();
-    let o = vigil(&["collect", "pusht", "--episodes", "2", "--seed", "1", "--out", &out_s, "--images"]);
+    let o = vigil(&[
+        "collect",
+        "pusht",
+        "--episodes",
+        "2",
+        "--seed",
+        "1",
+        "--out",
+        &out_s,
+        "--images",
+    ]);
     assert!(o.status.success(), "{}", stderr(&o));
-    assert!(!tmp.path().join("demos.partial").exists(), "staging directory left behind");
+    assert!(
+        !tmp.path().join("demos.partial").exists(),
+        "staging directory left behind"
+    );
 
     let o = vigil(&["dataset", "validate", &out_s]);
     assert_eq!(o.status.code(), Some(0), "{}{}", stdout(&o), stderr(&o));
@@ -128,7 +190,10 @@ fn collect_validate_info_and_broken_dataset_exit_codes() {
     assert!(o.status.success(), "{}", stderr(&o));
     let v: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
     assert_eq!(v["total_episodes"], 2);
-    assert_eq!(v["features"]["observation.state"]["shape"], serde_json::json!([5]));
+    assert_eq!(
+        v["features"]["observation.state"]["shape"],
+        serde_json::json!([5])
+    );
     assert_eq!(v["features"]["observation.image"]["dtype"], "image");
     assert_eq!(v["qualities"]["high"], 2);
 
@@ -143,7 +208,11 @@ fn collect_validate_info_and_broken_dataset_exit_codes() {
     std::fs::write(&parquet, &bytes[..bytes.len() / 2]).unwrap();
     let o = vigil(&["dataset", "validate", &out_s]);
     assert_eq!(o.status.code(), Some(3));
-    assert!(stdout(&o).contains("episode_000001.parquet"), "{}", stdout(&o));
+    assert!(
+        stdout(&o).contains("episode_000001.parquet"),
+        "{}",
+        stdout(&o)
+    );
 
     // A missing meta file: validate exits 3, info exits 1; both name the file.
     std::fs::remove_file(out.join("meta/tasks.jsonl")).unwrap();
@@ -161,14 +230,35 @@ fn collection_is_seeded_and_deterministic() {
     let run = |name: &str, threads: &str| {
         let out = tmp.path().join(name);
         let o = vigil(&[
-            "collect", "pusht", "--episodes", "2", "--seed", "5", "--quality", "medium", "--threads", threads, "--out",
+            "collect",
+            "pusht",
+            "--episodes",
+            "2",
+            "--seed",
+            "5",
+            "--quality",
+            "medium",
+            "--threads",
+            threads,
+            "--out",
             &out.to_string_lossy(),
         ]);
         assert!(o.status.success(), "{}", stderr(&o));
         let ds = vigil_data::Dataset::open(&out).unwrap();
-        (0..2).map(|i| ds.read_episode(i).unwrap().f32_column("action").unwrap().to_vec()).collect::<Vec<_>>()
+        (0..2)
+            .map(|i| {
+                ds.read_episode(i)
+                    .unwrap()
+                    .f32_column("action")
+                    .unwrap()
+                    .to_vec()
+            })
+            .collect::<Vec<_>>()
     };
     let a = run("a", "1");
     let b = run("b", "2");
-    assert_eq!(a, b, "same seed, same demonstrations, whatever the thread count");
+    assert_eq!(
+        a, b,
+        "same seed, same demonstrations, whatever the thread count"
+    );
 }

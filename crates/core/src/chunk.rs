@@ -24,7 +24,11 @@ impl ActionChunk {
                 actual: values.len(),
             });
         }
-        Ok(Self { values, horizon, action_dim })
+        Ok(Self {
+            values,
+            horizon,
+            action_dim,
+        })
     }
 
     /// Prediction horizon `h`.
@@ -72,7 +76,12 @@ impl ChunkBatch {
                 actual: values.len(),
             });
         }
-        Ok(Self { values, batch, horizon, action_dim })
+        Ok(Self {
+            values,
+            batch,
+            horizon,
+            action_dim,
+        })
     }
 
     /// The shape `[B, h, A]`.
@@ -101,7 +110,9 @@ mod tests {
         assert!(ActionChunk::new(vec![0.0; 5], 2, 2).is_err());
         let c = ActionChunk::new((0..6).map(|v| v as f32).collect(), 3, 2).unwrap();
         assert_eq!(c.action(2), &[4.0, 5.0]);
-        let err = ChunkBatch::new(vec![0.0; 7], 2, 2, 2).unwrap_err().to_string();
+        let err = ChunkBatch::new(vec![0.0; 7], 2, 2, 2)
+            .unwrap_err()
+            .to_string();
         assert!(err.contains("[2, 2, 2]") && err.contains('7'), "{err}");
     }
 

@@ -47,6 +47,9 @@ impl<O, A> Episode<O, A> {
 
     /// The largest reward reached (`-inf` for an empty episode).
     pub fn max_reward(&self) -> f64 {
-        self.rewards.iter().copied().fold(f64::NEG_INFINITY, f64::max)
+        self.rewards
+            .iter()
+            .copied()
+            .fold(f64::NEG_INFINITY, f64::max)
     }
 }

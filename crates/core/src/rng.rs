@@ -35,7 +35,9 @@ fn hashmix(value: u32, hash_const: &mut u32) -> u32 {
 }
 
 fn mix(x: u32, y: u32) -> u32 {
-    let r = MIX_MULT_L.wrapping_mul(x).wrapping_sub(MIX_MULT_R.wrapping_mul(y));
+    let r = MIX_MULT_L
+        .wrapping_mul(x)
+        .wrapping_sub(MIX_MULT_R.wrapping_mul(y));
     r ^ (r >> XSHIFT)
 }
 
@@ -134,7 +136,10 @@ pub struct NumpyGenerator {
 impl NumpyGenerator {
     /// The generator gymnasium's `seeding.np_random(seed)` returns.
     pub fn from_seed(seed: u64) -> Self {
-        Self { bits: numpy_pcg64(u128::from(seed)), buffered_u32: None }
+        Self {
+            bits: numpy_pcg64(u128::from(seed)),
+            buffered_u32: None,
+        }
     }
 
     /// The next raw 64-bit output (`PCG64.random_raw()`).
@@ -171,8 +176,7 @@ impl NumpyGenerator {
         if high <= low || rng == 0 {
             return low;
         }
-        if rng <= u64::from(u32::MAX) {
-            let rng = rng as u32;
+        if let Ok(rng) = u32::try_from(rng) {
             if rng == u32::MAX {
                 return low.wrapping_add(i64::from(self.next_u32()));
             }
@@ -224,8 +228,9 @@ mod tests {
 
     #[test]
     fn derived_seeds_differ() {
-        let s: std::collections::BTreeSet<u64> =
-            (0..100).flat_map(|i| (0..10).map(move |j| derive_seed(i, j))).collect();
+        let s: std::collections::BTreeSet<u64> = (0..100)
+            .flat_map(|i| (0..10).map(move |j| derive_seed(i, j)))
+            .collect();
         assert_eq!(s.len(), 1000);
         assert_eq!(derive_seed(3, 4), derive_seed(3, 4));
     }

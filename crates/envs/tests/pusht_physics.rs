@@ -4,14 +4,21 @@ use vigil_core::Env as _;
 use vigil_envs::pusht::{PhysicsConfig, PushTConfig, PushTEnv};
 
 fn env_with(skip: bool) -> PushTEnv {
-    PushTEnv::new(PushTConfig { physics: PhysicsConfig { skip_contact_free_substeps: skip, ..PhysicsConfig::default() }, ..PushTConfig::default() })
+    PushTEnv::new(PushTConfig {
+        physics: PhysicsConfig {
+            skip_contact_free_substeps: skip,
+            ..PhysicsConfig::default()
+        },
+        ..PushTConfig::default()
+    })
 }
 
 #[test]
 fn pushing_moves_the_block_and_free_motion_does_not() {
     let mut env = env_with(true);
     // Agent left of a block lying flat (angle 0) at (256, 300); the bar spans x in [196, 316].
-    env.reset_to_state([120.0, 315.0, 256.0, 300.0, 0.0], false, 0).unwrap();
+    env.reset_to_state([120.0, 315.0, 256.0, 300.0, 0.0], false, 0)
+        .unwrap();
     // Move away from the block: it must not move at all.
     for _ in 0..5 {
         let s = env.step(&[60.0, 100.0]).unwrap();
@@ -19,7 +26,8 @@ fn pushing_moves_the_block_and_free_motion_does_not() {
     }
     // Push the stem's end straight up, along the line through the centre of gravity (256, 345): the block
     // translates without turning. The stem ends at y = 420.
-    env.reset_to_state([256.0, 470.0, 256.0, 300.0, 0.0], false, 0).unwrap();
+    env.reset_to_state([256.0, 470.0, 256.0, 300.0, 0.0], false, 0)
+        .unwrap();
     let mut last = None;
     for _ in 0..15 {
         last = Some(env.step(&[256.0, 380.0]).unwrap());
@@ -28,19 +36,28 @@ fn pushing_moves_the_block_and_free_motion_does_not() {
     let dy = 300.0 - s.obs.state[3];
     assert!(dy > 40.0, "block should have been pushed up, moved {dy}");
     let angle = s.info.block_pose.angle_rad;
-    assert!(angle.abs() < 0.02 && (s.obs.state[2] - 256.0).abs() < 1.0, "a push through the centre of gravity does not turn: {:?}", s.obs.state);
+    assert!(
+        angle.abs() < 0.02 && (s.obs.state[2] - 256.0).abs() < 1.0,
+        "a push through the centre of gravity does not turn: {:?}",
+        s.obs.state
+    );
     // The agent stops where it was sent, touching the stem's end (quasi-static: the block does not slide on).
     let agent_y = s.obs.state[1];
     assert!((agent_y - 380.0).abs() < 2.0, "agent at {agent_y}");
     let stem_end = s.obs.state[3] + 120.0;
-    assert!((stem_end - (agent_y - 15.0)).abs() < 1.5, "stem end {stem_end} vs agent top {}", agent_y - 15.0);
+    assert!(
+        (stem_end - (agent_y - 15.0)).abs() < 1.5,
+        "stem end {stem_end} vs agent top {}",
+        agent_y - 15.0
+    );
 }
 
 #[test]
 fn off_centre_push_rotates_the_block() {
     let mut env = env_with(true);
     // Push the bar's right end upwards (from below, the stem side is +y): it should rotate.
-    env.reset_to_state([300.0, 360.0, 256.0, 200.0, 0.0], false, 0).unwrap();
+    env.reset_to_state([300.0, 360.0, 256.0, 200.0, 0.0], false, 0)
+        .unwrap();
     for _ in 0..15 {
         env.step(&[300.0, 150.0]).unwrap();
     }
@@ -67,7 +84,12 @@ fn skipping_contact_free_substeps_changes_nothing() {
             let sb = b.step(act).unwrap();
             // f32 rounding of the agent's integration (1e-4 px), amplified a little by contacts.
             for (x, y) in sa.obs.state.iter().zip(&sb.obs.state) {
-                assert!((x - y).abs() < 0.5, "seed {seed}: {:?} vs {:?}", sa.obs.state, sb.obs.state);
+                assert!(
+                    (x - y).abs() < 0.5,
+                    "seed {seed}: {:?} vs {:?}",
+                    sa.obs.state,
+                    sb.obs.state
+                );
             }
             if sa.done() {
                 break;
@@ -75,7 +97,10 @@ fn skipping_contact_free_substeps_changes_nothing() {
         }
         skipped += a.solver_counts().1;
     }
-    assert!(skipped > 100, "the fast path barely ran: {skipped} substeps");
+    assert!(
+        skipped > 100,
+        "the fast path barely ran: {skipped} substeps"
+    );
 }
 
 #[test]
@@ -105,16 +130,25 @@ fn bad_actions_are_errors_not_panics() {
     assert!(e.contains("NaN") && e.contains("finite"), "{e}");
     let e = env.step(&[1.0, 2.0, 3.0]).unwrap_err().to_string();
     assert!(e.contains("[1.0, 2.0, 3.0]"), "{e}");
-    assert!(env.reset_to_state([0.0, 0.0, f64::INFINITY, 0.0, 0.0], true, 0).is_err());
+    assert!(
+        env.reset_to_state([0.0, 0.0, f64::INFINITY, 0.0, 0.0], true, 0)
+            .is_err()
+    );
 }
 
 #[test]
 fn episode_truncates_at_the_step_limit() {
-    let mut env = PushTEnv::new(PushTConfig { max_episode_steps: 5, ..PushTConfig::default() });
+    let mut env = PushTEnv::new(PushTConfig {
+        max_episode_steps: 5,
+        ..PushTConfig::default()
+    });
     env.reset(3);
     for i in 0..5 {
         let s = env.step(&[30.0, 30.0]).unwrap();
         assert_eq!(s.truncated, i == 4);
     }
-    assert!(env.step(&[30.0, 30.0]).is_err(), "stepping after the end is an error");
+    assert!(
+        env.step(&[30.0, 30.0]).is_err(),
+        "stepping after the end is an error"
+    );
 }

@@ -25,8 +25,9 @@ pub struct Throughput {
 /// Runs `steps` random control steps on one env, single-threaded.
 pub fn random_rollout(config: &PushTConfig, steps: u64, seed: u64) -> Throughput {
     let mut rng = vigil_core::rng::seeded(seed);
-    let actions: Vec<[f64; 2]> =
-        (0..steps.min(1 << 20)).map(|_| [rng.random_range(0.0..512.0), rng.random_range(0.0..512.0)]).collect();
+    let actions: Vec<[f64; 2]> = (0..steps.min(1 << 20))
+        .map(|_| [rng.random_range(0.0..512.0), rng.random_range(0.0..512.0)])
+        .collect();
     let mut env = PushTEnv::new(config.clone());
     let mut episode = seed.wrapping_mul(1_000_003);
     env.reset(episode);
@@ -42,24 +43,43 @@ pub fn random_rollout(config: &PushTConfig, steps: u64, seed: u64) -> Throughput
         }
     }
     let seconds = start.elapsed().as_secs_f64();
-    Throughput { steps, seconds, steps_per_sec: steps as f64 / seconds.max(1e-12) }
+    Throughput {
+        steps,
+        seconds,
+        steps_per_sec: steps as f64 / seconds.max(1e-12),
+    }
 }
 
 /// Runs `threads` independent envs in parallel (one per thread), `steps_per_thread` steps each; the
 /// throughput counts all steps over the wall-clock time.
-pub fn random_rollout_parallel(config: &PushTConfig, steps_per_thread: u64, threads: usize, seed: u64) -> Throughput {
+pub fn random_rollout_parallel(
+    config: &PushTConfig,
+    steps_per_thread: u64,
+    threads: usize,
+    seed: u64,
+) -> Throughput {
     let threads = threads.max(1);
     let start = Instant::now();
     let per: Vec<Throughput> = std::thread::scope(|s| {
         let handles: Vec<_> = (0..threads)
             .map(|t| {
                 let config = config.clone();
-                s.spawn(move || random_rollout(&config, steps_per_thread, vigil_core::rng::derive_seed(seed, t as u64)))
+                s.spawn(move || {
+                    random_rollout(
+                        &config,
+                        steps_per_thread,
+                        vigil_core::rng::derive_seed(seed, t as u64),
+                    )
+                })
             })
             .collect();
         handles.into_iter().filter_map(|h| h.join().ok()).collect()
     });
     let seconds = start.elapsed().as_secs_f64();
     let steps: u64 = per.iter().map(|t| t.steps).sum();
-    Throughput { steps, seconds, steps_per_sec: steps as f64 / seconds.max(1e-12) }
+    Throughput {
+        steps,
+        seconds,
+        steps_per_sec: steps as f64 / seconds.max(1e-12),
+    }
 }

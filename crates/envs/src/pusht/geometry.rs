@@ -27,7 +27,10 @@ impl Pose2 {
     /// `world_from_local` applied to a body-local point.
     pub fn transform_point(&self, local: [f64; 2]) -> [f64; 2] {
         let (s, c) = self.angle_rad.sin_cos();
-        [self.x + c * local[0] - s * local[1], self.y + s * local[0] + c * local[1]]
+        [
+            self.x + c * local[0] - s * local[1],
+            self.y + s * local[0] + c * local[1],
+        ]
     }
 
     /// `local_from_world` applied to a world point.
@@ -52,7 +55,10 @@ pub struct TShape {
 
 impl Default for TShape {
     fn default() -> Self {
-        Self { scale_x: 1.0, scale_y: 1.0 }
+        Self {
+            scale_x: 1.0,
+            scale_y: 1.0,
+        }
     }
 }
 
@@ -69,8 +75,18 @@ impl TShape {
         let half_stem = UNIT / 2.0 * sx;
         let stem_end = LENGTH * UNIT * sy;
         [
-            [[-half_bar, 0.0], [half_bar, 0.0], [half_bar, bar_h], [-half_bar, bar_h]],
-            [[-half_stem, bar_h], [half_stem, bar_h], [half_stem, stem_end], [-half_stem, stem_end]],
+            [
+                [-half_bar, 0.0],
+                [half_bar, 0.0],
+                [half_bar, bar_h],
+                [-half_bar, bar_h],
+            ],
+            [
+                [-half_stem, bar_h],
+                [half_stem, bar_h],
+                [half_stem, stem_end],
+                [-half_stem, stem_end],
+            ],
         ]
     }
 
@@ -86,7 +102,7 @@ impl TShape {
         let [bar, stem] = self.local_rects();
         let c1 = centroid(&bar);
         let c2 = centroid(&stem);
-        [(c1[0] + c2[0]) / 2.0, (c1[1] + c2[1]) / 2.0]
+        [f64::midpoint(c1[0], c2[0]), f64::midpoint(c1[1], c2[1])]
     }
 
     /// The moment of inertia the reference gives the block: `moment_for_poly` of the *bar* about the body
@@ -108,7 +124,8 @@ impl TShape {
 
     /// The rectangles in the world frame for a block at `pose`.
     pub fn world_rects(&self, pose: &Pose2) -> [[[f64; 2]; 4]; 2] {
-        self.local_rects().map(|r| r.map(|v| pose.transform_point(v)))
+        self.local_rects()
+            .map(|r| r.map(|v| pose.transform_point(v)))
     }
 
     /// Coverage: `area(goal T intersect block T) / area(goal T)` for a block at `block` and the goal at `goal`
@@ -188,7 +205,10 @@ pub fn farthest_point_keypoints(n: usize) -> Vec<[f64; 2]> {
         let (best, _) = dist
             .iter()
             .enumerate()
-            .fold((0, f64::NEG_INFINITY), |acc, (i, &d)| if d > acc.1 { (i, d) } else { acc });
+            .fold(
+                (0, f64::NEG_INFINITY),
+                |acc, (i, &d)| if d > acc.1 { (i, d) } else { acc },
+            );
         let p = pts[best];
         chosen.push(p);
         for (d, q) in dist.iter_mut().zip(&pts) {
@@ -254,7 +274,12 @@ fn moment_for_poly_about_origin(mass: f64, verts: &[[f64; 2]]) -> f64 {
         let v1 = verts[i];
         let v2 = verts[(i + 1) % n];
         let a = v2[0] * v1[1] - v2[1] * v1[0];
-        let b = v1[0] * v1[0] + v1[1] * v1[1] + v1[0] * v2[0] + v1[1] * v2[1] + v2[0] * v2[0] + v2[1] * v2[1];
+        let b = v1[0] * v1[0]
+            + v1[1] * v1[1]
+            + v1[0] * v2[0]
+            + v1[1] * v2[1]
+            + v2[0] * v2[0]
+            + v2[1] * v2[1];
         sum1 += a * b;
         sum2 += a;
     }
@@ -282,7 +307,11 @@ mod tests {
         // Shifting along the goal's x axis by d loses exactly 120 * d of 6300 (bar 30 + stem 90 tall).
         let d = 2.0;
         let (s, c) = GOAL_POSE.angle_rad.sin_cos();
-        let shifted = Pose2::new(GOAL_POSE.x + c * d, GOAL_POSE.y + s * d, GOAL_POSE.angle_rad);
+        let shifted = Pose2::new(
+            GOAL_POSE.x + c * d,
+            GOAL_POSE.y + s * d,
+            GOAL_POSE.angle_rad,
+        );
         let expected = 1.0 - 120.0 * d / 6300.0;
         assert!((t.coverage(&shifted, &GOAL_POSE) - expected).abs() < 1e-4);
     }

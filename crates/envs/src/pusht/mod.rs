@@ -86,7 +86,13 @@ impl PushTConfig {
     /// # Errors
     /// [`EnvError::InvalidConfig`] naming the field and value.
     pub fn validate(&self) -> Result<()> {
-        let bad = |field, value: String, reason| Err(EnvError::InvalidConfig { field, value, reason });
+        let bad = |field, value: String, reason| {
+            Err(EnvError::InvalidConfig {
+                field,
+                value,
+                reason,
+            })
+        };
         if self.max_episode_steps == 0 {
             return bad("max_episode_steps", "0".into(), "must be >= 1");
         }
@@ -94,19 +100,39 @@ impl PushTConfig {
             return bad("substeps_per_action", "0".into(), "must be >= 1");
         }
         if !(self.success_coverage > 0.0 && self.success_coverage <= 1.0) {
-            return bad("success_coverage", self.success_coverage.to_string(), "must be in (0, 1]");
+            return bad(
+                "success_coverage",
+                self.success_coverage.to_string(),
+                "must be in (0, 1]",
+            );
         }
         if !(self.reward_full_coverage > 0.0 && self.reward_full_coverage <= 1.0) {
-            return bad("reward_full_coverage", self.reward_full_coverage.to_string(), "must be in (0, 1]");
+            return bad(
+                "reward_full_coverage",
+                self.reward_full_coverage.to_string(),
+                "must be in (0, 1]",
+            );
         }
         if !(self.physics.dt_secs > 0.0 && self.physics.dt_secs.is_finite()) {
-            return bad("physics.dt_secs", self.physics.dt_secs.to_string(), "must be finite and > 0");
+            return bad(
+                "physics.dt_secs",
+                self.physics.dt_secs.to_string(),
+                "must be finite and > 0",
+            );
         }
         if !(0.0..1.0).contains(&self.physics.block_damping) {
-            return bad("physics.block_damping", self.physics.block_damping.to_string(), "must be in [0, 1)");
+            return bad(
+                "physics.block_damping",
+                self.physics.block_damping.to_string(),
+                "must be in [0, 1)",
+            );
         }
         if self.image_size == 0 || self.image_size > 4096 {
-            return bad("image_size", self.image_size.to_string(), "must be in 1..=4096");
+            return bad(
+                "image_size",
+                self.image_size.to_string(),
+                "must be in 1..=4096",
+            );
         }
         Ok(())
     }
@@ -176,7 +202,15 @@ impl PushTEnv {
     pub fn new(config: PushTConfig) -> Self {
         let params = VariationParams::default();
         let physics = physics::Physics::new(config.physics, &params);
-        Self { config, params, physics, elapsed: 0, ready: false, last_action: None, seed: None }
+        Self {
+            config,
+            params,
+            physics,
+            elapsed: 0,
+            ready: false,
+            last_action: None,
+            seed: None,
+        }
     }
 
     /// Builds the environment after validating the config.
@@ -224,7 +258,12 @@ impl PushTEnv {
     ///
     /// # Errors
     /// [`EnvError::InvalidState`] for non-finite values.
-    pub fn reset_to_state(&mut self, state: [f64; 5], legacy: bool, variation_seed: u64) -> Result<PushTObs> {
+    pub fn reset_to_state(
+        &mut self,
+        state: [f64; 5],
+        legacy: bool,
+        variation_seed: u64,
+    ) -> Result<PushTObs> {
         if state.iter().any(|v| !v.is_finite()) {
             return Err(EnvError::InvalidState {
                 field: "initial_state",
@@ -267,7 +306,9 @@ impl PushTEnv {
 
     /// Coverage of the current block pose.
     pub fn coverage(&self) -> f64 {
-        self.params.shape.coverage(&self.physics.block_pose(), &GOAL_POSE)
+        self.params
+            .shape
+            .coverage(&self.physics.block_pose(), &GOAL_POSE)
     }
 
     /// The observation of the current state.
@@ -284,8 +325,15 @@ impl PushTEnv {
         }
         keypoints[18] = agent[0];
         keypoints[19] = agent[1];
-        let image = self.config.observe_image.then(|| self.render(self.config.image_size, false));
-        PushTObs { state, keypoints, image }
+        let image = self
+            .config
+            .observe_image
+            .then(|| self.render(self.config.image_size, false));
+        PushTObs {
+            state,
+            keypoints,
+            image,
+        }
     }
 
     /// Renders the current scene at `size x size` (512 for GIFs and the VLM monitor), optionally with the
@@ -312,7 +360,10 @@ impl PushTEnv {
             return Err(EnvError::NotReset);
         }
         if action.iter().any(|v| !v.is_finite()) {
-            return Err(EnvError::InvalidAction { action: action.to_vec(), reason: "values must be finite" });
+            return Err(EnvError::InvalidAction {
+                action: action.to_vec(),
+                reason: "values must be finite",
+            });
         }
         for _ in 0..self.config.substeps_per_action {
             self.physics.substep(action);
@@ -333,7 +384,13 @@ impl PushTEnv {
             block_pose: self.physics.block_pose(),
             agent_velocity: self.physics.agent_velocity(),
         };
-        Ok(Step { obs: self.observe(), reward, terminated, truncated, info })
+        Ok(Step {
+            obs: self.observe(),
+            reward,
+            terminated,
+            truncated,
+            info,
+        })
     }
 
     /// Restores a full simulator state mid-episode (the planner's "rewind"); the step counter is kept.
@@ -368,7 +425,10 @@ impl Env for PushTEnv {
 
     fn step(&mut self, action: &[f64]) -> Result<Step<PushTObs, PushTInfo>> {
         let [x, y] = action else {
-            return Err(EnvError::InvalidAction { action: action.to_vec(), reason: "PushT actions are [x, y]" });
+            return Err(EnvError::InvalidAction {
+                action: action.to_vec(),
+                reason: "PushT actions are [x, y]",
+            });
         };
         self.step_impl([*x, *y])
     }

@@ -19,8 +19,12 @@ const AGENT_START: [f64; 2] = [256.0, 400.0];
 /// Where the reference builds the block before placing the drawn state.
 const BLOCK_START: Pose2 = Pose2::new(256.0, 300.0, 0.0);
 /// Wall segments of the reference (endpoints, pixels) and their radius.
-const WALLS: [([f32; 2], [f32; 2]); 4] =
-    [([5.0, 506.0], [5.0, 5.0]), ([5.0, 5.0], [506.0, 5.0]), ([506.0, 5.0], [506.0, 506.0]), ([5.0, 506.0], [506.0, 506.0])];
+const WALLS: [([f32; 2], [f32; 2]); 4] = [
+    ([5.0, 506.0], [5.0, 5.0]),
+    ([5.0, 5.0], [506.0, 5.0]),
+    ([506.0, 5.0], [506.0, 506.0]),
+    ([5.0, 506.0], [506.0, 506.0]),
+];
 const WALL_RADIUS: f32 = 2.0;
 
 /// Physics settings (serde; defaults are the reference's).
@@ -95,7 +99,10 @@ fn v(x: f64, y: f64) -> Vector {
 impl Physics {
     /// Builds the world for one episode's parameters, with the bodies at the reference's start poses.
     pub(crate) fn new(config: PhysicsConfig, variation: &VariationParams) -> Self {
-        let mut params = IntegrationParameters { dt: config.dt_secs as f32, ..IntegrationParameters::default() };
+        let mut params = IntegrationParameters {
+            dt: config.dt_secs as f32,
+            ..IntegrationParameters::default()
+        };
         params.num_solver_iterations = config.solver_iterations.max(1);
         params.length_unit = config.length_unit_px as f32;
 
@@ -105,9 +112,13 @@ impl Physics {
         let walls = bodies.insert(RigidBodyBuilder::fixed());
         for (a, b) in WALLS {
             colliders.insert_with_parent(
-                ColliderBuilder::capsule_from_endpoints(Vector::new(a[0], a[1]), Vector::new(b[0], b[1]), WALL_RADIUS)
-                    .friction(0.0)
-                    .restitution(0.0),
+                ColliderBuilder::capsule_from_endpoints(
+                    Vector::new(a[0], a[1]),
+                    Vector::new(b[0], b[1]),
+                    WALL_RADIUS,
+                )
+                .friction(0.0)
+                .restitution(0.0),
                 walls,
                 &mut bodies,
             );
@@ -136,15 +147,18 @@ impl Physics {
         );
         let block = bodies.insert(
             RigidBodyBuilder::dynamic()
-                .pose(Pose::new(v(BLOCK_START.x, BLOCK_START.y), BLOCK_START.angle_rad as f32))
+                .pose(Pose::new(
+                    v(BLOCK_START.x, BLOCK_START.y),
+                    BLOCK_START.angle_rad as f32,
+                ))
                 .additional_mass_properties(mass_props)
                 .allow_fast_rotation(true)
                 // A sleeping block would answer a push one substep late; pymunk's block never sleeps.
                 .can_sleep(false),
         );
         for rect in shape.local_rects() {
-            let cx = (rect[0][0] + rect[2][0]) / 2.0;
-            let cy = (rect[0][1] + rect[2][1]) / 2.0;
+            let cx = f64::midpoint(rect[0][0], rect[2][0]);
+            let cy = f64::midpoint(rect[0][1], rect[2][1]);
             let hx = (rect[2][0] - rect[0][0]) / 2.0;
             let hy = (rect[2][1] - rect[0][1]) / 2.0;
             colliders.insert_with_parent(
@@ -198,8 +212,15 @@ impl Physics {
     pub(crate) fn legacy_block_pose(&self, x: f64, y: f64, angle_rad: f64) -> Pose2 {
         let cog_world = [x + self.local_cog[0], y + self.local_cog[1]];
         let (s, c) = angle_rad.sin_cos();
-        let rotated = [c * self.local_cog[0] - s * self.local_cog[1], s * self.local_cog[0] + c * self.local_cog[1]];
-        Pose2::new(cog_world[0] - rotated[0], cog_world[1] - rotated[1], angle_rad)
+        let rotated = [
+            c * self.local_cog[0] - s * self.local_cog[1],
+            s * self.local_cog[0] + c * self.local_cog[1],
+        ];
+        Pose2::new(
+            cog_world[0] - rotated[0],
+            cog_world[1] - rotated[1],
+            angle_rad,
+        )
     }
 
     /// One substep towards the agent's target position.
@@ -213,13 +234,20 @@ impl Physics {
         let new_vel = [vel[0] + acc[0] * dt, vel[1] + acc[1] * dt];
         self.bodies[self.agent].set_linvel(v(new_vel[0], new_vel[1]), true);
 
-        let retain = if self.config.block_damping > 0.0 { self.config.block_damping.powf(dt) } else { 0.0 };
+        let retain = if self.config.block_damping > 0.0 {
+            self.config.block_damping.powf(dt)
+        } else {
+            0.0
+        };
         let b = &mut self.bodies[self.block];
         let (lv, av) = (b.linvel(), b.angvel());
         b.set_linvel(lv * retain as f32, true);
         b.set_angvel(av * retain as f32, true);
 
-        if self.config.skip_contact_free_substeps && retain == 0.0 && self.contact_free(pos, new_vel) {
+        if self.config.skip_contact_free_substeps
+            && retain == 0.0
+            && self.contact_free(pos, new_vel)
+        {
             // Only the agent moves; integrate it as rapier would.
             let p = self.bodies[self.agent].translation();
             let step = v(new_vel[0], new_vel[1]) * dt as f32;
@@ -300,7 +328,11 @@ impl Physics {
     pub(crate) fn block_pose(&self) -> Pose2 {
         let b = &self.bodies[self.block];
         let t = b.translation();
-        Pose2::new(f64::from(t.x), f64::from(t.y), f64::from(b.rotation().angle()))
+        Pose2::new(
+            f64::from(t.x),
+            f64::from(t.y),
+            f64::from(b.rotation().angle()),
+        )
     }
 }
 

@@ -36,12 +36,21 @@ impl RgbImage {
     /// # Errors
     /// [`EnvError::Encode`] if the encoder fails.
     pub fn to_png(&self) -> Result<Vec<u8>> {
-        let mut pixmap = Pixmap::new(self.width, self.height)
-            .ok_or(EnvError::Encode { what: "png", reason: "zero-sized image".into() })?;
-        for (dst, src) in pixmap.data_mut().chunks_exact_mut(4).zip(self.data.chunks_exact(3)) {
+        let mut pixmap = Pixmap::new(self.width, self.height).ok_or(EnvError::Encode {
+            what: "png",
+            reason: "zero-sized image".into(),
+        })?;
+        for (dst, src) in pixmap
+            .data_mut()
+            .chunks_exact_mut(4)
+            .zip(self.data.chunks_exact(3))
+        {
             dst.copy_from_slice(&[src[0], src[1], src[2], 255]);
         }
-        pixmap.encode_png().map_err(|e| EnvError::Encode { what: "png", reason: e.to_string() })
+        pixmap.encode_png().map_err(|e| EnvError::Encode {
+            what: "png",
+            reason: e.to_string(),
+        })
     }
 }
 
@@ -103,15 +112,26 @@ pub fn render(scene: &Scene, size: u32) -> RgbImage {
     walls.line_to(506.0, 506.0);
     walls.close();
     if let Some(path) = walls.finish() {
-        let stroke = Stroke { width: 4.0, ..Stroke::default() };
+        let stroke = Stroke {
+            width: 4.0,
+            ..Stroke::default()
+        };
         pixmap.stroke_path(&path, &paint(LIGHT_GRAY), &stroke, tf, None);
     }
 
-    fill_t(&mut pixmap, &scene.shape, &scene.block, LIGHT_SLATE_GRAY, tf);
+    fill_t(
+        &mut pixmap,
+        &scene.shape,
+        &scene.block,
+        LIGHT_SLATE_GRAY,
+        tf,
+    );
 
-    if let Some(circle) =
-        PathBuilder::from_circle(scene.agent_xy[0] as f32, scene.agent_xy[1] as f32, AGENT_RADIUS as f32)
-    {
+    if let Some(circle) = PathBuilder::from_circle(
+        scene.agent_xy[0] as f32,
+        scene.agent_xy[1] as f32,
+        AGENT_RADIUS as f32,
+    ) {
         pixmap.fill_path(&circle, &paint(ROYAL_BLUE), FillRule::Winding, tf, None);
     }
 
@@ -123,13 +143,24 @@ pub fn render(scene: &Scene, size: u32) -> RgbImage {
         pb.move_to(x, y - r);
         pb.line_to(x, y + r);
         if let Some(path) = pb.finish() {
-            let stroke = Stroke { width: 3.0, ..Stroke::default() };
+            let stroke = Stroke {
+                width: 3.0,
+                ..Stroke::default()
+            };
             pixmap.stroke_path(&path, &paint(RED), &stroke, tf, None);
         }
     }
 
-    let data = pixmap.data().chunks_exact(4).flat_map(|p| [p[0], p[1], p[2]]).collect();
-    RgbImage { width: size, height: size, data }
+    let data = pixmap
+        .data()
+        .chunks_exact(4)
+        .flat_map(|p| [p[0], p[1], p[2]])
+        .collect();
+    RgbImage {
+        width: size,
+        height: size,
+        data,
+    }
 }
 
 /// Writes frames as an animated GIF at `fps` (looping), atomically (temp file + rename).
@@ -137,18 +168,36 @@ pub fn render(scene: &Scene, size: u32) -> RgbImage {
 /// # Errors
 /// [`EnvError::Io`] on file errors, [`EnvError::Encode`] when the frames are empty or of unequal size.
 pub fn write_gif(path: &Path, frames: &[RgbImage], fps: f64) -> Result<()> {
-    let first = frames.first().ok_or(EnvError::Encode { what: "gif", reason: "no frames".into() })?;
+    let first = frames.first().ok_or(EnvError::Encode {
+        what: "gif",
+        reason: "no frames".into(),
+    })?;
     let (w, h) = (first.width, first.height);
-    let w16 = u16::try_from(w).map_err(|_| EnvError::Encode { what: "gif", reason: format!("width {w} > 65535") })?;
-    let h16 = u16::try_from(h).map_err(|_| EnvError::Encode { what: "gif", reason: format!("height {h} > 65535") })?;
-    let io_err = |source| EnvError::Io { path: path.to_path_buf(), source };
+    let w16 = u16::try_from(w).map_err(|_| EnvError::Encode {
+        what: "gif",
+        reason: format!("width {w} > 65535"),
+    })?;
+    let h16 = u16::try_from(h).map_err(|_| EnvError::Encode {
+        what: "gif",
+        reason: format!("height {h} > 65535"),
+    })?;
+    let io_err = |source| EnvError::Io {
+        path: path.to_path_buf(),
+        source,
+    };
     let tmp = path.with_extension("gif.tmp");
     {
         let file = std::fs::File::create(&tmp).map_err(io_err)?;
         let mut buf = std::io::BufWriter::new(file);
-        let mut enc = gif::Encoder::new(&mut buf, w16, h16, &[])
-            .map_err(|e| EnvError::Encode { what: "gif", reason: e.to_string() })?;
-        enc.set_repeat(gif::Repeat::Infinite).map_err(|e| EnvError::Encode { what: "gif", reason: e.to_string() })?;
+        let mut enc = gif::Encoder::new(&mut buf, w16, h16, &[]).map_err(|e| EnvError::Encode {
+            what: "gif",
+            reason: e.to_string(),
+        })?;
+        enc.set_repeat(gif::Repeat::Infinite)
+            .map_err(|e| EnvError::Encode {
+                what: "gif",
+                reason: e.to_string(),
+            })?;
         let delay_cs = (100.0 / fps.max(1e-3)).round().clamp(1.0, 65535.0) as u16;
         for f in frames {
             if (f.width, f.height) != (w, h) {
@@ -159,7 +208,10 @@ pub fn write_gif(path: &Path, frames: &[RgbImage], fps: f64) -> Result<()> {
             }
             let mut frame = gif::Frame::from_rgb_speed(w16, h16, &f.data, 20);
             frame.delay = delay_cs;
-            enc.write_frame(&frame).map_err(|e| EnvError::Encode { what: "gif", reason: e.to_string() })?;
+            enc.write_frame(&frame).map_err(|e| EnvError::Encode {
+                what: "gif",
+                reason: e.to_string(),
+            })?;
         }
         drop(enc);
         buf.flush().map_err(io_err)?;

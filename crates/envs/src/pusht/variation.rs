@@ -23,7 +23,11 @@ pub struct VariationParams {
 
 impl Default for VariationParams {
     fn default() -> Self {
-        Self { shape: TShape::default(), block_mass: 1.0, agent_block_friction: 0.0 }
+        Self {
+            shape: TShape::default(),
+            block_mass: 1.0,
+            agent_block_friction: 0.0,
+        }
     }
 }
 
@@ -46,8 +50,13 @@ pub enum Variation {
 
 impl Variation {
     /// Every variation, in display order.
-    pub const ALL: [Self; 5] =
-        [Self::Default, Self::ScaleId, Self::ScaleOod, Self::MassShift, Self::FrictionShift];
+    pub const ALL: [Self; 5] = [
+        Self::Default,
+        Self::ScaleId,
+        Self::ScaleOod,
+        Self::MassShift,
+        Self::FrictionShift,
+    ];
 
     /// The command-line name.
     pub fn name(self) -> &'static str {
@@ -83,10 +92,17 @@ impl Variation {
     /// # Errors
     /// [`EnvError::UnknownVariation`] listing the known names.
     pub fn from_name(name: &str) -> Result<Self> {
-        Self::ALL.into_iter().find(|v| v.name() == name).ok_or_else(|| EnvError::UnknownVariation {
-            name: name.to_owned(),
-            known: Self::ALL.iter().map(|v| v.name()).collect::<Vec<_>>().join(", "),
-        })
+        Self::ALL
+            .into_iter()
+            .find(|v| v.name() == name)
+            .ok_or_else(|| EnvError::UnknownVariation {
+                name: name.to_owned(),
+                known: Self::ALL
+                    .iter()
+                    .map(|v| v.name())
+                    .collect::<Vec<_>>()
+                    .join(", "),
+            })
     }
 
     /// Draws the episode's parameters for a reset seed (deterministic).
@@ -97,13 +113,19 @@ impl Variation {
             Self::Default => {}
             Self::ScaleId => {
                 let s = rng.random_range(1.0..1.3);
-                p.shape = TShape { scale_x: s, scale_y: s };
+                p.shape = TShape {
+                    scale_x: s,
+                    scale_y: s,
+                };
             }
             Self::ScaleOod => loop {
                 let sx: f64 = rng.random_range(1.0..2.0);
                 let sy: f64 = rng.random_range(1.0..2.0);
                 if sx.max(sy) / sx.min(sy) <= 1.33 {
-                    p.shape = TShape { scale_x: sx, scale_y: sy };
+                    p.shape = TShape {
+                        scale_x: sx,
+                        scale_y: sy,
+                    };
                     break;
                 }
             },
@@ -147,7 +169,9 @@ mod tests {
             assert!((1.0..1.3).contains(&id.shape.scale_x) && id.shape.scale_x == id.shape.scale_y);
             let ood = Variation::ScaleOod.sample(seed);
             let (a, b) = (ood.shape.scale_x, ood.shape.scale_y);
-            assert!((1.0..2.0).contains(&a) && (1.0..2.0).contains(&b) && a.max(b) / a.min(b) <= 1.33);
+            assert!(
+                (1.0..2.0).contains(&a) && (1.0..2.0).contains(&b) && a.max(b) / a.min(b) <= 1.33
+            );
             assert_eq!(ood, Variation::ScaleOod.sample(seed));
         }
         assert_eq!(Variation::Default.sample(3), VariationParams::default());
