@@ -78,16 +78,7 @@ fn reset_draws_and_places_as_gym_pusht() {
         // Likewise when the agent is drawn overlapping the block: pymunk resolves the overlap one substep
         // later than rapier (it integrates positions before solving contacts).
         let placed = Pose2::new(want[2], want[3], want[4]);
-        let local = placed.inverse_transform_point([sampled[0], sampled[1]]);
-        let gap = TShape::default()
-            .local_rects()
-            .iter()
-            .map(|r| {
-                let dx = (r[0][0] - local[0]).max(local[0] - r[2][0]).max(0.0);
-                let dy = (r[0][1] - local[1]).max(local[1] - r[2][1]).max(0.0);
-                dx.hypot(dy)
-            })
-            .fold(f64::INFINITY, f64::min);
+        let gap = TShape::default().distance_to_point(&placed, [sampled[0], sampled[1]]);
         let near_wall = near_wall || gap < AGENT_RADIUS + 1.0;
         for (i, (a, b)) in obs.state.iter().zip(&want).enumerate() {
             let tol = match (near_wall, i == 4) {

@@ -122,6 +122,19 @@ impl TShape {
             .fold(0.0, f64::max)
     }
 
+    /// Distance from a world point to the T of a block at `pose` (0 inside it), pixels.
+    pub fn distance_to_point(&self, pose: &Pose2, world: [f64; 2]) -> f64 {
+        let local = pose.inverse_transform_point(world);
+        self.local_rects()
+            .iter()
+            .map(|r| {
+                let dx = (r[0][0] - local[0]).max(local[0] - r[2][0]).max(0.0);
+                let dy = (r[0][1] - local[1]).max(local[1] - r[2][1]).max(0.0);
+                dx.hypot(dy)
+            })
+            .fold(f64::INFINITY, f64::min)
+    }
+
     /// The rectangles in the world frame for a block at `pose`.
     pub fn world_rects(&self, pose: &Pose2) -> [[[f64; 2]; 4]; 2] {
         self.local_rects()
@@ -322,6 +335,15 @@ mod tests {
         for (a, b) in fps.iter().zip(KEYPOINTS_UNIT.iter()) {
             assert_eq!(a, b, "recompute KEYPOINTS_UNIT: {fps:?}");
         }
+    }
+
+    #[test]
+    fn distance_to_point_is_zero_inside_and_euclidean_outside() {
+        let t = TShape::default();
+        let pose = Pose2::new(100.0, 200.0, 0.0);
+        assert_eq!(t.distance_to_point(&pose, [100.0, 210.0]), 0.0); // inside the bar
+        assert!((t.distance_to_point(&pose, [100.0, 330.0]) - 10.0).abs() < 1e-12); // below the stem
+        assert!((t.distance_to_point(&pose, [163.0, 196.0]) - 5.0).abs() < 1e-12); // off the bar's corner
     }
 
     #[test]

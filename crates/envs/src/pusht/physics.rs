@@ -85,6 +85,7 @@ pub(crate) struct Physics {
     agent: RigidBodyHandle,
     block: RigidBodyHandle,
     block_bounding_radius: f64,
+    shape: TShape,
     local_rects: [[[f64; 2]; 4]; 2],
     local_cog: [f64; 2],
     /// Substeps on which the solver ran / was skipped (diagnostics).
@@ -188,6 +189,7 @@ impl Physics {
             agent,
             block,
             block_bounding_radius: shape.bounding_radius(),
+            shape,
             local_rects: shape.local_rects(),
             local_cog,
             solver_substeps: 0,
@@ -288,17 +290,7 @@ impl Physics {
     fn contact_free(&self, agent_pos: [f64; 2], agent_vel: [f64; 2]) -> bool {
         let travel = agent_vel[0].hypot(agent_vel[1]) * self.config.dt_secs;
         let margin = 1.0 + 4.0 * f64::from(self.params.prediction_distance());
-        // Distance from the agent's centre to the T (the nearer of its two rectangles), in the block frame.
-        let local = self.block_pose().inverse_transform_point(agent_pos);
-        let gap = self
-            .local_rects
-            .iter()
-            .map(|r| {
-                let dx = (r[0][0] - local[0]).max(local[0] - r[2][0]).max(0.0);
-                let dy = (r[0][1] - local[1]).max(local[1] - r[2][1]).max(0.0);
-                dx.hypot(dy)
-            })
-            .fold(f64::INFINITY, f64::min);
+        let gap = self.shape.distance_to_point(&self.block_pose(), agent_pos);
         if gap <= AGENT_RADIUS + travel + margin {
             return false;
         }
@@ -355,6 +347,7 @@ impl Clone for Physics {
             agent: self.agent,
             block: self.block,
             block_bounding_radius: self.block_bounding_radius,
+            shape: self.shape,
             local_rects: self.local_rects,
             local_cog: self.local_cog,
             solver_substeps: self.solver_substeps,
