@@ -74,6 +74,10 @@ pub struct CollectArgs {
     /// Replace an existing dataset at --out.
     #[arg(long)]
     pub overwrite: bool,
+    /// Write at most N new episodes in this run, then stop with the collection still staged: a later
+    /// `--resume` completes it (spreads a long collection over several sessions).
+    #[arg(long, value_name = "N")]
+    pub stop_after: Option<usize>,
 }
 
 /// `vigil expert pusht` options.
@@ -275,11 +279,39 @@ pub struct Collected {
     pub max_coverage: f64,
 }
 
+/// A resumed collection must continue the same run: same seeds, env, expert and columns.
+fn check_same_run(path: &Path, now: &ResolvedRun) -> anyhow::Result<()> {
+    let before: serde_json::Value = crate::util::read_json(path)?;
+    let now = serde_json::to_value(now)?;
+    for key in ["seed", "env", "expert", "images"] {
+        if before.get(key) != now.get(key) {
+            anyhow::bail!(
+                "{}: the staged collection was started with {key} = {}, this run has {key} = {}; \
+                 resume with the same options or pass --overwrite",
+                path.display(),
+                before
+                    .get(key)
+                    .map_or_else(|| "nothing".to_owned(), ToString::to_string),
+                now.get(key)
+                    .map_or_else(|| "nothing".to_owned(), ToString::to_string),
+            );
+        }
+    }
+    Ok(())
+}
+
 /// Collects `args.episodes` episodes into the dataset at `out`; returns the recorded summaries.
 pub fn collect(args: &CollectArgs, command_line: &str) -> anyhow::Result<Vec<Collected>> {
     let (env_config, expert_config) = resolve(&args.episodes, args.images)?;
     let spec = pusht_spec(args.images);
-    let mut writer = if args.resume && vigil_data::staging_dir(&args.out)?.exists() {
+    let staged = vigil_data::staging_dir(&args.out)?;
+    if staged.exists() && !args.resume && !args.overwrite {
+        anyhow::bail!(
+            "{} holds an unfinished collection: pass --resume to continue it or --overwrite to start over",
+            staged.display()
+        );
+    }
+    let mut writer = if args.resume && staged.exists() {
         DatasetWriter::resume(&args.out)
             .with_context(|| format!("resuming {}", args.out.display()))?
     } else {
@@ -292,16 +324,31 @@ pub fn collect(args: &CollectArgs, command_line: &str) -> anyhow::Result<Vec<Col
         )
         .with_context(|| format!("creating dataset {}", args.out.display()))?
     };
-    let done = writer.num_episodes();
     let total = args.episodes.episodes;
+    let resolved = ResolvedRun {
+        vigil_version: env!("CARGO_PKG_VERSION"),
+        command: command_line.to_owned(),
+        episodes: total,
+        seed: args.episodes.seed,
+        env: env_config.clone(),
+        expert: expert_config.clone(),
+        images: args.images,
+    };
+    let run_file = writer.staging_dir().join("meta/vigil_run.json");
+    if args.resume && run_file.exists() {
+        check_same_run(&run_file, &resolved)?;
+    }
+    write_atomic(&run_file, &serde_json::to_vec_pretty(&resolved)?)?;
+    let done = writer.num_episodes();
     let bar = progress(total as u64, "collecting");
     bar.set_position(done as u64);
     let pool = pool(args.episodes.threads)?;
     let mut summaries = Vec::new();
     let batch = pool.current_num_threads().max(1) * 2;
     let mut next = done;
-    while next < total {
-        let end = (next + batch).min(total);
+    let stop_at = args.stop_after.map_or(total, |n| (done + n).min(total));
+    while next < stop_at {
+        let end = (next + batch).min(stop_at);
         let seeds: Vec<u64> = (next..end).map(|i| args.episodes.seed + i as u64).collect();
         let recorded: Vec<anyhow::Result<Recorded>> = pool.install(|| {
             seeds
@@ -325,20 +372,14 @@ pub fn collect(args: &CollectArgs, command_line: &str) -> anyhow::Result<Vec<Col
         next = end;
     }
     bar.finish_and_clear();
-    let staging = writer.staging_dir().to_path_buf();
-    let resolved = ResolvedRun {
-        vigil_version: env!("CARGO_PKG_VERSION"),
-        command: command_line.to_owned(),
-        episodes: total,
-        seed: args.episodes.seed,
-        env: env_config,
-        expert: expert_config,
-        images: args.images,
-    };
-    write_atomic(
-        &staging.join("meta/vigil_run.json"),
-        &serde_json::to_vec_pretty(&resolved)?,
-    )?;
+    if stop_at < total {
+        eprintln!(
+            "stopped after {stop_at} of {total} episodes (--stop-after); the collection stays staged in {}: \
+             continue it with --resume",
+            writer.staging_dir().display()
+        );
+        return Ok(summaries);
+    }
     writer
         .finish()
         .with_context(|| format!("publishing {}", args.out.display()))?;

@@ -49,6 +49,7 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
         images: true,
         resume: false,
         overwrite: true,
+        stop_after: None,
     };
     let summaries = collect(&collect_args, "vigil quickstart")?;
     let successes = summaries.iter().filter(|s| s.success).count();

@@ -262,3 +262,79 @@ fn collection_is_seeded_and_deterministic() {
         "same seed, same demonstrations, whatever the thread count"
     );
 }
+
+#[test]
+fn an_interrupted_collection_resumes_to_the_same_dataset() {
+    let tmp = tempfile::tempdir().unwrap();
+    let straight = tmp.path().join("straight");
+    let resumed = tmp.path().join("resumed");
+    let (straight_s, resumed_s) = (
+        straight.to_string_lossy().into_owned(),
+        resumed.to_string_lossy().into_owned(),
+    );
+    let common = [
+        "collect",
+        "pusht",
+        "--episodes",
+        "3",
+        "--seed",
+        "11",
+        "--quality",
+        "low",
+    ];
+
+    let o = vigil(&[&common[..], &["--out", &straight_s]].concat());
+    assert!(o.status.success(), "{}", stderr(&o));
+
+    let o = vigil(&[&common[..], &["--out", &resumed_s, "--stop-after", "1"]].concat());
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(
+        !resumed.exists(),
+        "an unfinished collection must not look complete"
+    );
+    assert!(tmp.path().join("resumed.partial").exists());
+    assert!(vigil_data::Dataset::open(&resumed).is_err());
+
+    // Without --resume the staged work is not touched.
+    let o = vigil(&[&common[..], &["--out", &resumed_s]].concat());
+    assert_eq!(o.status.code(), Some(1));
+    assert!(stderr(&o).contains("--resume"), "{}", stderr(&o));
+    // Resuming with other options is refused, naming the option and both values.
+    let o = vigil(&[
+        "collect",
+        "pusht",
+        "--episodes",
+        "3",
+        "--seed",
+        "12",
+        "--quality",
+        "low",
+        "--out",
+        &resumed_s,
+        "--resume",
+    ]);
+    assert_eq!(o.status.code(), Some(1));
+    let e = stderr(&o);
+    assert!(e.contains("seed = 11") && e.contains("seed = 12"), "{e}");
+
+    let o = vigil(&[&common[..], &["--out", &resumed_s, "--resume"]].concat());
+    assert!(o.status.success(), "{}", stderr(&o));
+    let a = vigil_data::Dataset::open(&straight).unwrap();
+    let b = vigil_data::Dataset::open(&resumed).unwrap();
+    assert_eq!(b.num_episodes(), 3);
+    for i in 0..3 {
+        let ea = a.read_episode(i).unwrap();
+        let eb = b.read_episode(i).unwrap();
+        assert_eq!(
+            ea.f32_column("action").unwrap(),
+            eb.f32_column("action").unwrap(),
+            "episode {i}"
+        );
+        assert_eq!(
+            ea.f32_column("observation.state").unwrap(),
+            eb.f32_column("observation.state").unwrap()
+        );
+    }
+    let o = vigil(&["dataset", "validate", &resumed_s]);
+    assert_eq!(o.status.code(), Some(0), "{}", stdout(&o));
+}
