@@ -40,14 +40,17 @@ import pymunk  # noqa: E402
 import gym_pusht  # noqa: E402,F401  (registers gym_pusht/PushT-v0)
 
 
-def one_repeat(env, actions: np.ndarray, seed: int) -> dict:
+def one_repeat(env, actions: np.ndarray, seed: int, episode_seeds: bool = False) -> dict:
+    """With episode_seeds, episode k of the timed loop resets with seed + k (the --workload protocol, which
+    vigil's bench replays identically); otherwise the first reset is seeded and later ones continue the
+    env's stream."""
     perf = time.perf_counter
-    env.reset(seed=seed)
+    env.reset(seed=seed + 1_000_000)
     for a in actions[:300]:  # warm-up, untimed
         _, _, term, trunc, _ = env.step(a)
         if term or trunc:
             env.reset()
-    env.reset(seed=seed + 1)
+    env.reset(seed=seed)
     step_time = 0.0
     resets = 0
     t_start = perf()
@@ -56,8 +59,8 @@ def one_repeat(env, actions: np.ndarray, seed: int) -> dict:
         _, _, term, trunc, _ = env.step(a)
         step_time += perf() - t0
         if term or trunc:
-            env.reset()
             resets += 1
+            env.reset(seed=seed + resets) if episode_seeds else env.reset()
     total = perf() - t_start
     n = len(actions)
     return {"seconds": total, "steps_per_sec": n / total, "step_only_seconds": step_time,
@@ -69,20 +72,32 @@ def main() -> int:
     ap.add_argument("--steps", type=int, default=20000)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--workload", help="JSON file {\"actions\": [[x, y], ...], \"first_episode_seed\": s}: "
+                    "replay exactly these actions, episode k resetting with seed s + k (vigil bench pusht "
+                    "writes it and runs the same workload itself)")
     args = ap.parse_args()
     if args.steps < 1 or args.repeats < 1:
         ap.error("--steps and --repeats must be >= 1")
 
-    rng = np.random.default_rng(args.seed)
-    actions = rng.uniform(0.0, 512.0, size=(args.steps, 2)).astype(np.float32)
     env = gym.make("gym_pusht/PushT-v0", obs_type="state")
-    reps = [one_repeat(env, actions, args.seed + 2 * i) for i in range(args.repeats)]
+    if args.workload:
+        with open(args.workload) as f:
+            w = json.load(f)
+        actions = np.asarray(w["actions"], dtype=np.float64)
+        args.steps = len(actions)
+        reps = [one_repeat(env, actions, int(w["first_episode_seed"]), episode_seeds=True)
+                for _ in range(args.repeats)]
+    else:
+        rng = np.random.default_rng(args.seed)
+        actions = rng.uniform(0.0, 512.0, size=(args.steps, 2)).astype(np.float32)
+        reps = [one_repeat(env, actions, args.seed + 2 * i) for i in range(args.repeats)]
     env.close()
 
     rates = [r["steps_per_sec"] for r in reps]
     med = sorted(range(len(reps)), key=lambda i: rates[i])[len(reps) // 2]
     out = {
         "env": "gym_pusht/PushT-v0 (gym-pusht 0.1.8, obs_type=state)",
+        "workload": args.workload,
         "steps": args.steps,
         "seed": args.seed,
         "repeats": args.repeats,

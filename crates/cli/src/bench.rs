@@ -7,7 +7,7 @@ use anyhow::{Context as _, bail};
 use clap::Subcommand;
 use serde::Serialize;
 use vigil_envs::pusht::PushTConfig;
-use vigil_envs::pusht::bench::{Throughput, random_rollout, random_rollout_parallel};
+use vigil_envs::pusht::bench::{Throughput, Workload, run_parallel, run_workload};
 
 use crate::util::print_json;
 
@@ -87,7 +87,7 @@ fn default_gym_python() -> PathBuf {
         .join("bin/python")
 }
 
-fn gym_bench(python: &Path, steps: u64, repeats: usize, seed: u64) -> anyhow::Result<Vec<f64>> {
+fn gym_bench(python: &Path, workload: &Path, repeats: usize) -> anyhow::Result<Vec<f64>> {
     let script = Path::new("scripts/fidelity/bench_gym_pusht.py");
     if !script.exists() {
         bail!(
@@ -97,14 +97,9 @@ fn gym_bench(python: &Path, steps: u64, repeats: usize, seed: u64) -> anyhow::Re
     }
     let out = std::process::Command::new(python)
         .arg(script)
-        .args([
-            "--steps",
-            &steps.to_string(),
-            "--seed",
-            &seed.to_string(),
-            "--repeats",
-            &repeats.to_string(),
-        ])
+        .arg("--workload")
+        .arg(workload)
+        .args(["--repeats", &repeats.to_string()])
         .output()
         .with_context(|| format!("running {} {}", python.display(), script.display()))?;
     if !out.status.success() {
@@ -130,29 +125,48 @@ fn gym_bench(python: &Path, steps: u64, repeats: usize, seed: u64) -> anyhow::Re
         .with_context(|| format!("no steps_per_sec in {v}"))
 }
 
+fn tempfile_dir() -> anyhow::Result<PathBuf> {
+    let dir = std::env::temp_dir().join(format!("vigil-bench-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+    Ok(dir)
+}
+
 /// Runs a benchmark.
 pub fn run(command: Command) -> anyhow::Result<ExitCode> {
     let Command::Pusht(args) = command;
     let config = PushTConfig::default();
     let threads = std::thread::available_parallelism().map_or(1, std::num::NonZero::get);
     let repeats = args.repeats.max(1);
-    // Warm-up.
-    random_rollout(&config, args.steps.min(2_000), args.seed);
+    let steps = usize::try_from(args.steps).unwrap_or(usize::MAX).max(1);
+    let workload = Workload::random(steps, args.seed, args.seed.wrapping_mul(1_000_003));
     let single: Vec<Throughput> = (0..repeats)
-        .map(|_| random_rollout(&config, args.steps, args.seed))
+        .map(|_| run_workload(&config, &workload))
+        .collect();
+    // One workload per thread: the first is the single-threaded one, the others from derived seeds.
+    let workloads: Vec<Workload> = (0..threads)
+        .map(|t| {
+            if t == 0 {
+                workload.clone()
+            } else {
+                let s = vigil_core::rng::derive_seed(args.seed, t as u64);
+                Workload::random(steps, s, s % 1_000_000_007)
+            }
+        })
         .collect();
     let par: Vec<Throughput> = (0..repeats)
-        .map(|_| random_rollout_parallel(&config, args.steps, threads, args.seed))
+        .map(|_| run_parallel(&config, &workloads))
         .collect();
     let (gym, gym_note) = if args.no_gym {
         (None, Some("skipped (--no-gym)".to_owned()))
     } else {
         let python = args.gym_python.clone().unwrap_or_else(default_gym_python);
         if python.exists() {
-            (
-                Some(gym_bench(&python, args.steps, repeats, args.seed)?),
-                None,
-            )
+            let dir = tempfile_dir()?;
+            let file = dir.join("vigil-bench-workload.json");
+            crate::util::write_atomic(&file, &serde_json::to_vec(&workload)?)?;
+            let r = gym_bench(&python, &file, repeats);
+            std::fs::remove_file(&file).ok();
+            (Some(r?), None)
         } else {
             (
                 None,

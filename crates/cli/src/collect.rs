@@ -208,6 +208,11 @@ pub fn record_episode(
     buffer
         .extra
         .insert("expert".into(), "pusht-sampling-planner".into());
+    // Which way the expert went around the block, primitive by primitive (its multimodality).
+    buffer.extra.insert(
+        "approach_sides".into(),
+        serde_json::to_value(expert.side_counts())?,
+    );
     buffer.extra.insert("max_coverage".into(), json!(max_cov));
     buffer
         .extra
