@@ -99,49 +99,66 @@ fn replay_legacy_reset_rotates_about_the_centre_of_gravity() {
     assert!((s[3].as_f64().unwrap() - 350.686_398).abs() < 1e-3, "{s:?}");
 }
 
+/// Runs vigil, expects exit code 1 and an error message containing every needle.
+fn fails_with(args: &[&str], needles: &[&str]) {
+    let o = vigil(args);
+    assert_eq!(o.status.code(), Some(1), "{args:?}: {}", stderr(&o));
+    let e = stderr(&o);
+    for n in needles {
+        assert!(e.contains(n), "{args:?}: `{n}` missing from: {e}");
+    }
+}
+
 #[test]
 fn bad_inputs_name_the_file_and_the_value() {
     let tmp = tempfile::tempdir().unwrap();
-    let f = write(
-        tmp.path(),
+    let dir = tmp.path();
+    let short = write(
+        dir,
         "short.json",
         r#"{"initial_state": [1, 2, 3], "actions": []}"#,
     );
-    let o = vigil(&["pusht", "replay", "--input", &f]);
-    assert_eq!(o.status.code(), Some(1));
-    let e = stderr(&o);
-    assert!(
-        e.contains("short.json") && e.contains("initial_state") && e.contains("[1.0, 2.0, 3.0]"),
-        "{e}"
+    fails_with(
+        &["pusht", "replay", "--input", &short],
+        &["short.json", "initial_state", "[1.0, 2.0, 3.0]"],
     );
 
-    let f = write(
-        tmp.path(),
-        "nan.json",
+    let bad_action = write(
+        dir,
+        "act.json",
         r#"{"initial_state": [1, 2, 300, 300, 0], "actions": [[1, 2], [3]]}"#,
     );
-    let o = vigil(&["pusht", "replay", "--input", &f]);
-    assert_eq!(o.status.code(), Some(1));
-    let e = stderr(&o);
-    assert!(
-        e.contains("nan.json") && e.contains("actions[1]") && e.contains("[3.0]"),
-        "{e}"
+    fails_with(
+        &["pusht", "replay", "--input", &bad_action],
+        &["act.json", "actions[1]", "[3.0]"],
     );
 
-    let f = write(tmp.path(), "broken.json", "{not json");
-    let o = vigil(&["pusht", "coverage", "--input", &f]);
-    assert_eq!(o.status.code(), Some(1));
-    assert!(stderr(&o).contains("broken.json"), "{}", stderr(&o));
+    let broken = write(dir, "broken.json", "{not json");
+    fails_with(&["pusht", "coverage", "--input", &broken], &["broken.json"]);
 
-    let o = vigil(&["pusht", "replay", "--input", &f, "--variation", "nope"]);
-    assert_eq!(o.status.code(), Some(1));
-
-    let o = vigil(&["pusht", "coverage", "--input", "/nonexistent/poses.json"]);
-    assert_eq!(o.status.code(), Some(1));
-    assert!(
-        stderr(&o).contains("/nonexistent/poses.json"),
-        "{}",
-        stderr(&o)
+    let poses = write(dir, "poses.json", r#"{"poses": [[1, 2]]}"#);
+    fails_with(
+        &["pusht", "coverage", "--input", &poses],
+        &["poses.json", "poses[0]", "[1.0, 2.0]"],
+    );
+    fails_with(
+        &[
+            "pusht",
+            "coverage",
+            "--input",
+            &poses,
+            "--variation",
+            "nope",
+        ],
+        &["nope", "scale-ood"],
+    );
+    fails_with(
+        &["pusht", "coverage", "--input", "/nonexistent/poses.json"],
+        &["/nonexistent/poses.json"],
+    );
+    fails_with(
+        &["expert", "pusht", "--episodes", "1", "--quality", "best"],
+        &["quality", "best", "high"],
     );
 }
 
