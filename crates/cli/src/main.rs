@@ -16,7 +16,12 @@ use clap::{Parser, Subcommand};
 
 /// vigil keeps learned robot policies reliable at deployment time.
 #[derive(Debug, Parser)]
-#[command(name = "vigil", version, about, long_about = None)]
+#[command(
+    name = "vigil",
+    version,
+    about = "vigil keeps learned robot policies reliable at deployment time.",
+    long_about = None
+)]
 struct Cli {
     /// Log level filter for stderr (e.g. `info`, `debug`, `vigil_envs=trace`); also `RUST_LOG`.
     #[arg(long, global = true, default_value = "warn")]
