@@ -19,7 +19,7 @@ pub enum Error {
     /// A value is outside the range its field allows.
     #[error("{field} = {value} is out of range ({allowed})")]
     OutOfRange {
-        /// The field, e.g. "action[0]".
+        /// The field, e.g. `action[0]`.
         field: String,
         /// The offending value, formatted.
         value: String,
