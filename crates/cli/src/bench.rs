@@ -17,6 +17,71 @@ pub enum Command {
     /// PushT control steps per second (10 physics substeps each): vigil single-threaded, vigil with one env
     /// per core, and gym-pusht 0.1.8 (single-threaded, through the fidelity venv) in the same run.
     Pusht(PushtArgs),
+    /// Table-domain primitive executions per second (uniform random actions on sampled STAP scenes),
+    /// single-threaded and with one worker per core.
+    Table(TableArgs),
+}
+
+/// `vigil bench table` options.
+#[derive(Debug, clap::Args)]
+pub struct TableArgs {
+    /// Executions per timing.
+    #[arg(long, default_value_t = 2_000)]
+    executions: u64,
+    /// Timings; medians are reported.
+    #[arg(long, default_value_t = 3)]
+    repeats: usize,
+    /// Seed of the scenes and actions.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Print JSON.
+    #[arg(long)]
+    json: bool,
+}
+
+fn run_table(args: &TableArgs) -> anyhow::Result<ExitCode> {
+    use vigil_envs::table::bench;
+    let threads = std::thread::available_parallelism().map_or(1, std::num::NonZero::get);
+    let scenes = bench::scenes(args.seed)?;
+    let repeats = args.repeats.max(1);
+    let single: Vec<bench::Throughput> = (0..repeats)
+        .map(|r| bench::run(&scenes, args.executions, args.seed + r as u64))
+        .collect();
+    let parallel: Vec<f64> = (0..repeats)
+        .map(|r| {
+            let start = std::time::Instant::now();
+            let done: u64 = rayon::iter::ParallelIterator::sum(rayon::iter::ParallelIterator::map(
+                rayon::iter::IntoParallelIterator::into_par_iter(0..threads),
+                |t| {
+                    bench::run(
+                        &scenes,
+                        args.executions,
+                        vigil_core::rng::derive_seed(args.seed + r as u64, t as u64),
+                    )
+                    .executions
+                },
+            ));
+            done as f64 / start.elapsed().as_secs_f64()
+        })
+        .collect();
+    let report = serde_json::json!({
+        "executions_per_timing": args.executions,
+        "repeats": repeats,
+        "single_thread_executions_per_sec": summarize(single.iter().map(bench::Throughput::per_second).collect()),
+        "parallel_executions_per_sec": summarize(parallel),
+        "threads": threads,
+        "success_rate": single[0].successes as f64 / single[0].executions.max(1) as f64,
+        "mean_physics_steps": single[0].physics_steps as f64 / single[0].executions.max(1) as f64,
+        "simulated_share": single[0].simulated as f64 / single[0].executions.max(1) as f64,
+        "mean_physics_steps_per_simulated": single[0].physics_steps as f64 / single[0].simulated.max(1) as f64,
+        "single_thread_simulated_executions_per_sec": summarize(single.iter().map(|t| t.simulated as f64 / t.seconds.max(1e-12)).collect()),
+    });
+    if args.json {
+        print_json(&report)?;
+    } else {
+        println!("{}", serde_json::to_string_pretty(&report)?);
+    }
+    Ok(ExitCode::SUCCESS)
 }
 
 /// `vigil bench pusht` options.
@@ -133,7 +198,10 @@ fn tempfile_dir() -> anyhow::Result<PathBuf> {
 
 /// Runs a benchmark.
 pub fn run(command: Command) -> anyhow::Result<ExitCode> {
-    let Command::Pusht(args) = command;
+    let args = match command {
+        Command::Pusht(args) => args,
+        Command::Table(args) => return run_table(&args),
+    };
     let config = PushTConfig::default();
     let threads = std::thread::available_parallelism().map_or(1, std::num::NonZero::get);
     let repeats = args.repeats.max(1);

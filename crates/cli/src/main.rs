@@ -8,6 +8,7 @@ mod collect;
 mod dataset;
 mod pusht;
 mod quickstart;
+mod table;
 mod util;
 
 use std::process::ExitCode;
@@ -41,6 +42,9 @@ enum Command {
     /// The PushT domain: variations, replaying actions, coverage of poses.
     #[command(subcommand)]
     Pusht(pusht::Command),
+    /// The table domain (STAP, Text2Motion): tasks, sampled scenes, executing plans.
+    #[command(subcommand)]
+    Table(table::Command),
     /// Collect demonstrations with a scripted expert.
     #[command(subcommand)]
     Collect(collect::CollectCommand),
@@ -72,6 +76,7 @@ fn run(command: Command) -> anyhow::Result<ExitCode> {
         Command::Quickstart(args) => quickstart::run(&args),
         Command::Dataset(c) => dataset::run(c),
         Command::Pusht(c) => pusht::run(c),
+        Command::Table(c) => table::run(c),
         Command::Collect(c) => collect::run_collect(c),
         Command::Expert(c) => collect::run_expert(c),
         Command::Bench(c) => bench::run(c),
@@ -92,5 +97,7 @@ fn is_broken_pipe(err: &anyhow::Error) -> bool {
     err.chain().any(|e| {
         e.downcast_ref::<std::io::Error>()
             .is_some_and(|io| io.kind() == std::io::ErrorKind::BrokenPipe)
+            || e.downcast_ref::<serde_json::Error>()
+                .is_some_and(|j| j.io_error_kind() == Some(std::io::ErrorKind::BrokenPipe))
     })
 }

@@ -4,6 +4,9 @@
 //! - [`pusht`]: the PushT domain on rapier2d, faithful to gym-pusht 0.1.8 (physics, coverage, resets drawn
 //!   exactly as gym-pusht draws them), with observations ([`pusht::PushTObs`]: state, keypoints, optional
 //!   96 x 96 image), a renderer, named out-of-distribution [`pusht::Variation`]s and a scripted expert.
+//! - [`table`]: the table domain of STAP and Text2Motion on rapier3d: [`table::TableState`] (plain data),
+//!   the Pick / Place / Pull / Push [`table::Primitive`]s with the reference success rules, predicates,
+//!   the 96-D policy state, a seeded scene sampler and the 16 evaluation tasks.
 //! - [`EnvError`] is this crate's one error enum.
 //!
 //! ```
@@ -19,6 +22,7 @@
 #![warn(missing_docs)]
 
 pub mod pusht;
+pub mod table;
 
 /// Errors of `vigil-envs`. Every variant carries the offending values.
 #[derive(Debug, thiserror::Error)]
@@ -70,6 +74,34 @@ pub enum EnvError {
         path: std::path::PathBuf,
         /// The cause.
         source: std::io::Error,
+    },
+    /// A symbolic specification (proposition, plan, task) is malformed or names unknown things.
+    #[error("`{what}`: {reason}")]
+    InvalidSpec {
+        /// The text as given.
+        what: String,
+        /// What is wrong with it.
+        reason: String,
+    },
+    /// The scene sampler found no scene satisfying a specification.
+    #[error("no scene satisfies [{spec}] after {tries} tries")]
+    Unsatisfiable {
+        /// The specification, joined.
+        spec: String,
+        /// How many whole-scene attempts were made.
+        tries: usize,
+    },
+    /// A task file is malformed.
+    #[error("{file}: field `{field}` = {value}: {reason}")]
+    InvalidTask {
+        /// The file (or the embedded task's name).
+        file: String,
+        /// The field.
+        field: String,
+        /// The value, formatted.
+        value: String,
+        /// What is wrong.
+        reason: String,
     },
     /// Encoding an image failed.
     #[error("encoding {what}: {reason}")]

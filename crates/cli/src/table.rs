@@ -1,0 +1,184 @@
+//! `vigil table tasks|sample|execute`.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use anyhow::{Context as _, bail};
+use clap::Subcommand;
+use serde_json::json;
+use vigil_envs::pusht::write_gif;
+use vigil_envs::table::predicates::describe;
+use vigil_envs::table::sampler::{SamplerConfig, sample_scene};
+use vigil_envs::table::tasks::{Task, builtin_task, builtin_tasks};
+use vigil_envs::table::{TableConfig, TableEnv, TableState, parse_plan, render};
+
+use crate::util::{print_json, read_json};
+
+/// Table-domain commands.
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// List the 16 built-in tasks (9 STAP, 7 Text2Motion).
+    Tasks {
+        /// Print JSON: {"tasks": [{"name", "suite", ...}]}.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Sample a scene for a task's initial specification; prints objects, poses and the predicates that
+    /// hold.
+    Sample {
+        /// Task name (see `vigil table tasks`).
+        task: String,
+        /// Seed of the rejection sampler.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Print JSON.
+        #[arg(long)]
+        json: bool,
+        /// Also render the scene (top and side views) to this PNG.
+        #[arg(long)]
+        png: Option<PathBuf>,
+    },
+    /// Execute a plan on a sampled scene; prints one JSON line per step (reward, success, failure reason,
+    /// predicates after the step).
+    ///
+    /// FILE: {"actions": [[a0, a1, a2, a3], ...]}, one 4-D action in [-1, 1] per plan step.
+    Execute {
+        /// Task name.
+        task: String,
+        /// Seed of the scene.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// The plan, e.g. "pick(hook) pull(blue_box, hook)".
+        #[arg(long)]
+        plan: String,
+        /// JSON file with the actions.
+        #[arg(long)]
+        actions: PathBuf,
+        /// Write the initial scene and the scene after each step as a GIF (1 frame per second).
+        #[arg(long)]
+        gif: Option<PathBuf>,
+    },
+}
+
+#[derive(Debug, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+struct ActionsFile {
+    actions: Vec<Vec<f64>>,
+}
+
+fn sample(task: &Task, seed: u64) -> anyhow::Result<TableState> {
+    sample_scene(
+        &task.initial,
+        &task.objects,
+        seed,
+        &SamplerConfig::default(),
+        &TableConfig::default(),
+    )
+    .with_context(|| format!("sampling task `{}` with seed {seed}", task.name))
+}
+
+/// Runs a table command.
+pub fn run(command: Command) -> anyhow::Result<ExitCode> {
+    match command {
+        Command::Tasks { json } => {
+            let tasks = builtin_tasks()?;
+            if json {
+                print_json(&json!({ "tasks": tasks }))?;
+            } else {
+                for t in &tasks {
+                    let what = t
+                        .instruction
+                        .clone()
+                        .unwrap_or_else(|| t.description.clone());
+                    let suite = serde_json::to_value(t.suite)?;
+                    println!("{:<24} {:<12} {what}", t.name, suite.as_str().unwrap_or(""));
+                }
+            }
+        }
+        Command::Sample {
+            task,
+            seed,
+            json,
+            png,
+        } => {
+            let task = builtin_task(&task)?;
+            let state = sample(&task, seed)?;
+            let predicates = describe(&state);
+            if json {
+                print_json(&json!({
+                    "task": task.name,
+                    "seed": seed,
+                    "objects": state.objects,
+                    "gripper": state.gripper,
+                    "predicates": predicates,
+                }))?;
+            } else {
+                println!("task {} seed {seed}", task.name);
+                for o in &state.objects {
+                    let p = o.pose.position;
+                    println!(
+                        "  {:<12} ({:.3}, {:.3}, {:.3}) yaw {:.3}",
+                        o.name,
+                        p[0],
+                        p[1],
+                        p[2],
+                        o.pose.yaw_rad()
+                    );
+                }
+                println!("  {}", predicates.join(", "));
+            }
+            if let Some(path) = png {
+                let bytes = render(&state, 400).to_png()?;
+                crate::util::write_atomic(&path, &bytes)?;
+            }
+        }
+        Command::Execute {
+            task,
+            seed,
+            plan,
+            actions,
+            gif,
+        } => {
+            let task = builtin_task(&task)?;
+            let steps = parse_plan(&plan)?;
+            let file: ActionsFile = read_json(&actions)?;
+            if file.actions.len() != steps.len() {
+                bail!(
+                    "{}: actions has {} entries, the plan {} steps",
+                    actions.display(),
+                    file.actions.len(),
+                    steps.len()
+                );
+            }
+            let mut env = TableEnv::new(TableConfig::default(), sample(&task, seed)?);
+            let mut frames = vec![render(env.state(), 256)];
+            let mut out = std::io::stdout().lock();
+            for (i, (step, a)) in steps.iter().zip(&file.actions).enumerate() {
+                let action: [f64; 4] = a.as_slice().try_into().map_err(|_| {
+                    anyhow::anyhow!(
+                        "{}: actions[{i}] = {a:?} must have 4 values",
+                        actions.display()
+                    )
+                })?;
+                let r = env.execute(step, &action);
+                let line = json!({
+                    "step": i,
+                    "primitive": step.to_string(),
+                    "action": action,
+                    "reward": r.reward,
+                    "success": r.success,
+                    "failure": r.failure.as_ref().map(ToString::to_string),
+                    "failure_kind": r.failure,
+                    "predicates": describe(&r.state),
+                });
+                serde_json::to_writer(&mut out, &line)?;
+                std::io::Write::write_all(&mut out, b"\n")?;
+                frames.push(render(env.state(), 256));
+            }
+            if let Some(path) = gif {
+                write_gif(&path, &frames, 1.0)?;
+            }
+        }
+    }
+    Ok(ExitCode::SUCCESS)
+}
