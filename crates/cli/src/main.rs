@@ -34,7 +34,7 @@ struct Cli {
 #[derive(Debug, Subcommand)]
 enum Command {
     /// The most complete end-to-end pipeline so far, on the embedded defaults: collect expert
-    /// demonstrations, validate the dataset, write a GIF.
+    /// demonstrations on PushT, validate the dataset, replay it into a GIF, sample the table-domain tasks.
     Quickstart(quickstart::Args),
     /// Inspect and validate datasets (LeRobot v2.1 layout).
     #[command(subcommand)]

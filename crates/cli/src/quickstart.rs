@@ -1,8 +1,9 @@
 //! `vigil quickstart`: the most complete pipeline that exists so far, on the embedded defaults.
 //!
 //! Today: collect scripted-expert demonstrations on PushT (with observation images), validate the dataset,
-//! write a GIF of the first episode, print where everything went. Later systems (diffusion policy, STAC,
-//! CUPID, STAP, Text2Motion) extend it.
+//! replay the first episode from the dataset into a GIF, sample a scene for each table-domain task and
+//! render one, print where everything went. Later systems (diffusion policy, STAC, CUPID, STAP,
+//! Text2Motion) extend it.
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -32,7 +33,7 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
         .with_context(|| format!("creating {}", args.out.display()))?;
     let demos = args.out.join("pusht-demos");
     println!(
-        "[1/3] collecting {} PushT demonstrations with the scripted expert (seeds {}..{})",
+        "[1/4] collecting {} PushT demonstrations with the scripted expert (seeds {}..{})",
         args.episodes,
         args.seed,
         args.seed + args.episodes as u64
@@ -59,14 +60,14 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
         demos.display()
     );
 
-    println!("[2/3] validating the dataset");
+    println!("[2/4] validating the dataset");
     let report = vigil_data::validate(&demos)?;
     println!("      {report}");
     if !report.is_valid() {
         bail!("the dataset vigil just wrote does not validate");
     }
 
-    println!("[3/3] replaying episode 0 from the dataset (seed + recorded actions) into a GIF");
+    println!("[3/4] replaying episode 0 from the dataset (seed + recorded actions) into a GIF");
     let gif = args.out.join("pusht-episode-000000.gif");
     let replay = replay_episode_gif(&demos, 0, &gif)?;
     println!(
@@ -74,6 +75,26 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
         gif.display(),
         replay.steps,
         replay.max_state_error
+    );
+
+    println!(
+        "[4/4] sampling a scene for each of the 16 table-domain tasks (STAP, Text2Motion), seed {}",
+        args.seed
+    );
+    let tasks = vigil_envs::table::tasks::builtin_tasks()?;
+    for task in &tasks {
+        crate::table::sample(task, args.seed)?;
+    }
+    let first = tasks.first().context("no built-in table tasks")?;
+    let scene = crate::table::sample(first, args.seed)?;
+    let png = args.out.join(format!("table-{}.png", first.name));
+    crate::util::write_atomic(&png, &vigil_envs::table::render(&scene, 400).to_png()?)?;
+    println!(
+        "      all {} sampled; {} ({}): {}",
+        tasks.len(),
+        png.display(),
+        first.name,
+        vigil_envs::table::predicates::describe(&scene).join(", ")
     );
 
     println!(

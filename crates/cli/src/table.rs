@@ -66,7 +66,8 @@ struct ActionsFile {
     actions: Vec<Vec<f64>>,
 }
 
-fn sample(task: &Task, seed: u64) -> anyhow::Result<TableState> {
+/// Samples a scene for a task's initial specification.
+pub fn sample(task: &Task, seed: u64) -> anyhow::Result<TableState> {
     sample_scene(
         &task.initial,
         &task.objects,
