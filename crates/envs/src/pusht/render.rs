@@ -31,6 +31,20 @@ impl RgbImage {
         [self.data[i], self.data[i + 1], self.data[i + 2]]
     }
 
+    /// The RGB part of an opaque tiny-skia pixmap.
+    pub fn from_pixmap(pixmap: &Pixmap) -> Self {
+        let data = pixmap
+            .data()
+            .chunks_exact(4)
+            .flat_map(|p| [p[0], p[1], p[2]])
+            .collect();
+        Self {
+            width: pixmap.width(),
+            height: pixmap.height(),
+            data,
+        }
+    }
+
     /// Encodes the image as PNG bytes.
     ///
     /// # Errors
@@ -151,16 +165,7 @@ pub fn render(scene: &Scene, size: u32) -> RgbImage {
         }
     }
 
-    let data = pixmap
-        .data()
-        .chunks_exact(4)
-        .flat_map(|p| [p[0], p[1], p[2]])
-        .collect();
-    RgbImage {
-        width: size,
-        height: size,
-        data,
-    }
+    RgbImage::from_pixmap(&pixmap)
 }
 
 /// Writes frames as an animated GIF at `fps` (looping), atomically (temp file + rename).

@@ -226,16 +226,7 @@ pub fn render(state: &TableState, size: u32) -> RgbImage {
             None,
         );
     }
-    let data = pixmap
-        .data()
-        .chunks_exact(4)
-        .flat_map(|p| [p[0], p[1], p[2]])
-        .collect();
-    RgbImage {
-        width: 2 * size,
-        height: size,
-        data,
-    }
+    RgbImage::from_pixmap(&pixmap)
 }
 
 #[cfg(test)]
