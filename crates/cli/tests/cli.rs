@@ -1,28 +1,8 @@
 //! End-to-end tests of the `vigil` program: exit codes, JSON outputs, error messages on bad input.
 
-use std::path::Path;
-use std::process::{Command, Output};
+mod common;
 
-fn vigil(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_vigil"))
-        .args(args)
-        .output()
-        .expect("vigil runs")
-}
-
-fn stdout(o: &Output) -> String {
-    String::from_utf8_lossy(&o.stdout).into_owned()
-}
-
-fn stderr(o: &Output) -> String {
-    String::from_utf8_lossy(&o.stderr).into_owned()
-}
-
-fn write(dir: &Path, name: &str, text: &str) -> String {
-    let p = dir.join(name);
-    std::fs::write(&p, text).unwrap();
-    p.to_string_lossy().into_owned()
-}
+use common::{stderr, stdout, vigil, write};
 
 #[test]
 fn variations_lists_every_variation() {

@@ -1,17 +1,8 @@
 //! End-to-end tests of `vigil table` and `vigil bench table`.
 
-use std::process::{Command, Output};
+mod common;
 
-fn vigil(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_vigil"))
-        .args(args)
-        .output()
-        .expect("vigil runs")
-}
-
-fn stdout(o: &Output) -> String {
-    String::from_utf8_lossy(&o.stdout).into_owned()
-}
+use common::{stdout, vigil};
 
 #[test]
 fn table_tasks_lists_nine_stap_and_seven_text2motion_tasks() {
