@@ -15,10 +15,14 @@ use serde::Serialize;
 use serde_json::json;
 use vigil_core::Env as _;
 use vigil_data::{DType, DatasetSpec, DatasetWriter, EpisodeBuffer, FeatureSpec};
-use vigil_envs::pusht::expert::{ExpertConfig, PushTExpert, Quality};
+use vigil_envs::pusht::expert::{EpisodeResult, ExpertConfig, PushTExpert, Quality, run_episode};
 use vigil_envs::pusht::{PushTConfig, PushTEnv, Variation};
 
 use crate::util::{print_json, progress, write_atomic};
+
+/// The expert's own seed; each episode's stream is derived from it and the episode's reset seed
+/// (`PushTExpert::begin_episode`), so `collect` and `expert` run the same episode for the same seed.
+const EXPERT_SEED: u64 = 0;
 
 /// The task string of PushT datasets.
 pub const PUSHT_TASK: &str = "Push the T-shaped block onto the T-shaped target.";
@@ -146,8 +150,9 @@ pub fn record_episode(
     seed: u64,
 ) -> anyhow::Result<Recorded> {
     let mut env = PushTEnv::try_new(env_config.clone())?;
-    let mut expert = PushTExpert::new(expert_config.clone(), vigil_core::rng::derive_seed(seed, 1));
+    let mut expert = PushTExpert::new(expert_config.clone(), EXPERT_SEED);
     let mut obs = env.reset(seed);
+    expert.begin_episode(seed);
     let mut state = Vec::new();
     let mut keypoints = Vec::new();
     let mut action = Vec::new();
@@ -420,16 +425,6 @@ pub fn run_collect(command: CollectCommand) -> anyhow::Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
-/// The outcome of one evaluated episode.
-#[derive(Debug, Clone, Copy)]
-struct Outcome {
-    seed: u64,
-    success: bool,
-    max_coverage: f64,
-    final_coverage: f64,
-    steps: usize,
-}
-
 /// Summary of an expert evaluation.
 #[derive(Debug, Clone, Serialize)]
 pub struct ExpertReport {
@@ -461,14 +456,17 @@ pub fn evaluate(args: &EpisodeArgs) -> anyhow::Result<ExpertReport> {
     let pool = pool(args.threads)?;
     let bar = progress(args.episodes as u64, "episodes");
     let started = Instant::now();
-    let results: Vec<anyhow::Result<Outcome>> = pool.install(|| {
+    let results: Vec<anyhow::Result<EpisodeResult>> = pool.install(|| {
         (0..args.episodes)
             .into_par_iter()
             .map(|i| {
                 let seed = args.seed + i as u64;
-                let r = run_episode(&env_config, &expert_config, seed);
+                let mut env = PushTEnv::try_new(env_config.clone())?;
+                let mut expert = PushTExpert::new(expert_config.clone(), EXPERT_SEED);
+                // Resets with `seed` and starts the expert's episode, as `record_episode` does.
+                let r = run_episode(&mut env, &mut expert, seed);
                 bar.inc(1);
-                r
+                Ok(r)
             })
             .collect()
     });
@@ -490,38 +488,6 @@ pub fn evaluate(args: &EpisodeArgs) -> anyhow::Result<ExpertReport> {
             .filter(|r| !r.success)
             .map(|r| r.seed)
             .collect(),
-    })
-}
-
-fn run_episode(
-    env_config: &PushTConfig,
-    expert_config: &ExpertConfig,
-    seed: u64,
-) -> anyhow::Result<Outcome> {
-    let mut env = PushTEnv::try_new(env_config.clone())?;
-    let mut expert = PushTExpert::new(expert_config.clone(), vigil_core::rng::derive_seed(seed, 1));
-    env.reset(seed);
-    let mut max_cov = env.coverage();
-    let mut fin;
-    let mut success = false;
-    let mut steps = 0;
-    loop {
-        let a = expert.act(&env);
-        let s = env.step(&a)?;
-        steps += 1;
-        max_cov = max_cov.max(s.info.coverage);
-        fin = s.info.coverage;
-        success |= s.info.success;
-        if s.done() {
-            break;
-        }
-    }
-    Ok(Outcome {
-        seed,
-        success,
-        max_coverage: max_cov,
-        final_coverage: fin,
-        steps,
     })
 }
 

@@ -82,19 +82,22 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
         args.seed
     );
     let tasks = vigil_envs::table::tasks::builtin_tasks()?;
-    for task in &tasks {
-        crate::table::sample(task, args.seed)?;
-    }
-    let first = tasks.first().context("no built-in table tasks")?;
-    let scene = crate::table::sample(first, args.seed)?;
+    let scenes = tasks
+        .iter()
+        .map(|task| crate::table::sample(task, args.seed))
+        .collect::<anyhow::Result<Vec<_>>>()?;
+    let (first, scene) = tasks
+        .first()
+        .zip(scenes.first())
+        .context("no built-in table tasks")?;
     let png = args.out.join(format!("table-{}.png", first.name));
-    crate::util::write_atomic(&png, &vigil_envs::table::render(&scene, 400).to_png()?)?;
+    crate::util::write_atomic(&png, &vigil_envs::table::render(scene, 400).to_png()?)?;
     println!(
         "      all {} sampled; {} ({}): {}",
         tasks.len(),
         png.display(),
         first.name,
-        vigil_envs::table::predicates::describe(&scene).join(", ")
+        vigil_envs::table::predicates::describe(scene).join(", ")
     );
 
     println!(

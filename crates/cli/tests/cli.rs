@@ -335,3 +335,38 @@ fn an_interrupted_collection_resumes_to_the_same_dataset() {
     let o = vigil(&["dataset", "validate", &resumed_s]);
     assert_eq!(o.status.code(), Some(0), "{}", stdout(&o));
 }
+
+#[test]
+fn collect_and_expert_run_the_same_episodes() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("d");
+    let args = [
+        "pusht",
+        "--episodes",
+        "3",
+        "--seed",
+        "20",
+        "--quality",
+        "medium",
+    ];
+    let o = vigil(&[&["collect"][..], &args, &["--out", &out.to_string_lossy()]].concat());
+    assert!(o.status.success(), "{}", stderr(&o));
+    let o = vigil(&[&["expert"][..], &args, &["--json"]].concat());
+    assert!(o.status.success(), "{}", stderr(&o));
+    let report: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
+
+    let ds = vigil_data::Dataset::open(&out).unwrap();
+    let lengths: Vec<usize> = ds.episodes().iter().map(|e| e.length).collect();
+    let mean_steps = lengths.iter().sum::<usize>() as f64 / 3.0;
+    assert!(
+        (report["mean_steps"].as_f64().unwrap() - mean_steps).abs() < 1e-9,
+        "{report} vs {lengths:?}"
+    );
+    let failed: Vec<u64> = ds
+        .episodes()
+        .iter()
+        .filter(|e| e.success != Some(true))
+        .map(|e| e.extra["seed"].as_u64().unwrap())
+        .collect();
+    assert_eq!(report["failed_seeds"], serde_json::json!(failed));
+}
