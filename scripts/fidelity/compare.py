@@ -70,7 +70,7 @@ WHY_THEY_DIFFER = [
     "(collision_bias 0.9^60 per second), rapier with soft constraints capped at 3 length units per second "
     "(60 px/s with vigil's length unit of 20 px), so deep overlaps (the agent cutting into a corner) are "
     "pushed out at different speeds; (3) pymunk runs 10 Gauss-Seidel iterations per substep, rapier 4 "
-    "TGS-soft sub-substeps (with 10 the mean final difference drops from ~4.2 px to ~3.3 px at half the "
+    "TGS-soft sub-substeps (setting `PhysicsConfig::solver_iterations`' default to 10 and rerunning this script gave a mean final difference of ~3.3 px instead of ~4.2 px, at about half the "
     "speed; vigil keeps 4, see `PhysicsConfig::solver_iterations`); (4) f32 vs f64.",
     "Pushing a block with a round pusher is sensitive to where the contact point sits: a sub-pixel "
     "difference decides on which side of a corner the agent slides, and the block then turns the other way. "

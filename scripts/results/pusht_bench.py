@@ -71,7 +71,7 @@ def main() -> int:
         "although the scene has no joints), the BVH rebuild ~7 %, the contact kernels ~10 %; vigil's own coverage "
         "and observation code is ~3 %. The substeps on which the agent provably cannot touch the block and the "
         "block touches no wall skip the solver (`PhysicsConfig::skip_contact_free_substeps`, ~40 % of substeps "
-        "here, exact up to f32 rounding). Two solver iterations instead of four would give ~1.15x more at the "
+        "here, exact up to f32 rounding). Two solver iterations instead of four (default of `PhysicsConfig::solver_iterations` set to 2, A/B of the `pusht_step` bench binary over 5 alternating runs) gave ~1.15x more at the "
         "same fidelity to gym-pusht; vigil keeps rapier's default of 4.",
         "",
         "Raw output of `vigil bench pusht --json`:",
