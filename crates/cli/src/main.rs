@@ -6,6 +6,7 @@
 mod bench;
 mod collect;
 mod dataset;
+mod policy;
 mod pusht;
 mod quickstart;
 mod table;
@@ -51,6 +52,15 @@ enum Command {
     /// Evaluate a scripted expert.
     #[command(subcommand)]
     Expert(collect::ExpertCommand),
+    /// Train policies.
+    #[command(subcommand)]
+    Train(policy::TrainCommand),
+    /// Roll out policies and record every inference step.
+    #[command(subcommand)]
+    Rollout(policy::RolloutCommand),
+    /// Evaluate policies.
+    #[command(subcommand)]
+    Eval(policy::EvalCommand),
     /// Benchmarks that print ratios against a baseline measured in the same run.
     #[command(subcommand)]
     Bench(bench::Command),
@@ -79,6 +89,9 @@ fn run(command: Command) -> anyhow::Result<ExitCode> {
         Command::Table(c) => table::run(c),
         Command::Collect(c) => collect::run_collect(c),
         Command::Expert(c) => collect::run_expert(c),
+        Command::Train(c) => policy::run_train(c),
+        Command::Rollout(c) => policy::run_rollout(c),
+        Command::Eval(c) => policy::run_eval(c),
         Command::Bench(c) => bench::run(c),
     }
 }

@@ -1,0 +1,344 @@
+//! `vigil train pusht-dp`, `vigil rollout pusht`, `vigil eval pusht`: the diffusion policy on PushT.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use anyhow::Context as _;
+use clap::Subcommand;
+use serde_json::json;
+use vigil_nn::scheduler::Sampler;
+use vigil_policy::train::{TrainConfig, train};
+
+use crate::util::{print_json, progress};
+
+/// `vigil train ...`.
+#[derive(Debug, Subcommand)]
+pub enum TrainCommand {
+    /// Train a diffusion policy on PushT demonstrations (resumes from the checkpoint in --out).
+    PushtDp(TrainArgs),
+}
+
+/// `vigil train pusht-dp` options.
+#[derive(Debug, clap::Args)]
+pub struct TrainArgs {
+    /// Demonstration dataset (e.g. from `vigil collect pusht`).
+    #[arg(long)]
+    pub data: PathBuf,
+    /// Output policy directory; a checkpoint there is resumed when its config matches.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Gradient steps.
+    #[arg(long, default_value_t = 40_000)]
+    pub steps: u64,
+    /// Seed of the initial weights and of every minibatch.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Minibatch size.
+    #[arg(long, default_value_t = 64)]
+    pub batch_size: usize,
+    /// U-Net channels per level, comma-separated.
+    #[arg(long, default_value = "32,64,128", value_delimiter = ',')]
+    pub down_dims: Vec<usize>,
+    /// Peak learning rate.
+    #[arg(long, default_value_t = 1e-4)]
+    pub lr: f64,
+    /// Inference sampler stored with the policy: `ddpm` or `ddim-K`.
+    #[arg(long, default_value = "ddim-10")]
+    pub sampler: String,
+    /// Steps between checkpoints.
+    #[arg(long, default_value_t = 1000)]
+    pub checkpoint_every: u64,
+    /// Start again even if --out holds a checkpoint of another config.
+    #[arg(long)]
+    pub overwrite: bool,
+    /// Optional JSON file with a full `TrainConfig` (flags above are ignored when given).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+}
+
+/// Parses a sampler name, naming the flag in the error.
+pub fn parse_sampler(text: &str) -> anyhow::Result<Sampler> {
+    Sampler::parse(text)
+        .with_context(|| format!("--sampler {text:?}: expected `ddpm` or `ddim-K` (K >= 1)"))
+}
+
+/// Runs `vigil train ...`.
+pub fn run_train(command: TrainCommand) -> anyhow::Result<ExitCode> {
+    let TrainCommand::PushtDp(args) = command;
+    let cfg = match &args.config {
+        Some(path) => crate::util::read_json::<TrainConfig>(path)?,
+        None => {
+            let mut cfg = TrainConfig {
+                steps: args.steps,
+                seed: args.seed,
+                batch_size: args.batch_size,
+                down_dims: args.down_dims.clone(),
+                sampler: parse_sampler(&args.sampler)?,
+                checkpoint_every: args.checkpoint_every.max(1),
+                ..TrainConfig::default()
+            };
+            cfg.optimizer.lr = args.lr;
+            cfg
+        }
+    };
+    let bar = progress(cfg.steps, "training");
+    let start = std::time::Instant::now();
+    let mut smoothed = None::<f32>;
+    let report = train(&args.data, &args.out, &cfg, args.overwrite, |p| {
+        if bar.position() == 0 && p.step > 1 {
+            bar.set_position(p.step - 1);
+            bar.reset_eta();
+        }
+        let s = smoothed.map_or(p.loss, |s| 0.98 * s + 0.02 * p.loss);
+        smoothed = Some(s);
+        bar.set_position(p.step);
+        if p.step % 50 == 0 {
+            bar.set_message(format!("loss {s:.4}"));
+        }
+        true
+    })
+    .with_context(|| format!("training on {}", args.data.display()))?;
+    bar.finish_and_clear();
+    let secs = start.elapsed().as_secs_f64();
+    let done = report.steps - report.resumed_from;
+    print_json(&json!({
+        "out": report.out,
+        "steps": report.steps,
+        "resumed_from": report.resumed_from,
+        "final_loss": report.final_loss,
+        "seconds": secs,
+        "steps_per_second": done as f64 / secs.max(1e-9),
+    }))?;
+    Ok(ExitCode::SUCCESS)
+}
+
+/// `vigil rollout ...`.
+#[derive(Debug, Subcommand)]
+pub enum RolloutCommand {
+    /// Roll out a diffusion policy on PushT and record every inference step (dataset layout).
+    Pusht(RolloutArgs),
+}
+
+/// `vigil eval ...`.
+#[derive(Debug, Subcommand)]
+pub enum EvalCommand {
+    /// Evaluate a diffusion policy on PushT: success rate and coverage.
+    Pusht(EvalArgs),
+}
+
+/// Options shared by `rollout pusht` and `eval pusht`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct PolicyRunArgs {
+    /// Policy directory (from `vigil train pusht-dp`).
+    #[arg(long)]
+    pub policy: PathBuf,
+    /// Number of episodes.
+    #[arg(long, default_value_t = 50)]
+    pub episodes: usize,
+    /// Seed of the first episode: episode i resets PushT with seed + i and samples with noise seeded
+    /// from (seed, i).
+    #[arg(long, default_value_t = 100_000)]
+    pub seed: u64,
+    /// PushT variation (see `vigil pusht variations`).
+    #[arg(long, default_value = "default")]
+    pub variation: String,
+    /// Sampler override: `ddpm` or `ddim-K` (default: the policy's).
+    #[arg(long)]
+    pub sampler: Option<String>,
+    /// Worker threads (default: one per core).
+    #[arg(long)]
+    pub threads: Option<usize>,
+}
+
+/// `vigil rollout pusht` options.
+#[derive(Debug, clap::Args)]
+pub struct RolloutArgs {
+    #[command(flatten)]
+    pub run: PolicyRunArgs,
+    /// Extra sampled chunks recorded per inference step (for STAC; 0 = none).
+    #[arg(long, default_value_t = 0)]
+    pub batch: usize,
+    /// Also record the 96 x 96 frame of every inference step.
+    #[arg(long)]
+    pub frames: bool,
+    /// Output dataset directory (written atomically).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Replace an existing dataset at --out.
+    #[arg(long)]
+    pub overwrite: bool,
+    /// Also write one GIF per episode into this directory.
+    #[arg(long)]
+    pub gif_dir: Option<PathBuf>,
+}
+
+/// `vigil eval pusht` options.
+#[derive(Debug, clap::Args)]
+pub struct EvalArgs {
+    #[command(flatten)]
+    pub run: PolicyRunArgs,
+    /// Print one JSON object instead of text.
+    #[arg(long)]
+    pub json: bool,
+}
+
+fn env_config(variation: &str) -> anyhow::Result<vigil_envs::pusht::PushTConfig> {
+    let variation = vigil_envs::pusht::Variation::from_name(variation)
+        .with_context(|| format!("--variation {variation:?}"))?;
+    Ok(vigil_envs::pusht::PushTConfig {
+        variation,
+        ..Default::default()
+    })
+}
+
+fn run_episodes(
+    run: &PolicyRunArgs,
+    opts: &vigil_policy::rollout::RolloutOptions,
+    what: &str,
+) -> anyhow::Result<Vec<vigil_policy::rollout::PushTRollout>> {
+    use rayon::prelude::*;
+    let policy = vigil_policy::diffusion::DiffusionPolicy::load(&run.policy)
+        .with_context(|| format!("loading the policy in {}", run.policy.display()))?;
+    let config = env_config(&run.variation)?;
+    let mut opts = opts.clone();
+    if let Some(s) = &run.sampler {
+        opts.sampler = Some(parse_sampler(s)?);
+    }
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(run.threads.unwrap_or(0))
+        .build()?;
+    let bar = progress(run.episodes as u64, what);
+    let results: Vec<anyhow::Result<_>> = pool.install(|| {
+        (0..run.episodes)
+            .into_par_iter()
+            .map(|i| {
+                let seed = run.seed + i as u64;
+                let sample_seed = vigil_core::rng::derive_seed(run.seed, i as u64);
+                let r = vigil_policy::rollout::rollout_pusht(
+                    &policy,
+                    &config,
+                    seed,
+                    sample_seed,
+                    &opts,
+                )
+                .with_context(|| format!("episode {i} (seed {seed})"));
+                bar.inc(1);
+                r
+            })
+            .collect()
+    });
+    bar.finish_and_clear();
+    results.into_iter().collect()
+}
+
+fn summary(
+    rollouts: &[vigil_policy::rollout::PushTRollout],
+    run: &PolicyRunArgs,
+    secs: f64,
+) -> serde_json::Value {
+    let n = rollouts.len().max(1) as f64;
+    let successes = rollouts.iter().filter(|r| r.success).count();
+    json!({
+        "success_rate": successes as f64 / n,
+        "mean_max_coverage": rollouts.iter().map(|r| r.max_coverage).sum::<f64>() / n,
+        "episodes": rollouts.len(),
+        "successes": successes,
+        "success_criterion": format!("coverage >= {} within 300 steps", vigil_policy::rollout::EVAL_SUCCESS_COVERAGE),
+        "variation": run.variation,
+        "first_seed": run.seed,
+        "mean_env_steps": rollouts.iter().map(|r| r.env_steps as f64).sum::<f64>() / n,
+        "failed_seeds": rollouts.iter().filter(|r| !r.success).map(|r| r.seed).collect::<Vec<_>>(),
+        "seconds": secs,
+    })
+}
+
+/// Runs `vigil eval ...`.
+pub fn run_eval(command: EvalCommand) -> anyhow::Result<ExitCode> {
+    let EvalCommand::Pusht(args) = command;
+    let start = std::time::Instant::now();
+    let opts = vigil_policy::rollout::RolloutOptions::default();
+    let rollouts = run_episodes(&args.run, &opts, "evaluating")?;
+    let s = summary(&rollouts, &args.run, start.elapsed().as_secs_f64());
+    if args.json {
+        print_json(&s)?;
+    } else {
+        println!(
+            "{}: success {}/{} = {:.1} % ({}), mean max coverage {:.3}, {:.1} s",
+            args.run.variation,
+            s["successes"],
+            s["episodes"],
+            100.0 * s["success_rate"].as_f64().unwrap_or(0.0),
+            s["success_criterion"].as_str().unwrap_or(""),
+            s["mean_max_coverage"].as_f64().unwrap_or(0.0),
+            s["seconds"].as_f64().unwrap_or(0.0),
+        );
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+/// Runs `vigil rollout ...`.
+pub fn run_rollout(command: RolloutCommand) -> anyhow::Result<ExitCode> {
+    let RolloutCommand::Pusht(args) = command;
+    let start = std::time::Instant::now();
+    let opts = vigil_policy::rollout::RolloutOptions {
+        samples: args.batch,
+        frames: args.frames,
+        gif_size: if args.gif_dir.is_some() { 256 } else { 0 },
+        ..Default::default()
+    };
+    let policy = vigil_policy::diffusion::DiffusionPolicy::load(&args.run.policy)
+        .with_context(|| format!("loading the policy in {}", args.run.policy.display()))?;
+    let spec = vigil_policy::rollout::rollout_spec(&policy, &opts);
+    let mut writer = vigil_data::DatasetWriter::create_with(
+        &args.out,
+        spec,
+        vigil_data::WriteOptions {
+            overwrite: args.overwrite,
+        },
+    )
+    .with_context(|| format!("creating dataset {}", args.out.display()))?;
+    let rollouts = run_episodes(&args.run, &opts, "rolling out")?;
+    for r in &rollouts {
+        let buffer = vigil_policy::rollout::rollout_buffer(r, &opts)?;
+        writer
+            .add_episode(&buffer)
+            .with_context(|| format!("writing the episode of seed {}", r.seed))?;
+        if let Some(dir) = &args.gif_dir {
+            let path = dir.join(format!(
+                "seed{}_{}.gif",
+                r.seed,
+                if r.success { "success" } else { "failure" }
+            ));
+            std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+            vigil_envs::pusht::write_gif(&path, &r.gif_frames, 10.0)?;
+        }
+    }
+    let run_file = writer.staging_dir().join("meta/vigil_run.json");
+    let line = std::env::args().collect::<Vec<_>>().join(" ");
+    crate::util::write_atomic(
+        &run_file,
+        &serde_json::to_vec_pretty(&json!({
+            "vigil_version": env!("CARGO_PKG_VERSION"),
+            "command": line,
+            "policy": args.run.policy,
+            "episodes": args.run.episodes,
+            "seed": args.run.seed,
+            "variation": args.run.variation,
+            "options": opts,
+        }))?,
+    )?;
+    writer
+        .finish()
+        .with_context(|| format!("publishing {}", args.out.display()))?;
+    let s = summary(&rollouts, &args.run, start.elapsed().as_secs_f64());
+    eprintln!(
+        "wrote {}: {} episodes, success {:.1} % ({}), {} sampled chunks per inference step, {:.1} s",
+        args.out.display(),
+        rollouts.len(),
+        100.0 * s["success_rate"].as_f64().unwrap_or(0.0),
+        s["success_criterion"].as_str().unwrap_or(""),
+        args.batch,
+        s["seconds"].as_f64().unwrap_or(0.0),
+    );
+    Ok(ExitCode::SUCCESS)
+}

@@ -1,0 +1,84 @@
+//! Neural networks of vigil: small, CPU-first, hand-written where a general framework is slow.
+//!
+//! - [`unet::ConditionalUnet1D`] (config [`unet::UnetConfig`]): diffusion policy's 1-D temporal U-Net,
+//!   forward and backward, its values in a [`params::ParamSet`] (PyTorch names and layouts on disk).
+//! - [`scheduler::NoiseSchedule`] (config [`scheduler::ScheduleConfig`]): the DDPM noise schedule and
+//!   the DDPM / DDIM reverse steps ([`scheduler::Sampler`]).
+//! - [`optim::AdamW`], [`optim::CosineSchedule`], [`optim::Ema`]: training utilities whose state is
+//!   plain data, so that checkpoints resume exactly.
+//! - [`normalizer::RangeNormalizer`]: per-dimension affine maps to `[-1, 1]`, fitted on data.
+//! - [`ops`]: the channels-last kernels (im2col convolutions, GroupNorm, Mish) they are built from.
+
+use std::path::{Path, PathBuf};
+
+pub mod normalizer;
+pub mod ops;
+pub mod optim;
+pub mod params;
+pub mod scheduler;
+pub mod unet;
+
+/// Errors of this crate.
+#[derive(Debug, thiserror::Error)]
+pub enum NnError {
+    /// Reading or writing a file failed.
+    #[error("{path}: {source}")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// The cause.
+        #[source]
+        source: std::io::Error,
+    },
+    /// A safetensors file could not be parsed or written.
+    #[error("{path}: invalid safetensors file: {message}")]
+    Safetensors {
+        /// The file.
+        path: PathBuf,
+        /// What went wrong.
+        message: String,
+    },
+    /// A checkpoint lacks a tensor the model needs.
+    #[error("{file}: tensor {name} is missing (does the config beside it match the weights?)")]
+    MissingTensor {
+        /// The file.
+        file: PathBuf,
+        /// The tensor.
+        name: String,
+    },
+    /// A tensor or buffer has the wrong shape.
+    #[error("{what}: expected shape {expected:?}, found {actual:?}")]
+    Shape {
+        /// Which tensor.
+        what: String,
+        /// Expected shape.
+        expected: Vec<usize>,
+        /// Actual shape.
+        actual: Vec<usize>,
+    },
+    /// A configuration value is invalid.
+    #[error("invalid config: {0}")]
+    Config(String),
+}
+
+/// Writes `bytes` to `path` atomically: a temporary file in the same directory, then a rename.
+///
+/// # Errors
+/// [`NnError::Io`] naming the path.
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), NnError> {
+    let io = |source| NnError::Io {
+        path: path.to_path_buf(),
+        source,
+    };
+    let dir = path
+        .parent()
+        .filter(|d| !d.as_os_str().is_empty())
+        .unwrap_or(Path::new("."));
+    std::fs::create_dir_all(dir).map_err(io)?;
+    let name = path
+        .file_name()
+        .map_or_else(|| "out".into(), |n| n.to_string_lossy().into_owned());
+    let tmp = dir.join(format!(".{name}.tmp{}", std::process::id()));
+    std::fs::write(&tmp, bytes).map_err(io)?;
+    std::fs::rename(&tmp, path).map_err(io)
+}

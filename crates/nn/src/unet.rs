@@ -1,0 +1,1295 @@
+//! The 1-D temporal convolutional U-Net of diffusion policy (`ConditionalUnet1D`), with a
+//! hand-written forward and backward pass.
+//!
+//! The noisy action chunk `[B, T, A]` is convolved along time with channels `A -> down_dims[0] -> ...`,
+//! downsampled by two at every level but the last, and upsampled back with skip connections. Every
+//! residual block (conv -> GroupNorm -> Mish, FiLM, conv -> GroupNorm -> Mish, plus a residual) is
+//! conditioned on `mish(cat[step_embedding(t), global_cond])`, where the step embedding is a sinusoidal
+//! embedding passed through `Linear -> Mish -> Linear`, and `global_cond` is the flattened observation
+//! window.
+//!
+//! Parameter names and on-disk layouts follow the PyTorch module tree of the reference implementation
+//! (`diffusion_step_encoder.1.weight`, `down_modules.0.0.blocks.0.block.0.weight`, ...), so a vigil
+//! checkpoint loads into a PyTorch `ConditionalUnet1D` with `strict=True`.
+//!
+//! Why hand-written: with candle 0.11 on this CPU the same network ran at 3.5-9 GFLOP/s (its conv1d
+//! runs one small matrix product per sample, and conv-transpose has no backward), against PyTorch's
+//! 45-65 GFLOP/s. Here every convolution is one channels-last im2col product over all `B * T`
+//! positions (see `results/dp-bench.md`).
+
+use serde::{Deserialize, Serialize};
+
+use crate::ops::{self, GroupNormCache, Taps};
+use crate::params::{Init, Layout, ParamSet};
+
+/// Shape of a [`ConditionalUnet1D`].
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct UnetConfig {
+    /// Action dimension `A` (input and output channels).
+    pub input_dim: usize,
+    /// Length of the global conditioning vector (e.g. `n_obs * obs_dim`).
+    pub global_cond_dim: usize,
+    /// Channels per level. Default `[64, 128, 256]`.
+    #[serde(default = "default_down_dims")]
+    pub down_dims: Vec<usize>,
+    /// Temporal kernel size of the convolutions (odd). Default 5.
+    #[serde(default = "default_kernel_size")]
+    pub kernel_size: usize,
+    /// GroupNorm groups. Default 8.
+    #[serde(default = "default_n_groups")]
+    pub n_groups: usize,
+    /// Width of the diffusion-step embedding (even). Default 128.
+    #[serde(default = "default_step_embed_dim")]
+    pub diffusion_step_embed_dim: usize,
+    /// FiLM with a learned scale as well as a bias (the reference's `cond_predict_scale`). Default true.
+    #[serde(default = "default_true")]
+    pub cond_predict_scale: bool,
+}
+
+fn default_down_dims() -> Vec<usize> {
+    vec![64, 128, 256]
+}
+fn default_kernel_size() -> usize {
+    5
+}
+fn default_n_groups() -> usize {
+    8
+}
+fn default_step_embed_dim() -> usize {
+    128
+}
+fn default_true() -> bool {
+    true
+}
+
+const GN_EPS: f32 = 1e-5;
+
+impl UnetConfig {
+    /// The default shape for the given action and conditioning sizes.
+    pub fn new(input_dim: usize, global_cond_dim: usize) -> Self {
+        Self {
+            input_dim,
+            global_cond_dim,
+            down_dims: default_down_dims(),
+            kernel_size: default_kernel_size(),
+            n_groups: default_n_groups(),
+            diffusion_step_embed_dim: default_step_embed_dim(),
+            cond_predict_scale: true,
+        }
+    }
+
+    /// Checks that the shape can be built; returns a description of the first problem.
+    ///
+    /// # Errors
+    /// A message naming the field and value.
+    pub fn check(&self) -> Result<(), String> {
+        if self.input_dim == 0 || self.global_cond_dim == 0 {
+            return Err(format!(
+                "input_dim ({}) and global_cond_dim ({}) must be positive",
+                self.input_dim, self.global_cond_dim
+            ));
+        }
+        if self.down_dims.is_empty() {
+            return Err("down_dims must not be empty".into());
+        }
+        if self.kernel_size % 2 == 0 {
+            return Err(format!("kernel_size must be odd, got {}", self.kernel_size));
+        }
+        if self.diffusion_step_embed_dim < 4 || self.diffusion_step_embed_dim % 2 != 0 {
+            return Err(format!(
+                "diffusion_step_embed_dim must be even and >= 4, got {}",
+                self.diffusion_step_embed_dim
+            ));
+        }
+        for &d in &self.down_dims {
+            if self.n_groups == 0 || d % self.n_groups != 0 {
+                return Err(format!(
+                    "every down_dims entry must be a multiple of n_groups ({}), got {d}",
+                    self.n_groups
+                ));
+            }
+        }
+        Ok(())
+    }
+
+    /// The chunk length must be a multiple of this (`2^(levels - 1)`).
+    pub fn horizon_multiple(&self) -> usize {
+        1 << (self.down_dims.len() - 1)
+    }
+
+    fn cond_dim(&self) -> usize {
+        self.diffusion_step_embed_dim + self.global_cond_dim
+    }
+}
+
+/// A convolution's parameters (indices into the [`ParamSet`]) and geometry.
+#[derive(Debug, Clone, Copy)]
+struct Conv {
+    w: usize,
+    b: usize,
+    cin: usize,
+    cout: usize,
+    taps: Taps,
+}
+
+impl Conv {
+    fn new(p: &mut ParamSet, name: &str, cin: usize, cout: usize, taps: Taps) -> Self {
+        let fan_in = cin * taps.k;
+        let w = p.add(
+            format!("{name}.weight"),
+            vec![cout, cin, taps.k],
+            Layout::Conv,
+            Init::Uniform { fan_in },
+        );
+        let b = p.add(
+            format!("{name}.bias"),
+            vec![cout],
+            Layout::Plain,
+            Init::Uniform { fan_in },
+        );
+        Self {
+            w,
+            b,
+            cin,
+            cout,
+            taps,
+        }
+    }
+
+    /// `x` `[B, t, cin]` -> (`[B, t_out, cout]`, t_out, im2col of x when kept).
+    fn forward(
+        &self,
+        p: &ParamSet,
+        x: &[f32],
+        batch: usize,
+        t: usize,
+        keep: bool,
+    ) -> (Vec<f32>, usize, Option<Vec<f32>>) {
+        let t_out = self.taps.conv_out(t);
+        let rows = batch * t_out;
+        let mut y = vec![0f32; rows * self.cout];
+        let width = self.taps.k * self.cin;
+        let col = if self.taps.k == 1 && self.taps.stride == 1 && self.taps.pad == 0 {
+            None
+        } else {
+            Some(ops::unfold(x, batch, t, self.cin, t_out, self.taps))
+        };
+        let a = col.as_deref().unwrap_or(x);
+        ops::matmul(
+            a,
+            false,
+            p.get(self.w),
+            false,
+            &mut y,
+            rows,
+            width,
+            self.cout,
+            0.0,
+        );
+        ops::add_bias(&mut y, p.get(self.b));
+        let saved = if keep {
+            Some(col.unwrap_or_else(|| x.to_vec()))
+        } else {
+            None
+        };
+        (y, t_out, saved)
+    }
+
+    /// Backward from `dy` `[B, t_out, cout]`; `col` is the saved im2col; returns `dx` `[B, t_in, cin]`.
+    #[allow(clippy::too_many_arguments)]
+    fn backward(
+        &self,
+        p: &ParamSet,
+        g: &mut [Vec<f32>],
+        col: &[f32],
+        dy: &[f32],
+        batch: usize,
+        t_in: usize,
+        t_out: usize,
+        need_dx: bool,
+    ) -> Option<Vec<f32>> {
+        let rows = batch * t_out;
+        let width = self.taps.k * self.cin;
+        ops::matmul(
+            col,
+            true,
+            dy,
+            false,
+            &mut g[self.w],
+            width,
+            rows,
+            self.cout,
+            1.0,
+        );
+        ops::col_sum_into(dy, &mut g[self.b]);
+        if !need_dx {
+            return None;
+        }
+        let mut dcol = vec![0f32; rows * width];
+        ops::matmul(
+            dy,
+            false,
+            p.get(self.w),
+            true,
+            &mut dcol,
+            rows,
+            self.cout,
+            width,
+            0.0,
+        );
+        if self.taps.k == 1 && self.taps.stride == 1 && self.taps.pad == 0 {
+            return Some(dcol);
+        }
+        let mut dx = vec![0f32; batch * t_in * self.cin];
+        ops::fold_into(&dcol, batch, t_in, self.cin, t_out, self.taps, &mut dx);
+        Some(dx)
+    }
+}
+
+/// A transposed convolution (the upsampler: k 4, stride 2, pad 1).
+#[derive(Debug, Clone, Copy)]
+struct ConvT {
+    w: usize,
+    b: usize,
+    cin: usize,
+    cout: usize,
+    taps: Taps,
+}
+
+impl ConvT {
+    fn new(p: &mut ParamSet, name: &str, cin: usize, cout: usize, taps: Taps) -> Self {
+        // PyTorch computes the fan-in of a transposed convolution's weight [in, out, k] as out * k.
+        let fan_in = cout * taps.k;
+        let w = p.add(
+            format!("{name}.weight"),
+            vec![cin, cout, taps.k],
+            Layout::ConvTranspose,
+            Init::Uniform { fan_in },
+        );
+        let b = p.add(
+            format!("{name}.bias"),
+            vec![cout],
+            Layout::Plain,
+            Init::Uniform { fan_in },
+        );
+        Self {
+            w,
+            b,
+            cin,
+            cout,
+            taps,
+        }
+    }
+
+    fn forward(&self, p: &ParamSet, x: &[f32], batch: usize, t: usize) -> (Vec<f32>, usize) {
+        let t_out = self.taps.conv_transpose_out(t);
+        let width = self.taps.k * self.cout;
+        let mut ycol = vec![0f32; batch * t * width];
+        ops::matmul(
+            x,
+            false,
+            p.get(self.w),
+            false,
+            &mut ycol,
+            batch * t,
+            self.cin,
+            width,
+            0.0,
+        );
+        let mut y = vec![0f32; batch * t_out * self.cout];
+        // Rows of ycol are input positions; fold scatters them to output positions i*s - p + j.
+        ops::fold_into(&ycol, batch, t_out, self.cout, t, self.taps, &mut y);
+        ops::add_bias(&mut y, p.get(self.b));
+        (y, t_out)
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn backward(
+        &self,
+        p: &ParamSet,
+        g: &mut [Vec<f32>],
+        x: &[f32],
+        dy: &[f32],
+        batch: usize,
+        t_in: usize,
+        t_out: usize,
+    ) -> Vec<f32> {
+        let width = self.taps.k * self.cout;
+        let dycol = ops::unfold(dy, batch, t_out, self.cout, t_in, self.taps);
+        ops::matmul(
+            x,
+            true,
+            &dycol,
+            false,
+            &mut g[self.w],
+            self.cin,
+            batch * t_in,
+            width,
+            1.0,
+        );
+        ops::col_sum_into(dy, &mut g[self.b]);
+        let mut dx = vec![0f32; batch * t_in * self.cin];
+        ops::matmul(
+            &dycol,
+            false,
+            p.get(self.w),
+            true,
+            &mut dx,
+            batch * t_in,
+            width,
+            self.cin,
+            0.0,
+        );
+        dx
+    }
+}
+
+/// A linear layer.
+#[derive(Debug, Clone, Copy)]
+struct Lin {
+    w: usize,
+    b: usize,
+    fin: usize,
+    fout: usize,
+}
+
+impl Lin {
+    fn new(p: &mut ParamSet, name: &str, fin: usize, fout: usize) -> Self {
+        let init = Init::Uniform { fan_in: fin };
+        let w = p.add(
+            format!("{name}.weight"),
+            vec![fout, fin],
+            Layout::Linear,
+            init,
+        );
+        let b = p.add(format!("{name}.bias"), vec![fout], Layout::Plain, init);
+        Self { w, b, fin, fout }
+    }
+
+    fn forward(&self, p: &ParamSet, x: &[f32], rows: usize) -> Vec<f32> {
+        let mut y = vec![0f32; rows * self.fout];
+        ops::matmul(
+            x,
+            false,
+            p.get(self.w),
+            false,
+            &mut y,
+            rows,
+            self.fin,
+            self.fout,
+            0.0,
+        );
+        ops::add_bias(&mut y, p.get(self.b));
+        y
+    }
+
+    fn backward(
+        &self,
+        p: &ParamSet,
+        g: &mut [Vec<f32>],
+        x: &[f32],
+        dy: &[f32],
+        rows: usize,
+        dx: Option<&mut [f32]>,
+    ) {
+        ops::matmul(
+            x,
+            true,
+            dy,
+            false,
+            &mut g[self.w],
+            self.fin,
+            rows,
+            self.fout,
+            1.0,
+        );
+        ops::col_sum_into(dy, &mut g[self.b]);
+        if let Some(dx) = dx {
+            ops::matmul(
+                dy,
+                false,
+                p.get(self.w),
+                true,
+                dx,
+                rows,
+                self.fout,
+                self.fin,
+                1.0,
+            );
+        }
+    }
+}
+
+/// `Conv1d -> GroupNorm -> Mish`.
+#[derive(Debug, Clone, Copy)]
+struct ConvBlock {
+    conv: Conv,
+    gamma: usize,
+    beta: usize,
+    groups: usize,
+}
+
+#[derive(Debug, Default)]
+struct ConvBlockCache {
+    col: Vec<f32>,
+    gn: GroupNormCache,
+    /// GroupNorm output (Mish input).
+    pre: Vec<f32>,
+}
+
+impl ConvBlock {
+    fn new(p: &mut ParamSet, name: &str, cin: usize, cout: usize, k: usize, groups: usize) -> Self {
+        let taps = Taps {
+            k,
+            stride: 1,
+            pad: k / 2,
+        };
+        let conv = Conv::new(p, &format!("{name}.block.0"), cin, cout, taps);
+        let gamma = p.add(
+            format!("{name}.block.1.weight"),
+            vec![cout],
+            Layout::Plain,
+            Init::Const(1.0),
+        );
+        let beta = p.add(
+            format!("{name}.block.1.bias"),
+            vec![cout],
+            Layout::Plain,
+            Init::Const(0.0),
+        );
+        Self {
+            conv,
+            gamma,
+            beta,
+            groups,
+        }
+    }
+
+    fn forward(
+        &self,
+        p: &ParamSet,
+        x: &[f32],
+        batch: usize,
+        t: usize,
+        keep: bool,
+    ) -> (Vec<f32>, Option<ConvBlockCache>) {
+        let (h, _, col) = self.conv.forward(p, x, batch, t, keep);
+        let c = self.conv.cout;
+        let (n, gn) = ops::group_norm(
+            &h,
+            batch,
+            t,
+            c,
+            self.groups,
+            p.get(self.gamma),
+            p.get(self.beta),
+            GN_EPS,
+            keep,
+        );
+        let y = ops::mish(&n);
+        let cache = keep.then(|| ConvBlockCache {
+            col: col.unwrap_or_default(),
+            gn: gn.unwrap_or_default(),
+            pre: n,
+        });
+        (y, cache)
+    }
+
+    fn backward(
+        &self,
+        p: &ParamSet,
+        g: &mut [Vec<f32>],
+        cache: &ConvBlockCache,
+        mut dy: Vec<f32>,
+        batch: usize,
+        t: usize,
+        need_dx: bool,
+    ) -> Option<Vec<f32>> {
+        ops::mish_backward(&cache.pre, &mut dy);
+        let c = self.conv.cout;
+        let (dg, rest) = split_two(g, self.gamma, self.beta);
+        let dh = ops::group_norm_backward(
+            &cache.gn,
+            &dy,
+            batch,
+            t,
+            c,
+            self.groups,
+            p.get(self.gamma),
+            dg,
+            rest,
+        );
+        self.conv
+            .backward(p, g, &cache.col, &dh, batch, t, t, need_dx)
+    }
+}
+
+/// Two distinct mutable entries of the gradient list.
+fn split_two(g: &mut [Vec<f32>], a: usize, b: usize) -> (&mut [f32], &mut [f32]) {
+    assert!(a < b, "parameter indices in registration order");
+    let (left, right) = g.split_at_mut(b);
+    (&mut left[a], &mut right[0])
+}
+
+/// The FiLM-conditioned residual block.
+#[derive(Debug, Clone, Copy)]
+struct ResBlock {
+    block0: ConvBlock,
+    block1: ConvBlock,
+    film: Lin,
+    residual: Option<Conv>,
+    cout: usize,
+    scale: bool,
+}
+
+#[derive(Debug)]
+struct ResBlockCache {
+    x: Vec<f32>,
+    b0: ConvBlockCache,
+    /// Output of block 0 (FiLM input).
+    a0: Vec<f32>,
+    /// FiLM embedding `[B, 2C]` (or `[B, C]`).
+    embed: Vec<f32>,
+    b1: ConvBlockCache,
+}
+
+impl ResBlock {
+    fn new(p: &mut ParamSet, name: &str, cin: usize, cout: usize, cfg: &UnetConfig) -> Self {
+        let (k, gr) = (cfg.kernel_size, cfg.n_groups);
+        let block0 = ConvBlock::new(p, &format!("{name}.blocks.0"), cin, cout, k, gr);
+        let block1 = ConvBlock::new(p, &format!("{name}.blocks.1"), cout, cout, k, gr);
+        let film_out = if cfg.cond_predict_scale {
+            2 * cout
+        } else {
+            cout
+        };
+        let film = Lin::new(
+            p,
+            &format!("{name}.cond_encoder.1"),
+            cfg.cond_dim(),
+            film_out,
+        );
+        let residual = (cin != cout).then(|| {
+            Conv::new(
+                p,
+                &format!("{name}.residual_conv"),
+                cin,
+                cout,
+                Taps {
+                    k: 1,
+                    stride: 1,
+                    pad: 0,
+                },
+            )
+        });
+        Self {
+            block0,
+            block1,
+            film,
+            residual,
+            cout,
+            scale: cfg.cond_predict_scale,
+        }
+    }
+
+    fn forward(
+        &self,
+        p: &ParamSet,
+        x: &[f32],
+        cond: &[f32],
+        batch: usize,
+        t: usize,
+        keep: bool,
+    ) -> (Vec<f32>, Option<ResBlockCache>) {
+        let c = self.cout;
+        let (a0, b0) = self.block0.forward(p, x, batch, t, keep);
+        let embed = self.film.forward(p, cond, batch);
+        let mut f = a0.clone();
+        for b in 0..batch {
+            let e = &embed[b * self.film.fout..(b + 1) * self.film.fout];
+            for ti in 0..t {
+                let row = &mut f[(b * t + ti) * c..(b * t + ti + 1) * c];
+                if self.scale {
+                    for ch in 0..c {
+                        row[ch] = row[ch] * e[ch] + e[c + ch];
+                    }
+                } else {
+                    for ch in 0..c {
+                        row[ch] += e[ch];
+                    }
+                }
+            }
+        }
+        let (mut out, b1) = self.block1.forward(p, &f, batch, t, keep);
+        match &self.residual {
+            Some(conv) => {
+                let (r, _, _) = conv.forward(p, x, batch, t, false);
+                ops::add_assign(&mut out, &r);
+            }
+            None => ops::add_assign(&mut out, x),
+        }
+        let cache = keep.then(|| ResBlockCache {
+            x: x.to_vec(),
+            b0: b0.expect("kept"),
+            a0,
+            embed,
+            b1: b1.expect("kept"),
+        });
+        (out, cache)
+    }
+
+    /// Returns `dx` and accumulates into `dcond`.
+    #[allow(clippy::too_many_arguments)]
+    fn backward(
+        &self,
+        p: &ParamSet,
+        g: &mut [Vec<f32>],
+        cache: ResBlockCache,
+        cond: &[f32],
+        dcond: &mut [f32],
+        dout: &[f32],
+        batch: usize,
+        t: usize,
+    ) -> Vec<f32> {
+        let c = self.cout;
+        let df = self
+            .block1
+            .backward(p, g, &cache.b1, dout.to_vec(), batch, t, true)
+            .expect("dx");
+        // FiLM backward.
+        let fo = self.film.fout;
+        let mut da0 = df.clone();
+        let mut dembed = vec![0f32; batch * fo];
+        for b in 0..batch {
+            let e = &cache.embed[b * fo..(b + 1) * fo];
+            let de = &mut dembed[b * fo..(b + 1) * fo];
+            for ti in 0..t {
+                let r = (b * t + ti) * c;
+                for ch in 0..c {
+                    let d = df[r + ch];
+                    if self.scale {
+                        de[ch] += d * cache.a0[r + ch];
+                        de[c + ch] += d;
+                        da0[r + ch] = d * e[ch];
+                    } else {
+                        de[ch] += d;
+                    }
+                }
+            }
+        }
+        self.film.backward(p, g, cond, &dembed, batch, Some(dcond));
+        let mut dx = self
+            .block0
+            .backward(p, g, &cache.b0, da0, batch, t, true)
+            .expect("dx");
+        match &self.residual {
+            Some(conv) => {
+                let dr = conv
+                    .backward(p, g, &cache.x, dout, batch, t, t, true)
+                    .expect("dx");
+                ops::add_assign(&mut dx, &dr);
+            }
+            None => ops::add_assign(&mut dx, dout),
+        }
+        dx
+    }
+}
+
+#[derive(Debug, Clone, Copy)]
+struct DownLevel {
+    res0: ResBlock,
+    res1: ResBlock,
+    down: Option<Conv>,
+}
+
+#[derive(Debug, Clone, Copy)]
+struct UpLevel {
+    res0: ResBlock,
+    res1: ResBlock,
+    up: ConvT,
+}
+
+/// The conditional 1-D U-Net noise predictor: its architecture; the values live in a [`ParamSet`].
+#[derive(Debug, Clone)]
+pub struct ConditionalUnet1D {
+    config: UnetConfig,
+    step0: Lin,
+    step1: Lin,
+    step_freqs: Vec<f32>,
+    down: Vec<DownLevel>,
+    mid: [ResBlock; 2],
+    up: Vec<UpLevel>,
+    final_block: ConvBlock,
+    final_conv: Conv,
+}
+
+/// Everything the backward pass needs from a training forward pass.
+#[derive(Debug)]
+pub struct Tape {
+    batch: usize,
+    horizon: usize,
+    emb: Vec<f32>,
+    step_hidden_pre: Vec<f32>,
+    step_hidden: Vec<f32>,
+    cond_pre: Vec<f32>,
+    cond: Vec<f32>,
+    down: Vec<(ResBlockCache, ResBlockCache, Option<Vec<f32>>, usize)>,
+    mid: Vec<ResBlockCache>,
+    up: Vec<(ResBlockCache, ResBlockCache, Vec<f32>, usize)>,
+    final_block: ConvBlockCache,
+    final_in: Vec<f32>,
+}
+
+impl ConditionalUnet1D {
+    /// Builds the architecture and registers its parameters (zero until [`ParamSet::init`] or a load).
+    ///
+    /// # Errors
+    /// The config's problem, naming the field and value.
+    pub fn new(config: &UnetConfig) -> Result<(Self, ParamSet), String> {
+        config.check()?;
+        let mut p = ParamSet::new();
+        let dsed = config.diffusion_step_embed_dim;
+        let step0 = Lin::new(&mut p, "diffusion_step_encoder.1", dsed, dsed * 4);
+        let step1 = Lin::new(&mut p, "diffusion_step_encoder.3", dsed * 4, dsed);
+        let half = dsed / 2;
+        let scale = (10_000f64).ln() / (half as f64 - 1.0);
+        let step_freqs = (0..half)
+            .map(|i| (-(i as f64) * scale).exp() as f32)
+            .collect();
+        let mut dims = vec![config.input_dim];
+        dims.extend(&config.down_dims);
+        let levels = config.down_dims.len();
+        let mut down = Vec::with_capacity(levels);
+        for i in 0..levels {
+            let (cin, cout) = (dims[i], dims[i + 1]);
+            let name = format!("down_modules.{i}");
+            let res0 = ResBlock::new(&mut p, &format!("{name}.0"), cin, cout, config);
+            let res1 = ResBlock::new(&mut p, &format!("{name}.1"), cout, cout, config);
+            let dn = (i + 1 < levels).then(|| {
+                Conv::new(
+                    &mut p,
+                    &format!("{name}.2.conv"),
+                    cout,
+                    cout,
+                    Taps {
+                        k: 3,
+                        stride: 2,
+                        pad: 1,
+                    },
+                )
+            });
+            down.push(DownLevel {
+                res0,
+                res1,
+                down: dn,
+            });
+        }
+        let mid_dim = dims[levels];
+        let mid = [
+            ResBlock::new(&mut p, "mid_modules.0", mid_dim, mid_dim, config),
+            ResBlock::new(&mut p, "mid_modules.1", mid_dim, mid_dim, config),
+        ];
+        let mut up = Vec::with_capacity(levels - 1);
+        for (j, i) in (1..levels).rev().enumerate() {
+            let (cin, cout) = (dims[i], dims[i + 1]);
+            let name = format!("up_modules.{j}");
+            let res0 = ResBlock::new(&mut p, &format!("{name}.0"), cout * 2, cin, config);
+            let res1 = ResBlock::new(&mut p, &format!("{name}.1"), cin, cin, config);
+            let upc = ConvT::new(
+                &mut p,
+                &format!("{name}.2.conv"),
+                cin,
+                cin,
+                Taps {
+                    k: 4,
+                    stride: 2,
+                    pad: 1,
+                },
+            );
+            up.push(UpLevel {
+                res0,
+                res1,
+                up: upc,
+            });
+        }
+        let start = config.down_dims[0];
+        let final_block = ConvBlock::new(
+            &mut p,
+            "final_conv.0",
+            start,
+            start,
+            config.kernel_size,
+            config.n_groups,
+        );
+        let final_conv = Conv::new(
+            &mut p,
+            "final_conv.1",
+            start,
+            config.input_dim,
+            Taps {
+                k: 1,
+                stride: 1,
+                pad: 0,
+            },
+        );
+        Ok((
+            Self {
+                config: config.clone(),
+                step0,
+                step1,
+                step_freqs,
+                down,
+                mid,
+                up,
+                final_block,
+                final_conv,
+            },
+            p,
+        ))
+    }
+
+    /// The network's shape.
+    pub fn config(&self) -> &UnetConfig {
+        &self.config
+    }
+
+    /// Floating-point operations of one forward pass for one chunk of `horizon` steps (two per
+    /// multiply-accumulate of the matrix products; norms and activations excluded).
+    pub fn flops_per_sample(&self, horizon: usize) -> f64 {
+        let mut macs = 0f64;
+        let lin = |l: &Lin| (l.fin * l.fout) as f64;
+        let conv = |c: &Conv, t: usize| (c.taps.conv_out(t) * c.taps.k * c.cin * c.cout) as f64;
+        let res = |r: &ResBlock, t: usize| {
+            conv(&r.block0.conv, t)
+                + conv(&r.block1.conv, t)
+                + lin(&r.film)
+                + r.residual.as_ref().map_or(0.0, |c| conv(c, t))
+        };
+        macs += lin(&self.step0) + lin(&self.step1);
+        let mut t = horizon;
+        for level in &self.down {
+            macs += res(&level.res0, t) + res(&level.res1, t);
+            if let Some(d) = &level.down {
+                macs += conv(d, t);
+                t = d.taps.conv_out(t);
+            }
+        }
+        macs += res(&self.mid[0], t) + res(&self.mid[1], t);
+        for level in &self.up {
+            macs += res(&level.res0, t) + res(&level.res1, t);
+            macs += (t * level.up.cin * level.up.taps.k * level.up.cout) as f64;
+            t = level.up.taps.conv_transpose_out(t);
+        }
+        macs += conv(&self.final_block.conv, t) + conv(&self.final_conv, t);
+        2.0 * macs
+    }
+
+    fn check_shapes(
+        &self,
+        batch: usize,
+        horizon: usize,
+        sample: &[f32],
+        timesteps: &[f32],
+        global_cond: &[f32],
+    ) -> Result<(), String> {
+        let a = self.config.input_dim;
+        let m = self.config.horizon_multiple();
+        if horizon == 0 || horizon % m != 0 {
+            return Err(format!(
+                "horizon {horizon} must be a positive multiple of {m}"
+            ));
+        }
+        if sample.len() != batch * horizon * a {
+            return Err(format!(
+                "sample has {} values, expected B*T*A = {batch}*{horizon}*{a}",
+                sample.len()
+            ));
+        }
+        if timesteps.len() != batch {
+            return Err(format!(
+                "timesteps has {} values, expected B = {batch}",
+                timesteps.len()
+            ));
+        }
+        if global_cond.len() != batch * self.config.global_cond_dim {
+            return Err(format!(
+                "global_cond has {} values, expected B*C = {batch}*{}",
+                global_cond.len(),
+                self.config.global_cond_dim
+            ));
+        }
+        Ok(())
+    }
+
+    /// Predicts the noise of `sample` (`[B, T, A]`) at diffusion steps `timesteps` (`[B]`) given
+    /// `global_cond` (`[B, C]`). Returns `[B, T, A]`.
+    ///
+    /// # Errors
+    /// A message naming the mismatched input.
+    pub fn forward(
+        &self,
+        p: &ParamSet,
+        sample: &[f32],
+        timesteps: &[f32],
+        global_cond: &[f32],
+        batch: usize,
+        horizon: usize,
+    ) -> Result<Vec<f32>, String> {
+        self.check_shapes(batch, horizon, sample, timesteps, global_cond)?;
+        Ok(self.run(p, sample, timesteps, global_cond, batch, horizon, None))
+    }
+
+    /// [`Self::forward`], keeping what [`Self::backward`] needs.
+    ///
+    /// # Errors
+    /// A message naming the mismatched input.
+    pub fn forward_train(
+        &self,
+        p: &ParamSet,
+        sample: &[f32],
+        timesteps: &[f32],
+        global_cond: &[f32],
+        batch: usize,
+        horizon: usize,
+    ) -> Result<(Vec<f32>, Tape), String> {
+        self.check_shapes(batch, horizon, sample, timesteps, global_cond)?;
+        let mut tape = None;
+        let y = self.run(
+            p,
+            sample,
+            timesteps,
+            global_cond,
+            batch,
+            horizon,
+            Some(&mut tape),
+        );
+        Ok((y, tape.expect("tape filled")))
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn run(
+        &self,
+        p: &ParamSet,
+        sample: &[f32],
+        timesteps: &[f32],
+        global_cond: &[f32],
+        batch: usize,
+        horizon: usize,
+        tape: Option<&mut Option<Tape>>,
+    ) -> Vec<f32> {
+        let keep = tape.is_some();
+        let dsed = self.config.diffusion_step_embed_dim;
+        let half = dsed / 2;
+        let mut emb = vec![0f32; batch * dsed];
+        for (b, &ts) in timesteps.iter().enumerate() {
+            for (i, &f) in self.step_freqs.iter().enumerate() {
+                let v = ts * f;
+                emb[b * dsed + i] = v.sin();
+                emb[b * dsed + half + i] = v.cos();
+            }
+        }
+        let step_hidden_pre = self.step0.forward(p, &emb, batch);
+        let step_hidden = ops::mish(&step_hidden_pre);
+        let step_out = self.step1.forward(p, &step_hidden, batch);
+        let cond_pre = ops::concat_cols(&step_out, dsed, global_cond, self.config.global_cond_dim);
+        let cond = ops::mish(&cond_pre);
+
+        let mut x = sample.to_vec();
+        let mut t = horizon;
+        let mut skips = Vec::with_capacity(self.down.len());
+        let mut down_caches = Vec::new();
+        for level in &self.down {
+            let (h, c0) = level.res0.forward(p, &x, &cond, batch, t, keep);
+            let (h, c1) = level.res1.forward(p, &h, &cond, batch, t, keep);
+            skips.push((h.clone(), level.res1.cout));
+            let (next, t_next) = match &level.down {
+                Some(d) => {
+                    let (y, t2, _) = d.forward(p, &h, batch, t, false);
+                    (y, t2)
+                }
+                None => (h.clone(), t),
+            };
+            if keep {
+                let saved = level.down.map(|_| h);
+                down_caches.push((c0.expect("kept"), c1.expect("kept"), saved, t));
+            }
+            x = next;
+            t = t_next;
+        }
+        let mut mid_caches = Vec::new();
+        for block in &self.mid {
+            let (h, c) = block.forward(p, &x, &cond, batch, t, keep);
+            x = h;
+            if let Some(c) = c {
+                mid_caches.push(c);
+            }
+        }
+        let mut up_caches = Vec::new();
+        for level in &self.up {
+            let (skip, cs) = skips.pop().expect("one skip per level");
+            let cx = x.len() / (batch * t);
+            let xin = ops::concat_cols(&x, cx, &skip, cs);
+            let (h, c0) = level.res0.forward(p, &xin, &cond, batch, t, keep);
+            let (h, c1) = level.res1.forward(p, &h, &cond, batch, t, keep);
+            let (y, t2) = level.up.forward(p, &h, batch, t);
+            if keep {
+                up_caches.push((c0.expect("kept"), c1.expect("kept"), h, t));
+            }
+            x = y;
+            t = t2;
+        }
+        let (h, fb) = self.final_block.forward(p, &x, batch, t, keep);
+        let (y, _, _) = self.final_conv.forward(p, &h, batch, t, false);
+        if let Some(slot) = tape {
+            *slot = Some(Tape {
+                batch,
+                horizon,
+                emb,
+                step_hidden_pre,
+                step_hidden,
+                cond_pre,
+                cond,
+                down: down_caches,
+                mid: mid_caches,
+                up: up_caches,
+                final_block: fb.expect("kept"),
+                final_in: h,
+            });
+        }
+        y
+    }
+
+    /// Accumulates into `grads` (shaped like the parameters, see [`ParamSet::zeros_like`]) the gradient
+    /// of `sum(dy * output)` of the forward pass recorded in `tape`.
+    pub fn backward(&self, p: &ParamSet, grads: &mut [Vec<f32>], tape: Tape, dy: &[f32]) {
+        let Tape {
+            batch,
+            horizon,
+            emb,
+            step_hidden_pre,
+            step_hidden,
+            cond_pre,
+            cond,
+            down,
+            mid,
+            up,
+            final_block,
+            final_in,
+        } = tape;
+        let cond_dim = self.config.cond_dim();
+        let mut dcond = vec![0f32; batch * cond_dim];
+        let t_final = horizon;
+        let dh = self
+            .final_conv
+            .backward(p, grads, &final_in, dy, batch, t_final, t_final, true)
+            .expect("dx");
+        let mut dx = self
+            .final_block
+            .backward(p, grads, &final_block, dh, batch, t_final, true)
+            .expect("dx");
+        // Decoder, last level first. Gradients flowing into skips are collected per down level.
+        let levels = self.down.len();
+        let mut dskips: Vec<Option<Vec<f32>>> = vec![None; levels];
+        let mut t = t_final;
+        for (j, (level, (c0, c1, h, t_level))) in self.up.iter().zip(up).enumerate().rev() {
+            let dh = level.up.backward(p, grads, &h, &dx, batch, t_level, t);
+            t = t_level;
+            let dh = level
+                .res1
+                .backward(p, grads, c1, &cond, &mut dcond, &dh, batch, t);
+            let dxin = level
+                .res0
+                .backward(p, grads, c0, &cond, &mut dcond, &dh, batch, t);
+            // up level j consumed the skip of down level (levels - 1 - j).
+            let skip_level = levels - 1 - j;
+            let cs = self.down[skip_level].res1.cout;
+            let cx = dxin.len() / (batch * t) - cs;
+            let (dxa, dskip) = ops::split_cols(&dxin, cx, cs);
+            dskips[skip_level] = Some(dskip);
+            dx = dxa;
+        }
+        for (block, cache) in self.mid.iter().zip(mid).rev() {
+            dx = block.backward(p, grads, cache, &cond, &mut dcond, &dx, batch, t);
+        }
+        for (i, (level, (c0, c1, h, t_level))) in self.down.iter().zip(down).enumerate().rev() {
+            let mut dh = match (&level.down, h) {
+                (Some(d), Some(h)) => {
+                    let col = ops::unfold(&h, batch, t_level, d.cin, t, d.taps);
+                    d.backward(p, grads, &col, &dx, batch, t_level, t, true)
+                        .expect("dx")
+                }
+                _ => dx,
+            };
+            t = t_level;
+            if let Some(ds) = dskips[i].take() {
+                ops::add_assign(&mut dh, &ds);
+            }
+            let dh = level
+                .res1
+                .backward(p, grads, c1, &cond, &mut dcond, &dh, batch, t);
+            dx = level
+                .res0
+                .backward(p, grads, c0, &cond, &mut dcond, &dh, batch, t);
+        }
+        // Conditioning: mish, then the step encoder (no gradient to the global conditioning).
+        ops::mish_backward(&cond_pre, &mut dcond);
+        let dsed = self.config.diffusion_step_embed_dim;
+        let (dstep_out, _) = ops::split_cols(&dcond, dsed, self.config.global_cond_dim);
+        let mut dhidden = vec![0f32; batch * dsed * 4];
+        self.step1.backward(
+            p,
+            grads,
+            &step_hidden,
+            &dstep_out,
+            batch,
+            Some(&mut dhidden),
+        );
+        ops::mish_backward(&step_hidden_pre, &mut dhidden);
+        self.step0.backward(p, grads, &emb, &dhidden, batch, None);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn tiny() -> UnetConfig {
+        UnetConfig {
+            input_dim: 2,
+            global_cond_dim: 3,
+            down_dims: vec![4, 8],
+            kernel_size: 3,
+            n_groups: 2,
+            diffusion_step_embed_dim: 4,
+            cond_predict_scale: true,
+        }
+    }
+
+    fn inputs(batch: usize, horizon: usize, cfg: &UnetConfig) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
+        let x = (0..batch * horizon * cfg.input_dim)
+            .map(|i| ((i * 31 % 17) as f32) / 8.0 - 1.0)
+            .collect();
+        let ts = (0..batch).map(|b| (b * 37 % 100) as f32).collect();
+        let c = (0..batch * cfg.global_cond_dim)
+            .map(|i| ((i * 13 % 7) as f32) / 3.0 - 1.0)
+            .collect();
+        (x, ts, c)
+    }
+
+    #[test]
+    fn names_follow_the_reference_module_tree() {
+        let (_, p) = ConditionalUnet1D::new(&tiny()).unwrap();
+        let names: Vec<&str> = p.params().iter().map(|x| x.name.as_str()).collect();
+        for name in [
+            "diffusion_step_encoder.1.weight",
+            "diffusion_step_encoder.3.bias",
+            "down_modules.0.0.blocks.0.block.0.weight",
+            "down_modules.0.0.blocks.1.block.1.bias",
+            "down_modules.0.0.cond_encoder.1.weight",
+            "down_modules.0.0.residual_conv.weight",
+            "down_modules.0.2.conv.weight",
+            "mid_modules.1.blocks.0.block.0.bias",
+            "up_modules.0.0.residual_conv.weight",
+            "up_modules.0.2.conv.weight",
+            "final_conv.0.block.0.weight",
+            "final_conv.1.weight",
+        ] {
+            assert!(names.contains(&name), "missing {name}");
+        }
+        assert!(!names.contains(&"down_modules.1.2.conv.weight"));
+        let w = p
+            .params()
+            .iter()
+            .find(|x| x.name == "up_modules.0.0.blocks.0.block.0.weight")
+            .unwrap();
+        assert_eq!(w.torch_shape, vec![4, 16, 3]);
+    }
+
+    #[test]
+    fn initialisation_is_seeded_and_bounded() {
+        let (_, mut a) = ConditionalUnet1D::new(&tiny()).unwrap();
+        let mut b = a.clone();
+        a.init(1);
+        b.init(1);
+        assert_eq!(a.flat(), b.flat());
+        b.init(2);
+        assert_ne!(a.flat(), b.flat());
+        let w = a
+            .params()
+            .iter()
+            .find(|x| x.name == "mid_modules.0.cond_encoder.1.weight")
+            .unwrap();
+        let bound = 1.0 / (7f32).sqrt();
+        assert!(w.data.iter().all(|v| v.abs() <= bound));
+    }
+
+    #[test]
+    fn backward_matches_finite_differences() {
+        let cfg = tiny();
+        let (net, mut p) = ConditionalUnet1D::new(&cfg).unwrap();
+        p.init(3);
+        // Non-trivial norm parameters so that their gradients are exercised too.
+        for i in 0..p.len() {
+            if p.params()[i].name.contains(".block.1.") {
+                for (j, v) in p.get_mut(i).iter_mut().enumerate() {
+                    *v += 0.1 * (j as f32 - 1.0);
+                }
+            }
+        }
+        let (batch, horizon) = (2, 8);
+        let (x, ts, c) = inputs(batch, horizon, &cfg);
+        let w: Vec<f32> = (0..x.len()).map(|i| ((i * 7 % 5) as f32) - 2.0).collect();
+        let loss = |p: &ParamSet| -> f64 {
+            let y = net.forward(p, &x, &ts, &c, batch, horizon).unwrap();
+            y.iter()
+                .zip(&w)
+                .map(|(a, b)| f64::from(*a) * f64::from(*b))
+                .sum()
+        };
+        let (y, tape) = net.forward_train(&p, &x, &ts, &c, batch, horizon).unwrap();
+        assert_eq!(y, net.forward(&p, &x, &ts, &c, batch, horizon).unwrap());
+        let mut grads = p.zeros_like();
+        net.backward(&p, &mut grads, tape, &w);
+        let mut checked = 0;
+        for i in 0..p.len() {
+            let n = p.get(i).len();
+            for j in [0, n / 2, n - 1] {
+                let h = 1e-2f32;
+                let mut pp = p.clone();
+                pp.get_mut(i)[j] += h;
+                let mut pm = p.clone();
+                pm.get_mut(i)[j] -= h;
+                let fd = (loss(&pp) - loss(&pm)) / (2.0 * f64::from(h));
+                let g = f64::from(grads[i][j]);
+                assert!(
+                    (g - fd).abs() < 2e-2 * (1.0 + fd.abs()),
+                    "{} [{j}]: analytic {g} vs numeric {fd}",
+                    p.params()[i].name
+                );
+                checked += 1;
+            }
+        }
+        assert!(checked > 100);
+    }
+
+    #[test]
+    fn bad_inputs_are_errors() {
+        let cfg = tiny();
+        let (net, p) = ConditionalUnet1D::new(&cfg).unwrap();
+        let (x, ts, c) = inputs(2, 8, &cfg);
+        assert!(
+            net.forward(&p, &x, &ts, &c, 2, 7)
+                .unwrap_err()
+                .contains("horizon 7")
+        );
+        assert!(
+            net.forward(&p, &x[1..], &ts, &c, 2, 8)
+                .unwrap_err()
+                .contains("sample")
+        );
+        let mut bad = cfg.clone();
+        bad.down_dims = vec![4, 5];
+        assert!(ConditionalUnet1D::new(&bad).unwrap_err().contains('5'));
+    }
+}
