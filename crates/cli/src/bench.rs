@@ -17,6 +17,9 @@ pub enum Command {
     /// PushT control steps per second (10 physics substeps each): vigil single-threaded, vigil with one env
     /// per core, and gym-pusht 0.1.8 (single-threaded, through the fidelity venv) in the same run.
     Pusht(PushtArgs),
+    /// Diffusion-policy batch sampling (DDPM / DDIM) and training-step throughput, against PyTorch
+    /// (CPU, through the torch venv) running the same network, scheduler and batch in the same run.
+    Dp(crate::bench_dp::DpArgs),
     /// Table-domain primitive executions per second (uniform random actions on sampled STAP scenes),
     /// single-threaded and with one worker per core.
     Table(TableArgs),
@@ -201,6 +204,7 @@ pub fn run(command: Command) -> anyhow::Result<ExitCode> {
     let args = match command {
         Command::Pusht(args) => args,
         Command::Table(args) => return run_table(&args),
+        Command::Dp(args) => return crate::bench_dp::run(&args),
     };
     let config = PushTConfig::default();
     let threads = std::thread::available_parallelism().map_or(1, std::num::NonZero::get);

@@ -4,6 +4,7 @@
 //! found problems.
 
 mod bench;
+mod bench_dp;
 mod collect;
 mod dataset;
 mod policy;

@@ -100,6 +100,8 @@ pub fn run_train(command: TrainCommand) -> anyhow::Result<ExitCode> {
     .with_context(|| format!("training on {}", args.data.display()))?;
     bar.finish_and_clear();
     let secs = start.elapsed().as_secs_f64();
+    let plot = args.out.join("loss.png");
+    write_loss_plot(&args.out.join("loss.csv"), &plot)?;
     let done = report.steps - report.resumed_from;
     print_json(&json!({
         "out": report.out,
@@ -108,6 +110,7 @@ pub fn run_train(command: TrainCommand) -> anyhow::Result<ExitCode> {
         "final_loss": report.final_loss,
         "seconds": secs,
         "steps_per_second": done as f64 / secs.max(1e-9),
+        "loss_plot": plot,
     }))?;
     Ok(ExitCode::SUCCESS)
 }
@@ -124,6 +127,32 @@ pub enum RolloutCommand {
 pub enum EvalCommand {
     /// Evaluate a diffusion policy on PushT: success rate and coverage.
     Pusht(EvalArgs),
+    /// Sample a batch of chunks at a mirror-symmetric PushT state and histogram which side of the
+    /// block they go round (the policy's multimodality).
+    PushtModes(ModesArgs),
+}
+
+/// `vigil eval pusht-modes` options.
+#[derive(Debug, clap::Args)]
+pub struct ModesArgs {
+    /// Policy directory.
+    #[arg(long)]
+    pub policy: PathBuf,
+    /// Chunks to sample.
+    #[arg(long, default_value_t = 256)]
+    pub batch: usize,
+    /// Seed of the sampling noise.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Distance of the agent beyond the block's stem tip along its symmetry axis, pixels.
+    #[arg(long, default_value_t = 40.0)]
+    pub agent_offset: f64,
+    /// Write the histogram here (PNG).
+    #[arg(long)]
+    pub png: Option<PathBuf>,
+    /// Print JSON.
+    #[arg(long)]
+    pub json: bool,
 }
 
 /// Options shared by `rollout pusht` and `eval pusht`.
@@ -254,7 +283,10 @@ fn summary(
 
 /// Runs `vigil eval ...`.
 pub fn run_eval(command: EvalCommand) -> anyhow::Result<ExitCode> {
-    let EvalCommand::Pusht(args) = command;
+    let args = match command {
+        EvalCommand::Pusht(args) => args,
+        EvalCommand::PushtModes(args) => return run_modes(&args),
+    };
     let start = std::time::Instant::now();
     let opts = vigil_policy::rollout::RolloutOptions::default();
     let rollouts = run_episodes(&args.run, &opts, "evaluating")?;
@@ -340,5 +372,122 @@ pub fn run_rollout(command: RolloutCommand) -> anyhow::Result<ExitCode> {
         args.batch,
         s["seconds"].as_f64().unwrap_or(0.0),
     );
+    Ok(ExitCode::SUCCESS)
+}
+
+/// Plots `loss.csv` (step, loss, lr) as a log-scale curve: the per-step loss, a 200-step moving mean.
+fn write_loss_plot(csv: &std::path::Path, png: &std::path::Path) -> anyhow::Result<()> {
+    let text = std::fs::read_to_string(csv).with_context(|| format!("reading {}", csv.display()))?;
+    let rows: Vec<(f64, f64)> = text
+        .lines()
+        .skip(1)
+        .filter_map(|l| {
+            let mut it = l.split(',');
+            Some((it.next()?.parse().ok()?, it.next()?.parse().ok()?))
+        })
+        .collect();
+    let window = 200usize;
+    let mut smooth = Vec::with_capacity(rows.len());
+    let mut sum = 0.0;
+    for (i, (x, y)) in rows.iter().enumerate() {
+        sum += y;
+        if i >= window {
+            sum -= rows[i - window].1;
+        }
+        smooth.push((*x, sum / (i + 1).min(window) as f64));
+    }
+    let stride = (rows.len() / 2000).max(1);
+    let plot = vigil_report::LinePlot {
+        title: "diffusion policy training loss (epsilon MSE)".into(),
+        x_label: "step".into(),
+        y_label: "loss".into(),
+        log_y: true,
+        series: vec![
+            vigil_report::Series {
+                label: "minibatch".into(),
+                points: rows.iter().step_by(stride).copied().collect(),
+                band: Vec::new(),
+            },
+            vigil_report::Series {
+                label: format!("{window}-step mean"),
+                points: smooth.iter().step_by(stride).copied().collect(),
+                band: Vec::new(),
+            },
+        ],
+    };
+    plot.write_png(png, 900, 500)?;
+    Ok(())
+}
+
+/// The mirror-symmetric state: the block on the goal's position turned by pi (so it must be rotated
+/// half a turn, either way), the agent on the block's symmetry axis beyond the stem tip. The axis is the
+/// square's anti-diagonal, so the walls are symmetric too. Each sampled chunk's executed actions are
+/// expressed in the block frame; the sign of their mean lateral offset says which way round it goes.
+fn run_modes(args: &ModesArgs) -> anyhow::Result<ExitCode> {
+    use vigil_envs::pusht::geometry::GOAL_POSE;
+    let policy = vigil_policy::diffusion::DiffusionPolicy::load(&args.policy)
+        .with_context(|| format!("loading the policy in {}", args.policy.display()))?;
+    let angle = GOAL_POSE.angle_rad + std::f64::consts::PI;
+    let (sin, cos) = angle.sin_cos();
+    let body = [0.0, 120.0 + args.agent_offset];
+    let agent = [GOAL_POSE.x + cos * body[0] - sin * body[1], GOAL_POSE.y + sin * body[0] + cos * body[1]];
+    let mut env = vigil_envs::pusht::PushTEnv::try_new(vigil_envs::pusht::PushTConfig::default())?;
+    let obs = env.reset_to_state([agent[0], agent[1], GOAL_POSE.x, GOAL_POSE.y, angle], false, 0)?;
+    let pose = env.sim_state().block;
+    let keypoints: Vec<f32> = obs.keypoints.iter().map(|v| *v as f32).collect();
+    let window: Vec<f32> = keypoints.iter().copied().cycle().take(keypoints.len() * policy.config().n_obs_steps).collect();
+    let mut rng = vigil_core::rng::seeded(args.seed);
+    let chunks = policy.sample(&window, args.batch, &mut rng)?;
+    let range = policy.config().executed_range();
+    let a = policy.config().action_dim;
+    let (bs, bc) = pose.angle_rad.sin_cos();
+    let lateral: Vec<f64> = (0..args.batch)
+        .map(|b| {
+            let c = chunks.sample(b);
+            let xs: Vec<f64> = range
+                .clone()
+                .map(|i| {
+                    let (dx, dy) = (f64::from(c[i * a]) - pose.x, f64::from(c[i * a + 1]) - pose.y);
+                    bc * dx + bs * dy // block-frame x
+                })
+                .collect();
+            xs.iter().sum::<f64>() / xs.len() as f64
+        })
+        .collect();
+    let threshold = 5.0;
+    let left = lateral.iter().filter(|v| **v < -threshold).count();
+    let right = lateral.iter().filter(|v| **v > threshold).count();
+    let n = args.batch.max(1) as f64;
+    let mean = lateral.iter().sum::<f64>() / n;
+    let var = lateral.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / n;
+    let (edges, counts) = vigil_report::Histogram::bin(&lateral, -150.0, 150.0, 60);
+    if let Some(png) = &args.png {
+        vigil_report::Histogram {
+            title: format!("{} sampled chunks at a mirror-symmetric state", args.batch),
+            x_label: "mean lateral offset of the executed actions in the block frame (px)".into(),
+            y_label: "chunks".into(),
+            bin_edges: edges.clone(),
+            groups: vec![(String::new(), counts.clone())],
+        }
+        .write_png(png, 900, 450)?;
+    }
+    let report = json!({
+        "batch": args.batch,
+        "seed": args.seed,
+        "state": {"agent": agent, "block": [pose.x, pose.y, pose.angle_rad]},
+        "left": left, "right": right, "centre": args.batch - left - right,
+        "left_fraction": left as f64 / n, "right_fraction": right as f64 / n,
+        "threshold_px": threshold,
+        "lateral_mean_px": mean, "lateral_std_px": var.sqrt(),
+        "histogram": {"edges": edges, "counts": counts},
+    });
+    if args.json {
+        print_json(&report)?;
+    } else {
+        println!(
+            "{} chunks: {} go left (< -{threshold} px), {} right, {} straight; lateral mean {:.1} px, std {:.1} px",
+            args.batch, left, right, args.batch - left - right, mean, var.sqrt()
+        );
+    }
     Ok(ExitCode::SUCCESS)
 }

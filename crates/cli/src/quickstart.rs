@@ -1,9 +1,9 @@
 //! `vigil quickstart`: the most complete pipeline that exists so far, on the embedded defaults.
 //!
 //! Today: collect scripted-expert demonstrations on PushT (with observation images), validate the dataset,
-//! replay the first episode from the dataset into a GIF, sample a scene for each table-domain task and
-//! render one, print where everything went. Later systems (diffusion policy, STAC, CUPID, STAP,
-//! Text2Motion) extend it.
+//! replay the first episode from the dataset into a GIF, roll out the shipped diffusion policy in and out
+//! of distribution into GIFs, sample a scene for each table-domain task and render one, print where
+//! everything went. Later systems (STAC, CUPID, STAP, Text2Motion) extend it.
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -24,6 +24,12 @@ pub struct Args {
     /// First seed.
     #[arg(long, default_value_t = 0)]
     seed: u64,
+    /// The diffusion policy to roll out (shipped in the repository, made by `vigil train pusht-dp`).
+    #[arg(long, default_value = "models/pusht-dp")]
+    policy: PathBuf,
+    /// Policy rollouts per variation (in distribution, then `scale-ood`).
+    #[arg(long, default_value_t = 2)]
+    rollouts: usize,
 }
 
 /// Runs the quickstart.
@@ -33,7 +39,7 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
         .with_context(|| format!("creating {}", args.out.display()))?;
     let demos = args.out.join("pusht-demos");
     println!(
-        "[1/4] collecting {} PushT demonstrations with the scripted expert (seeds {}..{})",
+        "[1/5] collecting {} PushT demonstrations with the scripted expert (seeds {}..{})",
         args.episodes,
         args.seed,
         args.seed + args.episodes as u64
@@ -60,14 +66,14 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
         demos.display()
     );
 
-    println!("[2/4] validating the dataset");
+    println!("[2/5] validating the dataset");
     let report = vigil_data::validate(&demos)?;
     println!("      {report}");
     if !report.is_valid() {
         bail!("the dataset vigil just wrote does not validate");
     }
 
-    println!("[3/4] replaying episode 0 from the dataset (seed + recorded actions) into a GIF");
+    println!("[3/5] replaying episode 0 from the dataset (seed + recorded actions) into a GIF");
     let gif = args.out.join("pusht-episode-000000.gif");
     let replay = replay_episode_gif(&demos, 0, &gif)?;
     println!(
@@ -78,7 +84,44 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
     );
 
     println!(
-        "[4/4] sampling a scene for each of the 16 table-domain tasks (STAP, Text2Motion), seed {}",
+        "[4/5] rolling out the diffusion policy in {} ({} episodes per variation, seeds from 100000)",
+        args.policy.display(),
+        args.rollouts
+    );
+    let policy = vigil_policy::diffusion::DiffusionPolicy::load(&args.policy)
+        .with_context(|| format!("loading the shipped policy {}", args.policy.display()))?;
+    let opts = vigil_policy::rollout::RolloutOptions {
+        gif_size: 256,
+        ..Default::default()
+    };
+    for variation in ["default", "scale-ood"] {
+        let config = vigil_envs::pusht::PushTConfig {
+            variation: vigil_envs::pusht::Variation::from_name(variation)?,
+            ..Default::default()
+        };
+        for i in 0..args.rollouts {
+            let seed = 100_000 + i as u64;
+            let r = vigil_policy::rollout::rollout_pusht(
+                &policy,
+                &config,
+                seed,
+                vigil_core::rng::derive_seed(100_000, i as u64),
+                &opts,
+            )?;
+            let gif = args.out.join(format!("policy-{variation}-seed{seed}.gif"));
+            vigil_envs::pusht::write_gif(&gif, &r.gif_frames, 10.0)?;
+            println!(
+                "      {variation:<9} seed {seed}: {} after {} steps (max coverage {:.2}) -> {}",
+                if r.success { "success" } else { "failure" },
+                r.env_steps,
+                r.max_coverage,
+                gif.display()
+            );
+        }
+    }
+
+    println!(
+        "[5/5] sampling a scene for each of the 16 table-domain tasks (STAP, Text2Motion), seed {}",
         args.seed
     );
     let tasks = vigil_envs::table::tasks::builtin_tasks()?;
