@@ -20,6 +20,71 @@ pub enum Command {
     /// Table-domain primitive executions per second (uniform random actions on sampled STAP scenes),
     /// single-threaded and with one worker per core.
     Table(TableArgs),
+    /// The local LLM: prefill and decode tokens per second, and scoring 5 candidates with a shared
+    /// prompt cache against one prefill and against 5 independent scorings, in the same run.
+    Llm(LlmArgs),
+}
+
+/// `vigil bench llm` options.
+#[derive(Debug, clap::Args)]
+pub struct LlmArgs {
+    /// Prompt length in tokens.
+    #[arg(long, default_value_t = 128)]
+    prompt_tokens: usize,
+    /// Tokens per decode timing.
+    #[arg(long, default_value_t = 32)]
+    decode_tokens: usize,
+    /// Timings per measurement; medians are reported.
+    #[arg(long, default_value_t = 5)]
+    repeats: usize,
+    /// Weight formats to measure (repeatable): f32, quantized, mixed.
+    #[arg(long = "weights", default_values_t = vec!["f32".to_string()])]
+    weights: Vec<String>,
+    /// A GGUF file instead of the embedded default.
+    #[arg(long)]
+    gguf: Option<PathBuf>,
+    /// Print JSON.
+    #[arg(long)]
+    json: bool,
+}
+
+fn run_llm(args: &LlmArgs) -> anyhow::Result<ExitCode> {
+    use vigil_models::{LocalConfig, LocalModel, WeightFormat, bench};
+    let config = bench::BenchConfig {
+        prompt_tokens: args.prompt_tokens,
+        decode_tokens: args.decode_tokens,
+        repeats: args.repeats,
+    };
+    let mut reports = Vec::new();
+    for w in &args.weights {
+        let local = LocalConfig {
+            gguf: args.gguf.clone(),
+            weights: w.parse::<WeightFormat>()?,
+            seed: 0,
+        };
+        let start = std::time::Instant::now();
+        let model = LocalModel::from_config(&local).context("loading the local model")?;
+        let load_secs = start.elapsed().as_secs_f64();
+        let report = bench::run(&model, &config)?;
+        if !args.json {
+            println!(
+                "{w:>9}: load {load_secs:.2} s | prefill {:.0} tok/s | decode {:.1} tok/s | score {} candidates: shared {:.3} s = {:.2}x one prefill, independent {:.2}x shared",
+                report.prefill_tokens_per_sec.median,
+                report.decode_tokens_per_sec.median,
+                report.candidates,
+                report.shared_scoring_secs.median,
+                report.shared_over_prefill,
+                report.independent_over_shared,
+            );
+        }
+        let mut v = serde_json::to_value(&report)?;
+        v["load_secs"] = serde_json::json!(load_secs);
+        reports.push(v);
+    }
+    if args.json {
+        print_json(&serde_json::json!({ "reports": reports }))?;
+    }
+    Ok(ExitCode::SUCCESS)
 }
 
 /// `vigil bench table` options.
@@ -201,6 +266,7 @@ pub fn run(command: Command) -> anyhow::Result<ExitCode> {
     let args = match command {
         Command::Pusht(args) => args,
         Command::Table(args) => return run_table(&args),
+        Command::Llm(args) => return run_llm(&args),
     };
     let config = PushTConfig::default();
     let threads = std::thread::available_parallelism().map_or(1, std::num::NonZero::get);

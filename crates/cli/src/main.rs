@@ -6,6 +6,7 @@
 mod bench;
 mod collect;
 mod dataset;
+mod llm;
 mod pusht;
 mod quickstart;
 mod table;
@@ -51,6 +52,9 @@ enum Command {
     /// Evaluate a scripted expert.
     #[command(subcommand)]
     Expert(collect::ExpertCommand),
+    /// Language models: generate text and score continuations (local GGUF or OpenAI-compatible HTTP).
+    #[command(subcommand)]
+    Llm(llm::Command),
     /// Benchmarks that print ratios against a baseline measured in the same run.
     #[command(subcommand)]
     Bench(bench::Command),
@@ -79,6 +83,7 @@ fn run(command: Command) -> anyhow::Result<ExitCode> {
         Command::Table(c) => table::run(c),
         Command::Collect(c) => collect::run_collect(c),
         Command::Expert(c) => collect::run_expert(c),
+        Command::Llm(c) => llm::run(c),
         Command::Bench(c) => bench::run(c),
     }
 }
