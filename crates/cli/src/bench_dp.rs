@@ -56,7 +56,11 @@ const ACTION_DIM: usize = 2;
 fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(f64::total_cmp);
     let n = v.len();
-    if n % 2 == 1 { v[n / 2] } else { f64::midpoint(v[n / 2 - 1], v[n / 2]) }
+    if n % 2 == 1 {
+        v[n / 2]
+    } else {
+        f64::midpoint(v[n / 2 - 1], v[n / 2])
+    }
 }
 
 fn policy(args: &DpArgs) -> anyhow::Result<DiffusionPolicy> {
@@ -120,12 +124,18 @@ pub fn run(args: &DpArgs) -> anyhow::Result<ExitCode> {
         let mut params = policy.params().clone();
         let mut opt = AdamW::new(AdamWConfig::default(), &params);
         let mut grads = params.zeros_like();
-        let x: Vec<f32> = (0..b * HORIZON * ACTION_DIM).map(|i| ((i * 31 % 17) as f32) / 8.0 - 1.0).collect();
+        let x: Vec<f32> = (0..b * HORIZON * ACTION_DIM)
+            .map(|i| ((i * 31 % 17) as f32) / 8.0 - 1.0)
+            .collect();
         let ts: Vec<f32> = (0..b).map(|i| (i * 37 % 100) as f32).collect();
-        let cond: Vec<f32> = (0..b * OBS_DIM * N_OBS).map(|i| ((i * 13 % 7) as f32) / 3.0 - 1.0).collect();
+        let cond: Vec<f32> = (0..b * OBS_DIM * N_OBS)
+            .map(|i| ((i * 13 % 7) as f32) / 3.0 - 1.0)
+            .collect();
         let mut step = || -> anyhow::Result<f64> {
             let start = Instant::now();
-            let (y, tape) = net.forward_train(&params, &x, &ts, &cond, b, HORIZON).map_err(anyhow::Error::msg)?;
+            let (y, tape) = net
+                .forward_train(&params, &x, &ts, &cond, b, HORIZON)
+                .map_err(anyhow::Error::msg)?;
             let n = y.len() as f32;
             let dy: Vec<f32> = y.iter().zip(&x).map(|(p, t)| 2.0 * (p - t) / n).collect();
             for g in &mut grads {
@@ -136,7 +146,9 @@ pub fn run(args: &DpArgs) -> anyhow::Result<ExitCode> {
             Ok(start.elapsed().as_secs_f64())
         };
         step()?;
-        let times = (0..repeats.max(5)).map(|_| step()).collect::<anyhow::Result<Vec<f64>>>()?;
+        let times = (0..repeats.max(5))
+            .map(|_| step())
+            .collect::<anyhow::Result<Vec<f64>>>()?;
         let s = median(times);
         Some(json!({"batch": b, "median_step_s": s, "samples_per_s": b as f64 / s}))
     } else {
@@ -152,11 +164,17 @@ pub fn run(args: &DpArgs) -> anyhow::Result<ExitCode> {
     if let Some(t) = &torch {
         for (name, v) in &vigil_sampling {
             if let Some(ts) = t["sampling"][name]["median_s"].as_f64() {
-                ratios.insert(format!("sampling_{name}"), json!(ts / v["median_s"].as_f64().unwrap_or(f64::NAN)));
+                ratios.insert(
+                    format!("sampling_{name}"),
+                    json!(ts / v["median_s"].as_f64().unwrap_or(f64::NAN)),
+                );
             }
         }
         if let (Some(vt), Some(tt)) = (&vigil_train, t["train"]["median_step_s"].as_f64()) {
-            ratios.insert("train_step".into(), json!(tt / vt["median_step_s"].as_f64().unwrap_or(f64::NAN)));
+            ratios.insert(
+                "train_step".into(),
+                json!(tt / vt["median_step_s"].as_f64().unwrap_or(f64::NAN)),
+            );
         }
     }
     let threads = rayon::current_num_threads();
@@ -178,7 +196,10 @@ pub fn run(args: &DpArgs) -> anyhow::Result<ExitCode> {
 }
 
 fn run_torch(args: &DpArgs, repeats: usize) -> anyhow::Result<Option<Value>> {
-    let python = args.torch_python.clone().unwrap_or_else(|| PathBuf::from(".venv-torch/bin/python"));
+    let python = args
+        .torch_python
+        .clone()
+        .unwrap_or_else(|| PathBuf::from(".venv-torch/bin/python"));
     if !python.exists() {
         eprintln!(
             "note: {} not found, PyTorch baseline skipped (make it with `bash scripts/bench/setup_torch.sh`)",
@@ -188,13 +209,42 @@ fn run_torch(args: &DpArgs, repeats: usize) -> anyhow::Result<Option<Value>> {
     }
     let script = PathBuf::from("scripts/bench/dp_torch.py");
     let threads = std::thread::available_parallelism().map_or(1, std::num::NonZero::get);
-    let dims = args.down_dims.iter().map(ToString::to_string).collect::<Vec<_>>().join(",");
+    let dims = args
+        .down_dims
+        .iter()
+        .map(ToString::to_string)
+        .collect::<Vec<_>>()
+        .join(",");
     let out = std::process::Command::new(&python)
         .arg(&script)
-        .args(["--down-dims", &dims, "--dsed", &args.dsed.to_string(), "--batch", &args.batch.to_string()])
-        .args(["--horizon", &HORIZON.to_string(), "--obs-dim", &OBS_DIM.to_string(), "--n-obs", &N_OBS.to_string()])
-        .args(["--action-dim", &ACTION_DIM.to_string(), "--samplers", &args.samplers.join(",")])
-        .args(["--train-batch", &args.train_batch.to_string(), "--repeats", &repeats.to_string()])
+        .args([
+            "--down-dims",
+            &dims,
+            "--dsed",
+            &args.dsed.to_string(),
+            "--batch",
+            &args.batch.to_string(),
+        ])
+        .args([
+            "--horizon",
+            &HORIZON.to_string(),
+            "--obs-dim",
+            &OBS_DIM.to_string(),
+            "--n-obs",
+            &N_OBS.to_string(),
+        ])
+        .args([
+            "--action-dim",
+            &ACTION_DIM.to_string(),
+            "--samplers",
+            &args.samplers.join(","),
+        ])
+        .args([
+            "--train-batch",
+            &args.train_batch.to_string(),
+            "--repeats",
+            &repeats.to_string(),
+        ])
         .args(["--threads", &threads.to_string()])
         .output()
         .with_context(|| format!("running {} {}", python.display(), script.display()))?;
@@ -203,21 +253,36 @@ fn run_torch(args: &DpArgs, repeats: usize) -> anyhow::Result<Option<Value>> {
             "{} failed ({}): {}",
             script.display(),
             out.status,
-            String::from_utf8_lossy(&out.stderr).lines().last().unwrap_or("")
+            String::from_utf8_lossy(&out.stderr)
+                .lines()
+                .last()
+                .unwrap_or("")
         );
     }
     let text = String::from_utf8_lossy(&out.stdout);
-    let line = text.lines().rev().find(|l| l.trim_start().starts_with('{')).unwrap_or("");
-    Ok(Some(serde_json::from_str(line).with_context(|| format!("parsing the output of {}", script.display()))?))
+    let line = text
+        .lines()
+        .rev()
+        .find(|l| l.trim_start().starts_with('{'))
+        .unwrap_or("");
+    Ok(Some(serde_json::from_str(line).with_context(|| {
+        format!("parsing the output of {}", script.display())
+    })?))
 }
 
 fn print_table(report: &Value) {
     println!(
         "U-Net {} ({} parameters), B = {}, {:.2} GFLOP per forward, {} threads",
-        report["config"]["down_dims"], report["params"], report["config"]["batch"], report["gflop_per_forward"].as_f64().unwrap_or(0.0),
+        report["config"]["down_dims"],
+        report["params"],
+        report["config"]["batch"],
+        report["gflop_per_forward"].as_f64().unwrap_or(0.0),
         report["config"]["threads"]
     );
-    println!("{:<12} {:>14} {:>12} {:>14} {:>12} {:>9}", "measurement", "vigil s", "vigil GF/s", "torch s", "torch GF/s", "speedup");
+    println!(
+        "{:<12} {:>14} {:>12} {:>14} {:>12} {:>9}",
+        "measurement", "vigil s", "vigil GF/s", "torch s", "torch GF/s", "speedup"
+    );
     if let Some(map) = report["vigil"]["sampling"].as_object() {
         for (name, v) in map {
             let t = &report["torch"]["sampling"][name];
@@ -228,7 +293,9 @@ fn print_table(report: &Value) {
                 v["gflops"].as_f64().unwrap_or(f64::NAN),
                 t["median_s"].as_f64().unwrap_or(f64::NAN),
                 t["gflops"].as_f64().unwrap_or(f64::NAN),
-                report["speedup_vs_torch"][format!("sampling_{name}")].as_f64().unwrap_or(f64::NAN),
+                report["speedup_vs_torch"][format!("sampling_{name}")]
+                    .as_f64()
+                    .unwrap_or(f64::NAN),
             );
         }
     }
@@ -242,7 +309,9 @@ fn print_table(report: &Value) {
             "",
             t["median_step_s"].as_f64().unwrap_or(f64::NAN),
             "",
-            report["speedup_vs_torch"]["train_step"].as_f64().unwrap_or(f64::NAN),
+            report["speedup_vs_torch"]["train_step"]
+                .as_f64()
+                .unwrap_or(f64::NAN),
             v["batch"],
             v["samples_per_s"].as_f64().unwrap_or(f64::NAN),
             t["samples_per_s"].as_f64().unwrap_or(f64::NAN),

@@ -7,6 +7,7 @@ mod bench;
 mod bench_dp;
 mod collect;
 mod dataset;
+mod llm;
 mod policy;
 mod pusht;
 mod quickstart;
@@ -62,6 +63,9 @@ enum Command {
     /// Evaluate policies.
     #[command(subcommand)]
     Eval(policy::EvalCommand),
+    /// Language models: generate text and score continuations (local GGUF or OpenAI-compatible HTTP).
+    #[command(subcommand)]
+    Llm(llm::Command),
     /// Benchmarks that print ratios against a baseline measured in the same run.
     #[command(subcommand)]
     Bench(bench::Command),
@@ -93,6 +97,7 @@ fn run(command: Command) -> anyhow::Result<ExitCode> {
         Command::Train(c) => policy::run_train(c),
         Command::Rollout(c) => policy::run_rollout(c),
         Command::Eval(c) => policy::run_eval(c),
+        Command::Llm(c) => llm::run(c),
         Command::Bench(c) => bench::run(c),
     }
 }

@@ -65,21 +65,20 @@ pub fn parse_sampler(text: &str) -> anyhow::Result<Sampler> {
 /// Runs `vigil train ...`.
 pub fn run_train(command: TrainCommand) -> anyhow::Result<ExitCode> {
     let TrainCommand::PushtDp(args) = command;
-    let cfg = match &args.config {
-        Some(path) => crate::util::read_json::<TrainConfig>(path)?,
-        None => {
-            let mut cfg = TrainConfig {
-                steps: args.steps,
-                seed: args.seed,
-                batch_size: args.batch_size,
-                down_dims: args.down_dims.clone(),
-                sampler: parse_sampler(&args.sampler)?,
-                checkpoint_every: args.checkpoint_every.max(1),
-                ..TrainConfig::default()
-            };
-            cfg.optimizer.lr = args.lr;
-            cfg
-        }
+    let cfg = if let Some(path) = &args.config {
+        crate::util::read_json::<TrainConfig>(path)?
+    } else {
+        let mut cfg = TrainConfig {
+            steps: args.steps,
+            seed: args.seed,
+            batch_size: args.batch_size,
+            down_dims: args.down_dims.clone(),
+            sampler: parse_sampler(&args.sampler)?,
+            checkpoint_every: args.checkpoint_every.max(1),
+            ..TrainConfig::default()
+        };
+        cfg.optimizer.lr = args.lr;
+        cfg
     };
     let bar = progress(cfg.steps, "training");
     let start = std::time::Instant::now();
@@ -377,7 +376,8 @@ pub fn run_rollout(command: RolloutCommand) -> anyhow::Result<ExitCode> {
 
 /// Plots `loss.csv` (step, loss, lr) as a log-scale curve: the per-step loss, a 200-step moving mean.
 fn write_loss_plot(csv: &std::path::Path, png: &std::path::Path) -> anyhow::Result<()> {
-    let text = std::fs::read_to_string(csv).with_context(|| format!("reading {}", csv.display()))?;
+    let text =
+        std::fs::read_to_string(csv).with_context(|| format!("reading {}", csv.display()))?;
     let rows: Vec<(f64, f64)> = text
         .lines()
         .skip(1)
@@ -430,12 +430,24 @@ fn run_modes(args: &ModesArgs) -> anyhow::Result<ExitCode> {
     let angle = GOAL_POSE.angle_rad + std::f64::consts::PI;
     let (sin, cos) = angle.sin_cos();
     let body = [0.0, 120.0 + args.agent_offset];
-    let agent = [GOAL_POSE.x + cos * body[0] - sin * body[1], GOAL_POSE.y + sin * body[0] + cos * body[1]];
+    let agent = [
+        GOAL_POSE.x + cos * body[0] - sin * body[1],
+        GOAL_POSE.y + sin * body[0] + cos * body[1],
+    ];
     let mut env = vigil_envs::pusht::PushTEnv::try_new(vigil_envs::pusht::PushTConfig::default())?;
-    let obs = env.reset_to_state([agent[0], agent[1], GOAL_POSE.x, GOAL_POSE.y, angle], false, 0)?;
+    let obs = env.reset_to_state(
+        [agent[0], agent[1], GOAL_POSE.x, GOAL_POSE.y, angle],
+        false,
+        0,
+    )?;
     let pose = env.sim_state().block;
     let keypoints: Vec<f32> = obs.keypoints.iter().map(|v| *v as f32).collect();
-    let window: Vec<f32> = keypoints.iter().copied().cycle().take(keypoints.len() * policy.config().n_obs_steps).collect();
+    let window: Vec<f32> = keypoints
+        .iter()
+        .copied()
+        .cycle()
+        .take(keypoints.len() * policy.config().n_obs_steps)
+        .collect();
     let mut rng = vigil_core::rng::seeded(args.seed);
     let chunks = policy.sample(&window, args.batch, &mut rng)?;
     let range = policy.config().executed_range();
@@ -447,7 +459,10 @@ fn run_modes(args: &ModesArgs) -> anyhow::Result<ExitCode> {
             let xs: Vec<f64> = range
                 .clone()
                 .map(|i| {
-                    let (dx, dy) = (f64::from(c[i * a]) - pose.x, f64::from(c[i * a + 1]) - pose.y);
+                    let (dx, dy) = (
+                        f64::from(c[i * a]) - pose.x,
+                        f64::from(c[i * a + 1]) - pose.y,
+                    );
                     bc * dx + bs * dy // block-frame x
                 })
                 .collect();
@@ -486,7 +501,12 @@ fn run_modes(args: &ModesArgs) -> anyhow::Result<ExitCode> {
     } else {
         println!(
             "{} chunks: {} go left (< -{threshold} px), {} right, {} straight; lateral mean {:.1} px, std {:.1} px",
-            args.batch, left, right, args.batch - left - right, mean, var.sqrt()
+            args.batch,
+            left,
+            right,
+            args.batch - left - right,
+            mean,
+            var.sqrt()
         );
     }
     Ok(ExitCode::SUCCESS)

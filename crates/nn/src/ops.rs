@@ -169,13 +169,18 @@ pub fn unfold(
 /// (accumulating).
 pub fn fold_into(
     col: &[f32],
-    _batch: usize,
+    batch: usize,
     t_src: usize,
     channels: usize,
     t_dst: usize,
     taps: Taps,
     dst: &mut [f32],
 ) {
+    debug_assert_eq!(
+        dst.len(),
+        batch * t_src * channels,
+        "fold_into destination size"
+    );
     let width = taps.k * channels;
     let per_batch = t_src * channels;
     let work = |(b, out): (usize, &mut [f32])| {
@@ -288,6 +293,7 @@ pub fn group_norm(
     let mut y = vec![0f32; x.len()];
     let mut xhat = vec![0f32; x.len()];
     let mut rstd = vec![0f32; batch * groups];
+    #[allow(clippy::type_complexity)]
     let work = |(b, ((yb, hb), rb)): (usize, ((&mut [f32], &mut [f32]), &mut [f32]))| {
         let xb = &x[b * per_batch..(b + 1) * per_batch];
         for g in 0..groups {
@@ -345,6 +351,7 @@ pub fn group_norm_backward(
     dgamma: &mut [f32],
     dbeta: &mut [f32],
 ) -> Vec<f32> {
+    debug_assert_eq!(dy.len(), batch * t * c, "group_norm_backward input size");
     let cg = c / groups;
     let count = (t * cg) as f32;
     let per_batch = t * c;

@@ -300,6 +300,7 @@ fn to_torch(layout: Layout, shape: &[usize], compute: &[f32]) -> Vec<f32> {
 ///
 /// # Errors
 /// [`NnError::Io`] naming the path.
+#[allow(clippy::implicit_hasher)]
 pub fn write_safetensors(
     path: &Path,
     tensors: &[(String, Vec<usize>, Vec<f32>)],

@@ -93,10 +93,10 @@ impl UnetConfig {
         if self.down_dims.is_empty() {
             return Err("down_dims must not be empty".into());
         }
-        if self.kernel_size % 2 == 0 {
+        if self.kernel_size.is_multiple_of(2) {
             return Err(format!("kernel_size must be odd, got {}", self.kernel_size));
         }
-        if self.diffusion_step_embed_dim < 4 || self.diffusion_step_embed_dim % 2 != 0 {
+        if self.diffusion_step_embed_dim < 4 || !self.diffusion_step_embed_dim.is_multiple_of(2) {
             return Err(format!(
                 "diffusion_step_embed_dim must be even and >= 4, got {}",
                 self.diffusion_step_embed_dim
@@ -496,6 +496,7 @@ impl ConvBlock {
         (y, cache)
     }
 
+    #[allow(clippy::too_many_arguments)]
     fn backward(
         &self,
         p: &ParamSet,
@@ -640,7 +641,7 @@ impl ResBlock {
     }
 
     /// Returns `dx` and accumulates into `dcond`.
-    #[allow(clippy::too_many_arguments)]
+    #[allow(clippy::too_many_arguments, clippy::needless_pass_by_value)]
     fn backward(
         &self,
         p: &ParamSet,
@@ -895,7 +896,7 @@ impl ConditionalUnet1D {
     ) -> Result<(), String> {
         let a = self.config.input_dim;
         let m = self.config.horizon_multiple();
-        if horizon == 0 || horizon % m != 0 {
+        if horizon == 0 || !horizon.is_multiple_of(m) {
             return Err(format!(
                 "horizon {horizon} must be a positive multiple of {m}"
             ));
@@ -1252,6 +1253,7 @@ mod tests {
         let mut grads = p.zeros_like();
         net.backward(&p, &mut grads, tape, &w);
         let mut checked = 0;
+        #[allow(clippy::needless_range_loop)]
         for i in 0..p.len() {
             let n = p.get(i).len();
             for j in [0, n / 2, n - 1] {

@@ -87,7 +87,7 @@ impl DiffusionPolicyConfig {
                 self.horizon
             ));
         }
-        if self.horizon % self.unet.horizon_multiple() != 0 {
+        if !self.horizon.is_multiple_of(self.unet.horizon_multiple()) {
             return bad(format!(
                 "horizon {} must be a multiple of {} for down_dims {:?}",
                 self.horizon,

@@ -11,6 +11,7 @@
 //! - `train_config.json`: the resolved training config; `loss.csv`: step, loss, learning rate.
 
 use std::collections::HashMap;
+use std::fmt::Write as _;
 use std::io::Write as _;
 use std::path::{Path, PathBuf};
 
@@ -276,19 +277,18 @@ pub fn train(
         state = Some(load_state(&state_path, &fresh, cfg)?);
     }
     let resumed_from = state.as_ref().map_or(0, |s| s.opt.step);
-    let mut state = match state {
-        Some(s) => s,
-        None => {
-            fresh.init(cfg.seed);
-            let opt = AdamW::new(cfg.optimizer.clone(), &fresh);
-            let ema = Ema::new(&fresh, cfg.ema_power);
-            vigil_nn::write_atomic(&cfg_path, cfg_text.as_bytes())?;
-            let _ = std::fs::remove_file(out.join(LOSS_FILE));
-            State {
-                params: fresh,
-                opt,
-                ema,
-            }
+    let mut state = if let Some(s) = state {
+        s
+    } else {
+        fresh.init(cfg.seed);
+        let opt = AdamW::new(cfg.optimizer.clone(), &fresh);
+        let ema = Ema::new(&fresh, cfg.ema_power);
+        vigil_nn::write_atomic(&cfg_path, cfg_text.as_bytes())?;
+        let _ = std::fs::remove_file(out.join(LOSS_FILE));
+        State {
+            params: fresh,
+            opt,
+            ema,
         }
     };
 
@@ -439,7 +439,7 @@ fn append_losses(path: &Path, rows: &[(u64, f32, f64)]) -> Result<(), PolicyErro
         text.push_str("step,loss,lr\n");
     }
     for (s, l, lr) in rows {
-        text.push_str(&format!("{},{l},{lr}\n", s + 1));
+        let _ = writeln!(text, "{},{l},{lr}", s + 1);
     }
     f.write_all(text.as_bytes()).map_err(io)
 }

@@ -36,7 +36,11 @@ static FONT: Once = Once::new();
 fn register_font() {
     FONT.call_once(|| {
         // Registration only fails for unparsable bytes; the embedded font parses.
-        let _ = plotters::style::register_font("sans-serif", FontStyle::Normal, dejavu::sans::regular());
+        let _ = plotters::style::register_font(
+            "sans-serif",
+            FontStyle::Normal,
+            dejavu::sans::regular(),
+        );
     });
 }
 
@@ -105,13 +109,25 @@ impl LinePlot {
     /// [`ReportError`] naming the file.
     pub fn write_png(&self, path: &Path, width: u32, height: u32) -> Result<(), ReportError> {
         register_font();
-        let xs = self.series.iter().flat_map(|s| s.points.iter().map(|p| p.0).chain(s.band.iter().map(|b| b.0)));
-        let ys = self.series.iter().flat_map(|s| {
-            s.points.iter().map(|p| p.1).chain(s.band.iter().flat_map(|b| [b.1, b.2]))
+        let xs = self.series.iter().flat_map(|s| {
+            s.points
+                .iter()
+                .map(|p| p.0)
+                .chain(s.band.iter().map(|b| b.0))
         });
-        let (x0, x1) = bounds(xs).ok_or_else(|| ReportError::Empty { path: path.to_path_buf() })?;
+        let ys = self.series.iter().flat_map(|s| {
+            s.points
+                .iter()
+                .map(|p| p.1)
+                .chain(s.band.iter().flat_map(|b| [b.1, b.2]))
+        });
+        let (x0, x1) = bounds(xs).ok_or_else(|| ReportError::Empty {
+            path: path.to_path_buf(),
+        })?;
         let ys: Vec<f64> = ys.filter(|v| !self.log_y || *v > 0.0).collect();
-        let (y0, y1) = bounds(ys.into_iter()).ok_or_else(|| ReportError::Empty { path: path.to_path_buf() })?;
+        let (y0, y1) = bounds(ys.into_iter()).ok_or_else(|| ReportError::Empty {
+            path: path.to_path_buf(),
+        })?;
         let root = BitMapBackend::new(path, (width, height)).into_drawing_area();
         root.fill(&WHITE).map_err(|e| draw_err(path, e))?;
         let mut builder = ChartBuilder::on(&root);
@@ -176,14 +192,19 @@ impl LinePlot {
                     .draw_series(std::iter::once(Polygon::new(poly, color.mix(0.2).filled())))
                     .map_err(|e| draw_err(path, e))?;
             }
-            let points: Vec<(f64, f64)> = s.points.iter().copied().filter(|p| p.0.is_finite() && p.1.is_finite()).collect();
+            let points: Vec<(f64, f64)> = s
+                .points
+                .iter()
+                .copied()
+                .filter(|p| p.0.is_finite() && p.1.is_finite())
+                .collect();
             let drawn = chart
                 .draw_series(LineSeries::new(points, color.stroke_width(2)))
                 .map_err(|e| draw_err(path, e))?;
             if !s.label.is_empty() {
-                drawn
-                    .label(s.label.clone())
-                    .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2)));
+                drawn.label(s.label.clone()).legend(move |(x, y)| {
+                    PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2))
+                });
             }
         }
         Ok(())
@@ -225,8 +246,15 @@ impl Histogram {
     /// [`ReportError`] naming the file.
     pub fn write_png(&self, path: &Path, width: u32, height: u32) -> Result<(), ReportError> {
         register_font();
-        let (x0, x1) = bounds(self.bin_edges.iter().copied()).ok_or_else(|| ReportError::Empty { path: path.to_path_buf() })?;
-        let ymax = self.groups.iter().flat_map(|g| g.1.iter().copied()).fold(0.0, f64::max);
+        let (x0, x1) =
+            bounds(self.bin_edges.iter().copied()).ok_or_else(|| ReportError::Empty {
+                path: path.to_path_buf(),
+            })?;
+        let ymax = self
+            .groups
+            .iter()
+            .flat_map(|g| g.1.iter().copied())
+            .fold(0.0, f64::max);
         let root = BitMapBackend::new(path, (width, height)).into_drawing_area();
         root.fill(&WHITE).map_err(|e| draw_err(path, e))?;
         let mut chart = ChartBuilder::on(&root)
@@ -245,13 +273,16 @@ impl Histogram {
         for (gi, (label, counts)) in self.groups.iter().enumerate() {
             let color = PALETTE[gi % PALETTE.len()];
             let bars = counts.iter().enumerate().map(|(i, c)| {
-                Rectangle::new([(self.bin_edges[i], 0.0), (self.bin_edges[i + 1], *c)], color.mix(0.5).filled())
+                Rectangle::new(
+                    [(self.bin_edges[i], 0.0), (self.bin_edges[i + 1], *c)],
+                    color.mix(0.5).filled(),
+                )
             });
             let drawn = chart.draw_series(bars).map_err(|e| draw_err(path, e))?;
             if !label.is_empty() {
-                drawn
-                    .label(label.clone())
-                    .legend(move |(x, y)| Rectangle::new([(x, y - 5), (x + 15, y + 5)], color.mix(0.5).filled()));
+                drawn.label(label.clone()).legend(move |(x, y)| {
+                    Rectangle::new([(x, y - 5), (x + 15, y + 5)], color.mix(0.5).filled())
+                });
             }
         }
         if self.groups.iter().any(|g| !g.0.is_empty()) {
@@ -281,8 +312,12 @@ mod tests {
             log_y: true,
             series: vec![Series {
                 label: "train".into(),
-                points: (1..100).map(|i| (f64::from(i), 1.0 / f64::from(i))).collect(),
-                band: (1..100).map(|i| (f64::from(i), 0.5 / f64::from(i), 2.0 / f64::from(i))).collect(),
+                points: (1..100)
+                    .map(|i| (f64::from(i), 1.0 / f64::from(i)))
+                    .collect(),
+                band: (1..100)
+                    .map(|i| (f64::from(i), 0.5 / f64::from(i), 2.0 / f64::from(i)))
+                    .collect(),
             }],
         };
         plot.write_png(&path, 400, 300).unwrap();
@@ -298,7 +333,9 @@ mod tests {
         let hp = dir.path().join("h.png");
         h.write_png(&hp, 300, 200).unwrap();
         assert!(std::fs::read(&hp).unwrap().starts_with(b"\x89PNG"));
-        let empty = LinePlot::default().write_png(&dir.path().join("e.png"), 100, 100).unwrap_err();
+        let empty = LinePlot::default()
+            .write_png(&dir.path().join("e.png"), 100, 100)
+            .unwrap_err();
         assert!(empty.to_string().contains("e.png"));
     }
 }

@@ -1,0 +1,80 @@
+#!/usr/bin/env python3
+"""Regenerates results/dp-bench.md: diffusion-policy batch sampling and training throughput, vigil vs
+PyTorch (CPU) running the same network, scheduler and batch in the same run.
+
+Run from the repository root:
+    bash scripts/bench/setup_torch.sh && cargo build --release -p vigil && python3 scripts/results/dp_bench.py
+`vigil bench dp` does the measuring (both implementations, in the same run); this script writes the report.
+Standard library only.
+"""
+import argparse
+import datetime
+import json
+import subprocess
+import sys
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--vigil", default="target/release/vigil")
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--configs", default="32,64,128;64,128,256")
+    ap.add_argument("--out", default="results/dp-bench.md")
+    args = ap.parse_args()
+    date = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d")
+    cpu = "unknown"
+    try:
+        with open("/proc/cpuinfo") as f:
+            cpu = next(line.split(":", 1)[1].strip() for line in f if line.startswith("model name"))
+    except (OSError, StopIteration):
+        pass
+    reports = []
+    for dims in args.configs.split(";"):
+        cmd = [args.vigil, "bench", "dp", "--down-dims", dims, "--repeats", str(args.repeats), "--json"]
+        print(" ".join(cmd), file=sys.stderr)
+        out = subprocess.run(cmd, check=True, capture_output=True, text=True).stdout
+        r = json.loads(out.strip().splitlines()[-1])
+        if r.get("torch") is None:
+            print("no PyTorch baseline: run `bash scripts/bench/setup_torch.sh` first", file=sys.stderr)
+            return 1
+        reports.append(r)
+    with open(args.out.replace(".md", ".json"), "w") as f:
+        json.dump({"date": date, "machine": cpu, "reports": reports}, f, indent=2)
+    t0 = reports[0]
+    lines = [
+        "# Diffusion-policy throughput: vigil vs PyTorch (CPU)",
+        "",
+        f"Regenerate: `bash scripts/bench/setup_torch.sh && cargo build --release -p vigil && "
+        f"python3 scripts/results/dp_bench.py` (runs `vigil bench dp --down-dims D --repeats {args.repeats}`).",
+        "",
+        f"- date {date}; {cpu}, {t0['config']['threads']} threads for both; torch {t0['torch']['torch_version']} "
+        f"(`torch.set_num_threads({t0['torch']['threads']})`); medians of {args.repeats} timings after a warm-up",
+        "- the same ConditionalUnet1D (kernel 5, GroupNorm 8, step embedding 128, FiLM scale+bias), observation "
+        "window 2 x 20, chunk 16 x 2, DDPM 100 steps / DDIM-K, the same batch; GFLOP/s counts 2 x the "
+        "multiply-accumulates of the convolutions and linear layers",
+        "- speedup = torch time / vigil time (> 1: vigil faster)",
+        "",
+        "| U-Net | params | measurement | vigil | torch | vigil GFLOP/s | torch GFLOP/s | speedup |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for r in reports:
+        dims = "[" + ", ".join(str(d) for d in r["config"]["down_dims"]) + "]"
+        b = r["config"]["batch"]
+        for name, v in r["vigil"]["sampling"].items():
+            t = r["torch"]["sampling"][name]
+            lines.append(f"| {dims} | {r['params'] / 1e6:.2f} M | sample B = {b}, {name} | {v['median_s']:.3f} s "
+                         f"({v['chunks_per_s']:.0f} chunks/s) | {t['median_s']:.3f} s ({t['chunks_per_s']:.0f}/s) | "
+                         f"{v['gflops']:.1f} | {t['gflops']:.1f} | {r['speedup_vs_torch']['sampling_' + name]:.2f}x |")
+        v, t = r["vigil"]["train"], r["torch"]["train"]
+        lines.append(f"| {dims} | {r['params'] / 1e6:.2f} M | train step, batch {v['batch']} | {v['median_step_s'] * 1e3:.1f} ms "
+                     f"({v['samples_per_s']:.0f} samples/s) | {t['median_step_s'] * 1e3:.1f} ms ({t['samples_per_s']:.0f}/s) "
+                     f"| | | {r['speedup_vs_torch']['train_step']:.2f}x |")
+    lines.append("")
+    with open(args.out, "w") as f:
+        f.write("\n".join(lines))
+    print(f"wrote {args.out}", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
