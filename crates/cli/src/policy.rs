@@ -453,21 +453,15 @@ fn run_modes(args: &ModesArgs) -> anyhow::Result<ExitCode> {
     let range = policy.config().executed_range();
     let a = policy.config().action_dim;
     let (bs, bc) = pose.angle_rad.sin_cos();
-    let lateral: Vec<f64> = (0..args.batch)
-        .map(|b| {
-            let c = chunks.sample(b);
-            let xs: Vec<f64> = range
-                .clone()
-                .map(|i| {
-                    let (dx, dy) = (
-                        f64::from(c[i * a]) - pose.x,
-                        f64::from(c[i * a + 1]) - pose.y,
-                    );
-                    bc * dx + bs * dy // block-frame x
-                })
-                .collect();
-            xs.iter().sum::<f64>() / xs.len() as f64
-        })
+    let to_block_x = |c: &[f32], i: usize| {
+        let (dx, dy) = (f64::from(c[i * a]) - pose.x, f64::from(c[i * a + 1]) - pose.y);
+        bc * dx + bs * dy // block-frame x
+    };
+    // Where each chunk ends (its last predicted action, 1.4 s ahead), in the block frame.
+    let h = policy.config().horizon;
+    let lateral: Vec<f64> = (0..args.batch).map(|b| to_block_x(chunks.sample(b), h - 1)).collect();
+    let executed_mean: Vec<f64> = (0..args.batch)
+        .map(|b| range.clone().map(|i| to_block_x(chunks.sample(b), i)).sum::<f64>() / range.len() as f64)
         .collect();
     let threshold = 5.0;
     let left = lateral.iter().filter(|v| **v < -threshold).count();
@@ -475,11 +469,11 @@ fn run_modes(args: &ModesArgs) -> anyhow::Result<ExitCode> {
     let n = args.batch.max(1) as f64;
     let mean = lateral.iter().sum::<f64>() / n;
     let var = lateral.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / n;
-    let (edges, counts) = vigil_report::Histogram::bin(&lateral, -150.0, 150.0, 60);
+    let (edges, counts) = vigil_report::Histogram::bin(&lateral, -60.0, 60.0, 48);
     if let Some(png) = &args.png {
         vigil_report::Histogram {
             title: format!("{} sampled chunks at a mirror-symmetric state", args.batch),
-            x_label: "mean lateral offset of the executed actions in the block frame (px)".into(),
+            x_label: "lateral offset of the chunk's last action in the block frame (px)".into(),
             y_label: "chunks".into(),
             bin_edges: edges.clone(),
             groups: vec![(String::new(), counts.clone())],
@@ -494,6 +488,8 @@ fn run_modes(args: &ModesArgs) -> anyhow::Result<ExitCode> {
         "left_fraction": left as f64 / n, "right_fraction": right as f64 / n,
         "threshold_px": threshold,
         "lateral_mean_px": mean, "lateral_std_px": var.sqrt(),
+        "executed_lateral_std_px": (executed_mean.iter().map(|v| v * v).sum::<f64>() / n).sqrt(),
+        "measure": "block-frame x of each chunk's last predicted action (index h - 1)",
         "histogram": {"edges": edges, "counts": counts},
     });
     if args.json {
