@@ -454,14 +454,25 @@ fn run_modes(args: &ModesArgs) -> anyhow::Result<ExitCode> {
     let a = policy.config().action_dim;
     let (bs, bc) = pose.angle_rad.sin_cos();
     let to_block_x = |c: &[f32], i: usize| {
-        let (dx, dy) = (f64::from(c[i * a]) - pose.x, f64::from(c[i * a + 1]) - pose.y);
+        let (dx, dy) = (
+            f64::from(c[i * a]) - pose.x,
+            f64::from(c[i * a + 1]) - pose.y,
+        );
         bc * dx + bs * dy // block-frame x
     };
     // Where each chunk ends (its last predicted action, 1.4 s ahead), in the block frame.
     let h = policy.config().horizon;
-    let lateral: Vec<f64> = (0..args.batch).map(|b| to_block_x(chunks.sample(b), h - 1)).collect();
+    let lateral: Vec<f64> = (0..args.batch)
+        .map(|b| to_block_x(chunks.sample(b), h - 1))
+        .collect();
     let executed_mean: Vec<f64> = (0..args.batch)
-        .map(|b| range.clone().map(|i| to_block_x(chunks.sample(b), i)).sum::<f64>() / range.len() as f64)
+        .map(|b| {
+            range
+                .clone()
+                .map(|i| to_block_x(chunks.sample(b), i))
+                .sum::<f64>()
+                / range.len() as f64
+        })
         .collect();
     let threshold = 5.0;
     let left = lateral.iter().filter(|v| **v < -threshold).count();
