@@ -90,7 +90,7 @@ def main() -> int:
         f"(date {date}, evaluation seeds {args.seed}..{args.seed + args.episodes - 1}, {cpu}).",
         "",
         f"Training: `vigil train pusht-dp --data DEMOS --out models/pusht-dp --steps {train_cfg['steps']} "
-        f"--seed {train_cfg['seed']}` on `vigil collect pusht --episodes 250 --seed 0 --out DEMOS` (250 high-tier "
+        f"--seed {train_cfg['seed']} --lr {train_cfg['optimizer']['lr']} --batch-size {train_cfg['batch_size']}` on `vigil collect pusht --episodes 250 --seed 0 --out DEMOS` (250 high-tier "
         f"expert demonstrations, 36,750 frames); U-Net {train_cfg['down_dims']}, batch {train_cfg['batch_size']}, "
         f"lr {train_cfg['optimizer']['lr']}, sampler {train_cfg['sampler']['kind']}-{train_cfg['sampler'].get('steps', '')}.",
         "",
@@ -111,10 +111,11 @@ def main() -> int:
         f"At a mirror-symmetric state (block on the goal position turned by pi, agent on its symmetry axis "
         f"{40} px beyond the stem tip; the axis is the square's anti-diagonal, so walls are symmetric too) the "
         f"policy sampled 256 chunks (`vigil eval pusht-modes --policy models/pusht-dp --batch 256 --seed 0 "
-        f"--png {os.path.basename(modes_png)}`). Mean lateral offset of each chunk's executed actions in the "
-        f"block frame: **{modes['left']} go left, {modes['right']} go right, {modes['centre']} straight** "
+        f"--png {os.path.basename(modes_png)}`). Lateral offset of each chunk's last predicted action in the "
+        f"block frame: **{modes['left']} end left, {modes['right']} right, {modes['centre']} on the axis** "
         f"(|offset| <= {modes['threshold_px']} px); mean {modes['lateral_mean_px']:.1f} px, std "
-        f"{modes['lateral_std_px']:.1f} px.",
+        f"{modes['lateral_std_px']:.1f} px. The policy is stochastic and samples both sides, but as one broad "
+        f"mode around the axis, not two separated modes: multimodality is not clearly shown at this state.",
         "",
         f"![histogram]({os.path.basename(modes_png)})",
         "",
