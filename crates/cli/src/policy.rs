@@ -219,14 +219,18 @@ fn env_config(variation: &str) -> anyhow::Result<vigil_envs::pusht::PushTConfig>
     })
 }
 
+fn load_policy(run: &PolicyRunArgs) -> anyhow::Result<vigil_policy::diffusion::DiffusionPolicy> {
+    vigil_policy::diffusion::DiffusionPolicy::load(&run.policy)
+        .with_context(|| format!("loading the policy in {}", run.policy.display()))
+}
+
 fn run_episodes(
+    policy: &vigil_policy::diffusion::DiffusionPolicy,
     run: &PolicyRunArgs,
     opts: &vigil_policy::rollout::RolloutOptions,
     what: &str,
 ) -> anyhow::Result<Vec<vigil_policy::rollout::PushTRollout>> {
     use rayon::prelude::*;
-    let policy = vigil_policy::diffusion::DiffusionPolicy::load(&run.policy)
-        .with_context(|| format!("loading the policy in {}", run.policy.display()))?;
     let config = env_config(&run.variation)?;
     let mut opts = opts.clone();
     if let Some(s) = &run.sampler {
@@ -242,14 +246,9 @@ fn run_episodes(
             .map(|i| {
                 let seed = run.seed + i as u64;
                 let sample_seed = vigil_core::rng::derive_seed(run.seed, i as u64);
-                let r = vigil_policy::rollout::rollout_pusht(
-                    &policy,
-                    &config,
-                    seed,
-                    sample_seed,
-                    &opts,
-                )
-                .with_context(|| format!("episode {i} (seed {seed})"));
+                let r =
+                    vigil_policy::rollout::rollout_pusht(policy, &config, seed, sample_seed, &opts)
+                        .with_context(|| format!("episode {i} (seed {seed})"));
                 bar.inc(1);
                 r
             })
@@ -288,7 +287,8 @@ pub fn run_eval(command: EvalCommand) -> anyhow::Result<ExitCode> {
     };
     let start = std::time::Instant::now();
     let opts = vigil_policy::rollout::RolloutOptions::default();
-    let rollouts = run_episodes(&args.run, &opts, "evaluating")?;
+    let policy = load_policy(&args.run)?;
+    let rollouts = run_episodes(&policy, &args.run, &opts, "evaluating")?;
     let s = summary(&rollouts, &args.run, start.elapsed().as_secs_f64());
     if args.json {
         print_json(&s)?;
@@ -317,8 +317,7 @@ pub fn run_rollout(command: RolloutCommand) -> anyhow::Result<ExitCode> {
         gif_size: if args.gif_dir.is_some() { 256 } else { 0 },
         ..Default::default()
     };
-    let policy = vigil_policy::diffusion::DiffusionPolicy::load(&args.run.policy)
-        .with_context(|| format!("loading the policy in {}", args.run.policy.display()))?;
+    let policy = load_policy(&args.run)?;
     let spec = vigil_policy::rollout::rollout_spec(&policy, &opts);
     let mut writer = vigil_data::DatasetWriter::create_with(
         &args.out,
@@ -328,7 +327,7 @@ pub fn run_rollout(command: RolloutCommand) -> anyhow::Result<ExitCode> {
         },
     )
     .with_context(|| format!("creating dataset {}", args.out.display()))?;
-    let rollouts = run_episodes(&args.run, &opts, "rolling out")?;
+    let rollouts = run_episodes(&policy, &args.run, &opts, "rolling out")?;
     for r in &rollouts {
         let buffer = vigil_policy::rollout::rollout_buffer(r, &opts)?;
         writer

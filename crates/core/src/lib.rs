@@ -29,6 +29,7 @@ mod chunk;
 mod env;
 mod episode;
 mod error;
+pub mod fs;
 pub mod rng;
 
 pub use chunk::{ActionChunk, ChunkBatch};

@@ -1,7 +1,6 @@
 //! Small file-system helpers for atomic writes: temporary file, fsync, rename, fsync the directory.
 
 use std::fs::{self, File};
-use std::io::Write as _;
 use std::path::{Path, PathBuf};
 
 use crate::error::{DataError, Result};
@@ -15,12 +14,7 @@ pub(crate) fn tmp_path(path: &Path) -> PathBuf {
 
 /// Writes `bytes` to `path` atomically: a reader sees the old file or the complete new one.
 pub(crate) fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
-    let tmp = tmp_path(path);
-    let mut file = File::create(&tmp).map_err(|e| DataError::io(&tmp, e))?;
-    file.write_all(bytes).map_err(|e| DataError::io(&tmp, e))?;
-    file.sync_all().map_err(|e| DataError::io(&tmp, e))?;
-    drop(file);
-    rename_synced(&tmp, path)
+    vigil_core::fs::write_atomic(path, bytes).map_err(|e| DataError::io(path, e))
 }
 
 /// Renames `from` to `to` and syncs the parent directory of `to`, so that the rename survives a crash.
