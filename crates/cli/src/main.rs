@@ -8,6 +8,7 @@ mod bench_dp;
 mod collect;
 mod dataset;
 mod llm;
+mod monitor;
 mod policy;
 mod pusht;
 mod quickstart;
@@ -63,6 +64,9 @@ enum Command {
     /// Evaluate policies.
     #[command(subcommand)]
     Eval(policy::EvalCommand),
+    /// Failure detectors (STAC and baselines): calibrate on rollouts, evaluate, print scores.
+    #[command(subcommand)]
+    Monitor(monitor::Command),
     /// Language models: generate text and score continuations (local GGUF or OpenAI-compatible HTTP).
     #[command(subcommand)]
     Llm(llm::Command),
@@ -98,6 +102,7 @@ fn run(command: Command) -> anyhow::Result<ExitCode> {
         Command::Rollout(c) => policy::run_rollout(c),
         Command::Eval(c) => policy::run_eval(c),
         Command::Llm(c) => llm::run(c),
+        Command::Monitor(c) => monitor::run(c),
         Command::Bench(c) => bench::run(c),
     }
 }

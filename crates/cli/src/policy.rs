@@ -149,6 +149,15 @@ pub struct ModesArgs {
     /// Write the histogram here (PNG).
     #[arg(long)]
     pub png: Option<PathBuf>,
+    /// Closed-loop rollouts of the policy and of the scripted expert from the same state (0 = none).
+    #[arg(long, default_value_t = 128)]
+    pub rollouts: usize,
+    /// Environment steps of each closed-loop rollout.
+    #[arg(long, default_value_t = 120)]
+    pub rollout_steps: usize,
+    /// Write the histogram of the closed-loop block rotations (policy and expert) here (PNG).
+    #[arg(long)]
+    pub rotation_png: Option<PathBuf>,
     /// Print JSON.
     #[arg(long)]
     pub json: bool,
@@ -176,6 +185,9 @@ pub struct PolicyRunArgs {
     /// Worker threads (default: one per core).
     #[arg(long)]
     pub threads: Option<usize>,
+    /// Actions executed per inference step, k (default: the policy's n_action_steps).
+    #[arg(long)]
+    pub execution_horizon: Option<usize>,
 }
 
 /// `vigil rollout pusht` options.
@@ -235,6 +247,9 @@ fn run_episodes(
     let mut opts = opts.clone();
     if let Some(s) = &run.sampler {
         opts.sampler = Some(parse_sampler(s)?);
+    }
+    if run.execution_horizon.is_some() {
+        opts.execution_horizon = run.execution_horizon;
     }
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(run.threads.unwrap_or(0))
@@ -315,6 +330,7 @@ pub fn run_rollout(command: RolloutCommand) -> anyhow::Result<ExitCode> {
         samples: args.batch,
         frames: args.frames,
         gif_size: if args.gif_dir.is_some() { 256 } else { 0 },
+        execution_horizon: args.run.execution_horizon,
         ..Default::default()
     };
     let policy = load_policy(&args.run)?;
@@ -490,9 +506,15 @@ fn run_modes(args: &ModesArgs) -> anyhow::Result<ExitCode> {
         }
         .write_png(png, 900, 450)?;
     }
+    let closed_loop = closed_loop_modes(
+        &policy,
+        [agent[0], agent[1], GOAL_POSE.x, GOAL_POSE.y, angle],
+        args,
+    )?;
     let report = json!({
         "batch": args.batch,
         "seed": args.seed,
+        "closed_loop": closed_loop,
         "state": {"agent": agent, "block": [pose.x, pose.y, pose.angle_rad]},
         "left": left, "right": right, "centre": args.batch - left - right,
         "left_fraction": left as f64 / n, "right_fraction": right as f64 / n,
@@ -514,6 +536,107 @@ fn run_modes(args: &ModesArgs) -> anyhow::Result<ExitCode> {
             mean,
             var.sqrt()
         );
+        for who in ["policy", "expert"] {
+            let c = &closed_loop[who];
+            println!(
+                "closed loop, {who}: {} of {} rollouts turn the block counter-clockwise (> {ROTATION_THRESHOLD_DEG} deg), {} clockwise, {} neither, in {} steps",
+                c["counter_clockwise"],
+                c["rollouts"],
+                c["clockwise"],
+                c["neither"],
+                args.rollout_steps
+            );
+        }
     }
     Ok(ExitCode::SUCCESS)
+}
+
+/// A closed-loop rollout counts as turning the block one way when it rotates it by more than this.
+const ROTATION_THRESHOLD_DEG: f64 = 10.0;
+
+/// Rolls the policy (sampling seeds `derive_seed(seed, i)`) and the scripted expert (episode seeds `i`,
+/// whose side is drawn at random when both sides score alike) out from the same state, and counts which
+/// way each turns the block: the multimodality of the demonstrations against the policy's.
+fn closed_loop_modes(
+    policy: &vigil_policy::diffusion::DiffusionPolicy,
+    state: [f64; 5],
+    args: &ModesArgs,
+) -> anyhow::Result<serde_json::Value> {
+    use rayon::prelude::*;
+    use vigil_core::Env as _;
+    use vigil_envs::pusht::expert::{ExpertConfig, PushTExpert};
+    let config = vigil_envs::pusht::PushTConfig::default();
+    let opts = vigil_policy::rollout::RolloutOptions {
+        max_steps: args.rollout_steps,
+        success_coverage: f64::INFINITY,
+        initial_state: Some(state),
+        ..Default::default()
+    };
+    let policy_deg: Vec<f64> = (0..args.rollouts)
+        .into_par_iter()
+        .map(|i| {
+            let sample_seed = vigil_core::rng::derive_seed(args.seed, i as u64);
+            let r = vigil_policy::rollout::rollout_pusht(policy, &config, 0, sample_seed, &opts)?;
+            let (first, last) = (
+                r.block_poses[0][2],
+                r.block_poses[r.block_poses.len() - 1][2],
+            );
+            Ok((last - first).to_degrees())
+        })
+        .collect::<anyhow::Result<_>>()?;
+    let expert_deg: Vec<f64> = (0..args.rollouts)
+        .into_par_iter()
+        .map(|i| {
+            let mut env = vigil_envs::pusht::PushTEnv::try_new(config.clone())?;
+            env.reset_to_state(state, false, 0)?;
+            let mut expert = PushTExpert::new(ExpertConfig::default(), args.seed);
+            expert.begin_episode(i as u64);
+            let first = env.sim_state().block.angle_rad;
+            let mut angle = first;
+            for _ in 0..args.rollout_steps {
+                let action = expert.act(&env);
+                env.step(&action)?;
+                let now = env.sim_state().block.angle_rad;
+                let turn = std::f64::consts::TAU;
+                angle += (now - angle + turn / 2.0).rem_euclid(turn) - turn / 2.0;
+            }
+            Ok((angle - first).to_degrees())
+        })
+        .collect::<anyhow::Result<_>>()?;
+    let summarise = |deg: &[f64]| {
+        let ccw = deg.iter().filter(|d| **d > ROTATION_THRESHOLD_DEG).count();
+        let cw = deg.iter().filter(|d| **d < -ROTATION_THRESHOLD_DEG).count();
+        json!({
+            "rollouts": deg.len(),
+            "counter_clockwise": ccw,
+            "clockwise": cw,
+            "neither": deg.len() - ccw - cw,
+            "rotation_deg": deg,
+        })
+    };
+    if let Some(png) = &args.rotation_png {
+        let (edges, policy_counts) = vigil_report::Histogram::bin(&policy_deg, -240.0, 240.0, 48);
+        let (_, expert_counts) = vigil_report::Histogram::bin(&expert_deg, -240.0, 240.0, 48);
+        vigil_report::Histogram {
+            title: format!(
+                "block rotation after {} steps from a mirror-symmetric state ({} rollouts each)",
+                args.rollout_steps, args.rollouts
+            ),
+            x_label: "block rotation (deg, counter-clockwise positive)".into(),
+            y_label: "rollouts".into(),
+            bin_edges: edges,
+            groups: vec![
+                ("diffusion policy".into(), policy_counts),
+                ("scripted expert (demonstrations)".into(), expert_counts),
+            ],
+        }
+        .write_png(png, 900, 450)?;
+    }
+    Ok(json!({
+        "steps": args.rollout_steps,
+        "threshold_deg": ROTATION_THRESHOLD_DEG,
+        "measure": "unwrapped block rotation between the start and the last step",
+        "policy": summarise(&policy_deg),
+        "expert": summarise(&expert_deg),
+    }))
 }

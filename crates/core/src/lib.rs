@@ -10,6 +10,8 @@
 //! - [`rng`] holds the seeded random-number helpers: [`rng::seeded`] for vigil's own streams and
 //!   [`rng::NumpyGenerator`], a bit-exact re-implementation of `numpy.random.Generator(PCG64(seed))`, so that
 //!   vigil draws PushT resets exactly as gym-pusht does for the same seed.
+//! - [`DiffusionScoring`] is what the model-based baseline failure detectors (DDPM loss,
+//!   reconstruction, observation embedding) need from a diffusion policy.
 //! - [`Error`] is the one error enum of this crate; every variant carries the offending values.
 //!
 //! ```
@@ -31,8 +33,10 @@ mod episode;
 mod error;
 pub mod fs;
 pub mod rng;
+pub mod scoring;
 
 pub use chunk::{ActionChunk, ChunkBatch};
 pub use env::{Env, Step};
 pub use episode::{Episode, EpisodeOutcome};
 pub use error::{Error, Result};
+pub use scoring::{BoxError, DiffusionScoring};

@@ -426,3 +426,44 @@ pub fn save_policy(
 pub fn weights_path(dir: &Path) -> PathBuf {
     dir.join(WEIGHTS_FILE)
 }
+
+/// The baseline detectors' view of the policy. Reconstruction denoises back with DDPM steps from the
+/// given depth (every training timestep down to 0), as the reference baseline does.
+impl vigil_core::DiffusionScoring for DiffusionPolicy {
+    fn horizon(&self) -> usize {
+        self.config.horizon
+    }
+
+    fn action_dim(&self) -> usize {
+        self.config.action_dim
+    }
+
+    fn ddpm_loss(
+        &self,
+        obs_window: &[f32],
+        chunks: &ChunkBatch,
+        draws: usize,
+        seed: u64,
+    ) -> Result<Vec<f32>, vigil_core::BoxError> {
+        let mut rng = vigil_core::rng::seeded(seed);
+        Ok(DiffusionPolicy::ddpm_loss(
+            self, obs_window, chunks, draws, &mut rng,
+        )?)
+    }
+
+    fn reconstruction_error(
+        &self,
+        obs_window: &[f32],
+        chunks: &ChunkBatch,
+        depth: usize,
+        seed: u64,
+    ) -> Result<Vec<f32>, vigil_core::BoxError> {
+        let mut rng = vigil_core::rng::seeded(seed);
+        let (_, errors) = self.reconstruct(obs_window, chunks, depth, Sampler::Ddpm, &mut rng)?;
+        Ok(errors)
+    }
+
+    fn observation_embedding(&self, obs_window: &[f32]) -> Result<Vec<f32>, vigil_core::BoxError> {
+        Ok(self.embed_observation(obs_window)?)
+    }
+}

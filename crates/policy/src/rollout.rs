@@ -20,7 +20,8 @@
 //! | `observation.image` | `[96, 96, 3]` image | frame at the inference step (optional) |
 //!
 //! Episode metadata (`meta/episodes.jsonl`): `seed`, `variation`, `success`, `max_coverage`,
-//! `final_coverage`, `env_steps`, `sample_seed`.
+//! `final_coverage`, `env_steps`, `sample_seed`, `execution_horizon` (`k`: consecutive chunks
+//! overlap in `h - k` actions, `prev[k..h]` against `curr[0..h-k]`).
 
 use serde::{Deserialize, Serialize};
 use serde_json::json;
@@ -54,6 +55,15 @@ pub struct RolloutOptions {
     pub success_coverage: f64,
     /// Environment steps before the episode is cut (300).
     pub max_steps: usize,
+    /// Actions executed per inference step (`k`; default: the policy's `n_action_steps`). At most
+    /// `horizon - (n_obs_steps - 1)`; the executed actions are always the first `k` of the policy's
+    /// executed range, so the overlap between consecutive chunks is `h - k` actions.
+    #[serde(default)]
+    pub execution_horizon: Option<usize>,
+    /// Start from this PushT state `[agent x, agent y, block x, block y, block angle]` instead of the
+    /// seeded reset (the reset seed still seeds the variation).
+    #[serde(default)]
+    pub initial_state: Option<[f64; 5]>,
 }
 
 impl Default for RolloutOptions {
@@ -65,6 +75,8 @@ impl Default for RolloutOptions {
             gif_size: 0,
             success_coverage: EVAL_SUCCESS_COVERAGE,
             max_steps: 300,
+            execution_horizon: None,
+            initial_state: None,
         }
     }
 }
@@ -105,6 +117,8 @@ pub struct PushTRollout {
     pub variation: String,
     /// Environment steps taken.
     pub env_steps: usize,
+    /// Actions executed per inference step (`k`; fewer only at the end of the episode).
+    pub execution_horizon: usize,
     /// Coverage reached [`RolloutOptions::success_coverage`].
     pub success: bool,
     /// Highest coverage.
@@ -115,6 +129,9 @@ pub struct PushTRollout {
     pub steps: Vec<InferenceStep>,
     /// Every executed action `(x, y)`.
     pub actions: Vec<[f32; 2]>,
+    /// The block pose `[x, y, angle]` before the first action and after every executed action (the
+    /// angle unwrapped: it accumulates whole turns instead of wrapping).
+    pub block_poses: Vec<[f64; 3]>,
     /// Rendered frames of every environment step (when `gif_size > 0`), the first before any action.
     pub gif_frames: Vec<RgbImage>,
 }
@@ -144,24 +161,43 @@ pub fn rollout_pusht(
     config.observe_image = opts.frames;
     let mut env = PushTEnv::try_new(config)?;
     let mut rng = vigil_core::rng::seeded(sample_seed);
-    let mut obs = env.reset(seed);
+    let mut obs = match opts.initial_state {
+        Some(state) => env.reset_to_state(state, false, seed)?,
+        None => env.reset(seed),
+    };
     let keypoints = |o: &vigil_envs::pusht::PushTObs| -> Vec<f32> {
         o.keypoints.iter().map(|v| *v as f32).collect()
     };
     let mut history: Vec<Vec<f32>> = vec![keypoints(&obs); pc.n_obs_steps];
     let sampler = opts.sampler.unwrap_or(pc.sampler);
     let (h, a) = (pc.horizon, pc.action_dim);
-    let range = pc.executed_range();
+    let mut range = pc.executed_range();
+    if let Some(k) = opts.execution_horizon {
+        if k == 0 || range.start + k > h {
+            return Err(PolicyError::Config(format!(
+                "execution horizon {k} must be in 1..={} (horizon {h}, first executed index {})",
+                h - range.start,
+                range.start
+            )));
+        }
+        range = range.start..range.start + k;
+    }
+    let block_pose = |env: &PushTEnv| {
+        let p = env.sim_state().block;
+        [p.x, p.y, p.angle_rad]
+    };
     let mut out = PushTRollout {
         seed,
         sample_seed,
         variation: env_config.variation.name().to_string(),
         env_steps: 0,
+        execution_horizon: range.len(),
         success: false,
         max_coverage: env.coverage(),
         final_coverage: env.coverage(),
         steps: Vec::new(),
         actions: Vec::new(),
+        block_poses: vec![block_pose(&env)],
         gif_frames: Vec::new(),
     };
     if opts.gif_size > 0 {
@@ -183,6 +219,12 @@ pub fn rollout_pusht(
             let action = [f64::from(chunk[i * a]), f64::from(chunk[i * a + 1])];
             let step = env.step(&action)?;
             out.actions.push([chunk[i * a], chunk[i * a + 1]]);
+            let [x, y, angle] = block_pose(&env);
+            let last = out.block_poses.last().map_or(angle, |p| p[2]);
+            // Unwrap: the step's rotation is far below half a turn.
+            let turn = std::f64::consts::TAU;
+            let unwrapped = last + (angle - last + turn / 2.0).rem_euclid(turn) - turn / 2.0;
+            out.block_poses.push([x, y, unwrapped]);
             out.env_steps += 1;
             executed += 1;
             reward = step.reward;
@@ -342,6 +384,8 @@ pub fn rollout_buffer(
     b.extra
         .insert("final_coverage".into(), json!(r.final_coverage));
     b.extra.insert("env_steps".into(), r.env_steps.into());
+    b.extra
+        .insert("execution_horizon".into(), r.execution_horizon.into());
     b.extra
         .insert("success_coverage".into(), json!(opts.success_coverage));
     Ok(b)

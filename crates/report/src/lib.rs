@@ -3,6 +3,7 @@
 //! - [`LinePlot`]: named series of `(x, y)` points, each optionally with a shaded band (e.g. 5-95 %),
 //!   linear or logarithmic y axis — loss curves, cumulative detector scores over time, ROC curves.
 //! - [`Histogram`]: bar charts of pre-binned counts, one or more groups side by side.
+//! - [`BarChart`]: one bar per category with an error bar (e.g. a metric per detector, mean and std over seeds).
 //!
 //! Text is drawn with DejaVu Sans embedded in the binary (the `dejavu` crate), so plots look the same
 //! on a machine without fonts. Drawing goes through `plotters`' bitmap backend.
@@ -297,6 +298,93 @@ impl Histogram {
     }
 }
 
+/// A bar chart: one bar per category, with an optional error bar (e.g. mean and std over seeds).
+#[derive(Debug, Clone, Default)]
+pub struct BarChart {
+    /// Title.
+    pub title: String,
+    /// y-axis label.
+    pub y_label: String,
+    /// y-axis range (`None`: from 0 to 10 % above the highest bar).
+    pub y_range: Option<(f64, f64)>,
+    /// `(category label, value, error half-width)`, drawn left to right.
+    pub bars: Vec<(String, f64, f64)>,
+    /// Colour index into the palette of each bar (same length as `bars`, or empty for one colour).
+    pub colors: Vec<usize>,
+}
+
+impl BarChart {
+    /// Draws the chart into a PNG; category labels are written inside the bars' x range, rotated.
+    ///
+    /// # Errors
+    /// [`ReportError`] naming the file.
+    pub fn write_png(&self, path: &Path, width: u32, height: u32) -> Result<(), ReportError> {
+        register_font();
+        if self.bars.is_empty() {
+            return Err(ReportError::Empty {
+                path: path.to_path_buf(),
+            });
+        }
+        let top = self
+            .bars
+            .iter()
+            .map(|b| b.1 + b.2)
+            .filter(|v| v.is_finite())
+            .fold(0.0, f64::max);
+        let (y0, y1) = self.y_range.unwrap_or((0.0, (top * 1.1).max(1e-9)));
+        let n = self.bars.len();
+        let labels: Vec<String> = self.bars.iter().map(|b| b.0.clone()).collect();
+        let root = BitMapBackend::new(path, (width, height)).into_drawing_area();
+        root.fill(&WHITE).map_err(|e| draw_err(path, e))?;
+        let mut chart = ChartBuilder::on(&root)
+            .caption(&self.title, ("sans-serif", 20))
+            .margin(12)
+            .x_label_area_size(120)
+            .y_label_area_size(60)
+            .build_cartesian_2d(-0.5..(n as f64 - 0.5), y0..y1)
+            .map_err(|e| draw_err(path, e))?;
+        chart
+            .configure_mesh()
+            .disable_x_mesh()
+            .x_labels(n)
+            .x_label_formatter(&|x: &f64| {
+                let i = x.round();
+                if (x - i).abs() < 1e-6 && i >= 0.0 && (i as usize) < labels.len() {
+                    labels[i as usize].clone()
+                } else {
+                    String::new()
+                }
+            })
+            .x_label_style(
+                ("sans-serif", 13)
+                    .into_font()
+                    .transform(FontTransform::Rotate270),
+            )
+            .y_desc(&self.y_label)
+            .draw()
+            .map_err(|e| draw_err(path, e))?;
+        for (i, (_, value, err)) in self.bars.iter().enumerate() {
+            let color = PALETTE[self.colors.get(i).copied().unwrap_or(0) % PALETTE.len()];
+            let x = i as f64;
+            chart
+                .draw_series(std::iter::once(Rectangle::new(
+                    [(x - 0.35, y0), (x + 0.35, value.clamp(y0, y1))],
+                    color.mix(0.7).filled(),
+                )))
+                .map_err(|e| draw_err(path, e))?;
+            if *err > 0.0 {
+                chart
+                    .draw_series(std::iter::once(PathElement::new(
+                        vec![(x, (value - err).max(y0)), (x, (value + err).min(y1))],
+                        BLACK.stroke_width(2),
+                    )))
+                    .map_err(|e| draw_err(path, e))?;
+            }
+        }
+        root.present().map_err(|e| draw_err(path, e))
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -322,6 +410,18 @@ mod tests {
         };
         plot.write_png(&path, 400, 300).unwrap();
         assert!(std::fs::read(&path).unwrap().starts_with(b"\x89PNG"));
+        let bars = dir.path().join("bars.png");
+        BarChart {
+            title: "b".into(),
+            y_label: "balanced accuracy".into(),
+            y_range: Some((0.0, 1.0)),
+            bars: vec![("stac".into(), 0.9, 0.02), ("variance".into(), 0.5, 0.0)],
+            colors: vec![0, 1],
+        }
+        .write_png(&bars, 400, 300)
+        .unwrap();
+        assert!(std::fs::read(&bars).unwrap().starts_with(b"\x89PNG"));
+        assert!(BarChart::default().write_png(&bars, 400, 300).is_err());
         let (edges, counts) = Histogram::bin(&[0.1, 0.2, 0.25, 0.9, 5.0], 0.0, 1.0, 4);
         assert_eq!(counts, vec![2.0, 1.0, 0.0, 2.0]);
         let h = Histogram {

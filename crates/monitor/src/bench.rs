@@ -1,0 +1,157 @@
+//! Timing of the STAC scorer on seeded random data, for the CLI to print next to the policy's sampling
+//! time. (No criterion benchmark: this runs in any build, e.g. `vigil bench`.)
+
+use std::time::Instant;
+
+use rand::Rng as _;
+use serde::{Deserialize, Serialize};
+
+use crate::{KdeBandwidth, MmdBandwidth, Result, StacConfig, StacScorer, Statistic};
+
+/// The timing of one statistic.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct StatTiming {
+    /// The statistic's label, e.g. `stac-mmd/median` ([`Statistic::label`]).
+    pub statistic: String,
+    /// Median nanoseconds per call.
+    pub median_ns: f64,
+    /// Fastest call, nanoseconds.
+    pub min_ns: f64,
+    /// Slowest call, nanoseconds.
+    pub max_ns: f64,
+    /// The distance computed (the same every call), so the work cannot be optimised away.
+    pub value: f64,
+}
+
+/// Timings of the five STAC statistics at one size.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct BenchReport {
+    /// Samples per batch `B` (both batches).
+    pub batch: usize,
+    /// Prediction horizon `h`.
+    pub horizon: usize,
+    /// Execution horizon `k`.
+    pub execution_horizon: usize,
+    /// Action dimension `A` (all kept).
+    pub action_dim: usize,
+    /// Overlap vector length `d = (h - k) A`.
+    pub overlap_dim: usize,
+    /// Timed calls per statistic (after one warm-up call).
+    pub repeats: usize,
+    /// One entry per statistic: MMD median, MMD max-eig, MMD fixed, forward KL max-eig, reverse KL max-eig.
+    pub timings: Vec<StatTiming>,
+}
+
+/// The five statistics [`bench_stac`] times.
+pub fn bench_statistics() -> [Statistic; 5] {
+    [
+        Statistic::Mmd {
+            bandwidth: MmdBandwidth::Median,
+        },
+        Statistic::Mmd {
+            bandwidth: MmdBandwidth::MaxEig,
+        },
+        Statistic::Mmd {
+            bandwidth: MmdBandwidth::Fixed(1e-4),
+        },
+        Statistic::ForwardKl {
+            bandwidth: KdeBandwidth::MaxEig,
+        },
+        Statistic::ReverseKl {
+            bandwidth: KdeBandwidth::MaxEig,
+        },
+    ]
+}
+
+/// Times one scorer call per statistic on seeded random PushT-like batches (`prev` and `curr` of `batch`
+/// chunks each, values of a few hundred), on the calling thread: one warm-up call, then `repeats` timed
+/// calls (at least 1).
+///
+/// # Errors
+/// [`crate::MonitorError::InvalidConfig`] for an invalid shape (e.g. `k >= h`).
+pub fn bench_stac(
+    batch: usize,
+    horizon: usize,
+    execution_horizon: usize,
+    action_dim: usize,
+    repeats: usize,
+    seed: u64,
+) -> Result<BenchReport> {
+    let mut rng = vigil_core::rng::seeded(seed);
+    let n = batch * horizon * action_dim;
+    let mut make = |offset: f32| -> Vec<f32> {
+        let mut v = Vec::with_capacity(n);
+        for _ in 0..batch {
+            let start: Vec<f32> = (0..action_dim)
+                .map(|_| 200.0 + 100.0 * rng.random::<f32>())
+                .collect();
+            for t in 0..horizon {
+                for &s in &start {
+                    v.push(s + offset + (t as f32) * 4.0 * rng.random::<f32>());
+                }
+            }
+        }
+        v
+    };
+    let prev = make(0.0);
+    let curr = make(5.0);
+    let repeats = repeats.max(1);
+    let mut timings = Vec::new();
+    for statistic in bench_statistics() {
+        let config = StacConfig {
+            horizon,
+            execution_horizon,
+            action_dim,
+            dims: None,
+            statistic,
+        };
+        let mut scorer = StacScorer::new(config)?;
+        let value = scorer.distance(&prev, batch, &curr, batch)?;
+        let mut ns: Vec<f64> = (0..repeats)
+            .map(|_| {
+                let t0 = Instant::now();
+                let v = scorer.distance(&prev, batch, &curr, batch);
+                let dt = t0.elapsed().as_nanos() as f64;
+                debug_assert!(v.is_ok());
+                std::hint::black_box(v.ok());
+                dt
+            })
+            .collect();
+        ns.sort_by(f64::total_cmp);
+        let median_ns = crate::stac::median_in_place(&mut ns).unwrap_or(f64::NAN);
+        timings.push(StatTiming {
+            statistic: statistic.label(),
+            median_ns,
+            min_ns: ns.iter().copied().fold(f64::INFINITY, f64::min),
+            max_ns: ns.iter().copied().fold(f64::NEG_INFINITY, f64::max),
+            value,
+        });
+    }
+    Ok(BenchReport {
+        batch,
+        horizon,
+        execution_horizon,
+        action_dim,
+        overlap_dim: (horizon - execution_horizon) * action_dim,
+        repeats,
+        timings,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn bench_runs_on_a_tiny_size() {
+        let r = bench_stac(4, 4, 2, 2, 3, 7).unwrap();
+        assert_eq!(r.timings.len(), 5);
+        assert_eq!(r.overlap_dim, 4);
+        for t in &r.timings {
+            assert!(t.min_ns <= t.median_ns && t.median_ns <= t.max_ns, "{t:?}");
+            assert!(t.value.is_finite(), "{t:?}");
+        }
+        assert_eq!(r.timings[0].statistic, "stac-mmd/median");
+        assert!(bench_stac(4, 4, 4, 2, 1, 7).is_err());
+    }
+}

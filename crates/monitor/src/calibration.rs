@@ -1,0 +1,331 @@
+//! Conformal calibration of the detection threshold from successful calibration episodes.
+//!
+//! Given the final cumulative scores `eta^1..eta^M` of `M` successful calibration episodes and a
+//! miscoverage level `delta`:
+//!
+//! - [`QuantileRule::Conformal`] (the default) takes the `r`-th smallest score (1-indexed) with
+//!   `r = ceil((M + 1)(1 - delta))`. For a test episode exchangeable with the calibration episodes this
+//!   gives `P(eta_test > threshold) <= delta` (split conformal prediction; the thesis's Proposition on
+//!   STAC's FPR). When `r > M` the threshold is `+infinity` (never alarm): rather than storing an infinite
+//!   threshold (which JSON cannot hold) this is reported as
+//!   [`MonitorError::TooFewCalibrationEpisodes`], naming the smallest `M` that works. `r` is computed with
+//!   a relative tolerance of `1e-12` so that an exact integer such as `20 * 0.95` is not rounded up by
+//!   floating-point error.
+//! - [`QuantileRule::Plain`] is `numpy.quantile(scores, 1 - delta)` with linear interpolation, the
+//!   reference code's rule. It lacks the finite-sample correction, so its FPR exceeds `delta` on average
+//!   (for `M = 50`, `delta = 0.05` the expected FPR is about 0.068).
+//!
+//! A [`Calibration`] stores the result with everything needed to reproduce it, as JSON.
+
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+use crate::{MonitorError, Result, StacConfig};
+
+/// How the threshold is taken from the calibration scores.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum QuantileRule {
+    /// The `ceil((M + 1)(1 - delta))`-th smallest score: FPR `<= delta` (the default).
+    #[default]
+    Conformal,
+    /// `numpy.quantile(scores, 1 - delta)`, linear interpolation (the reference code's rule).
+    Plain,
+}
+
+/// `ceil((M + 1)(1 - delta))`, the 1-indexed rank of the conformal threshold (may exceed `M`).
+///
+/// # Errors
+/// [`MonitorError::InvalidDelta`] unless `0 < delta < 1`.
+pub fn conformal_rank(episodes: usize, delta: f64) -> Result<usize> {
+    check_delta(delta)?;
+    let x = (episodes + 1) as f64 * (1.0 - delta);
+    Ok((x - 1e-12 * x).ceil() as usize)
+}
+
+/// The threshold of `scores` (any order) at level `delta` under `rule` (see the [module docs](crate::calibration)).
+///
+/// # Errors
+/// [`MonitorError::InvalidDelta`], [`MonitorError::Empty`], [`MonitorError::NonFinite`], and for the
+/// conformal rule [`MonitorError::TooFewCalibrationEpisodes`] when the threshold would be `+infinity`.
+pub fn threshold(scores: &[f64], delta: f64, rule: QuantileRule) -> Result<f64> {
+    check_delta(delta)?;
+    check_scores("calibration scores", scores)?;
+    let mut sorted = scores.to_vec();
+    sorted.sort_by(f64::total_cmp);
+    let m = sorted.len();
+    match rule {
+        QuantileRule::Conformal => {
+            let rank = conformal_rank(m, delta)?;
+            if rank > m {
+                // Smallest M with ceil((M + 1)(1 - delta)) <= M, i.e. M >= (1 - delta) / delta; the
+                // estimate is checked against `conformal_rank` itself (same rounding) around it.
+                let estimate = ((1.0 - delta) / delta).ceil() as usize;
+                let min_episodes = (estimate.saturating_sub(2).max(1)..=estimate + 2)
+                    .find(|&mm| conformal_rank(mm, delta).is_ok_and(|r| r <= mm))
+                    .unwrap_or(estimate);
+                return Err(MonitorError::TooFewCalibrationEpisodes {
+                    episodes: m,
+                    delta,
+                    rank,
+                    min_episodes,
+                });
+            }
+            Ok(sorted[rank.max(1) - 1])
+        }
+        QuantileRule::Plain => Ok(numpy_quantile_sorted(&sorted, 1.0 - delta)),
+    }
+}
+
+/// `numpy.quantile(sorted, q)` with the default linear method, for sorted nonempty input.
+pub(crate) fn numpy_quantile_sorted(sorted: &[f64], q: f64) -> f64 {
+    let pos = q * (sorted.len() - 1) as f64;
+    let lo = pos.floor() as usize;
+    let hi = (lo + 1).min(sorted.len() - 1);
+    let t = pos - lo as f64;
+    let (a, b) = (sorted[lo], sorted[hi]);
+    // numpy's _lerp: a + t (b - a), evaluated from the nearer end.
+    if t >= 0.5 {
+        b - (b - a) * (1.0 - t)
+    } else {
+        a + (b - a) * t
+    }
+}
+
+fn check_delta(delta: f64) -> Result<()> {
+    if delta > 0.0 && delta < 1.0 {
+        Ok(())
+    } else {
+        Err(MonitorError::InvalidDelta { delta })
+    }
+}
+
+pub(crate) fn check_scores(what: &'static str, scores: &[f64]) -> Result<()> {
+    if scores.is_empty() {
+        return Err(MonitorError::Empty { what });
+    }
+    if let Some((index, &value)) = scores.iter().enumerate().find(|(_, v)| !v.is_finite()) {
+        return Err(MonitorError::NonFinite { what, index, value });
+    }
+    Ok(())
+}
+
+/// A calibrated threshold with its provenance, saved as JSON.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Calibration {
+    /// The file format version, [`Calibration::FORMAT_VERSION`].
+    pub format_version: u32,
+    /// The score's name, e.g. `stac-mmd`.
+    pub score_name: String,
+    /// The config that produced the scores (a [`StacConfig`] for STAC scores).
+    pub config: serde_json::Value,
+    /// The miscoverage level `delta`.
+    pub delta: f64,
+    /// The quantile rule.
+    pub rule: QuantileRule,
+    /// The number of calibration episodes `M`.
+    pub episodes: usize,
+    /// The threshold: alarm when the cumulative score exceeds it (strictly).
+    pub threshold: f64,
+    /// The final cumulative score of each calibration episode, in the order given.
+    pub scores: Vec<f64>,
+}
+
+impl Calibration {
+    /// The format version this crate writes and reads.
+    pub const FORMAT_VERSION: u32 = 1;
+
+    /// Calibrates a threshold from `scores` for a score of any kind.
+    ///
+    /// # Errors
+    /// As [`threshold`].
+    pub fn from_scores(
+        score_name: impl Into<String>,
+        config: serde_json::Value,
+        scores: Vec<f64>,
+        delta: f64,
+        rule: QuantileRule,
+    ) -> Result<Self> {
+        let threshold = threshold(&scores, delta, rule)?;
+        Ok(Self {
+            format_version: Self::FORMAT_VERSION,
+            score_name: score_name.into(),
+            config,
+            delta,
+            rule,
+            episodes: scores.len(),
+            threshold,
+            scores,
+        })
+    }
+
+    /// Calibrates a STAC threshold; the score name is the statistic's name and the config is stored.
+    ///
+    /// # Errors
+    /// [`MonitorError::InvalidConfig`] for an invalid config, otherwise as [`threshold`].
+    pub fn stac(
+        config: &StacConfig,
+        scores: Vec<f64>,
+        delta: f64,
+        rule: QuantileRule,
+    ) -> Result<Self> {
+        config.validate()?;
+        let value = serde_json::to_value(config).expect("StacConfig serialises");
+        Self::from_scores(config.statistic.name(), value, scores, delta, rule)
+    }
+
+    /// The stored config as a [`StacConfig`].
+    ///
+    /// # Errors
+    /// [`MonitorError::ConfigMismatch`] when the config is not a STAC config.
+    pub fn stac_config(&self) -> Result<StacConfig> {
+        serde_json::from_value(self.config.clone()).map_err(|source| MonitorError::ConfigMismatch {
+            expected: "StacConfig",
+            source,
+        })
+    }
+
+    /// Writes the calibration as pretty JSON, atomically (the old file or the complete new one).
+    ///
+    /// # Errors
+    /// [`MonitorError::Io`] naming the file.
+    pub fn save(&self, path: impl AsRef<Path>) -> Result<()> {
+        let path = path.as_ref();
+        let mut bytes = serde_json::to_vec_pretty(self).expect("Calibration serialises");
+        bytes.push(b'\n');
+        vigil_core::fs::write_atomic(path, &bytes).map_err(|source| MonitorError::Io {
+            path: path.to_owned(),
+            source,
+        })
+    }
+
+    /// Reads a calibration written by [`Calibration::save`] and checks it.
+    ///
+    /// # Errors
+    /// [`MonitorError::Io`] or [`MonitorError::Json`] (whose message names the field, line and column)
+    /// naming the file; [`MonitorError::InvalidCalibrationFile`] naming the file and the field when the
+    /// version is unknown, `episodes` differs from the number of scores, a score or `delta` is invalid, or
+    /// the stored threshold differs from the one the scores, delta and rule give.
+    pub fn load(path: impl AsRef<Path>) -> Result<Self> {
+        let path = path.as_ref();
+        let text = std::fs::read_to_string(path).map_err(|source| MonitorError::Io {
+            path: path.to_owned(),
+            source,
+        })?;
+        let cal: Self = serde_json::from_str(&text).map_err(|source| MonitorError::Json {
+            path: path.to_owned(),
+            source,
+        })?;
+        cal.check(path)?;
+        Ok(cal)
+    }
+
+    fn check(&self, path: &Path) -> Result<()> {
+        let invalid = |field, reason: String| MonitorError::InvalidCalibrationFile {
+            path: PathBuf::from(path),
+            field,
+            reason,
+        };
+        if self.format_version != Self::FORMAT_VERSION {
+            return Err(invalid(
+                "format_version",
+                format!(
+                    "version {} is not supported (this build reads {})",
+                    self.format_version,
+                    Self::FORMAT_VERSION
+                ),
+            ));
+        }
+        if self.episodes != self.scores.len() {
+            return Err(invalid(
+                "episodes",
+                format!(
+                    "{} but {} scores are stored",
+                    self.episodes,
+                    self.scores.len()
+                ),
+            ));
+        }
+        let recomputed = threshold(&self.scores, self.delta, self.rule).map_err(|e| {
+            let field = match e {
+                MonitorError::InvalidDelta { .. }
+                | MonitorError::TooFewCalibrationEpisodes { .. } => "delta",
+                _ => "scores",
+            };
+            invalid(field, e.to_string())
+        })?;
+        if recomputed.to_bits() != self.threshold.to_bits() {
+            return Err(invalid(
+                "threshold",
+                format!(
+                    "{} but the scores, delta and rule give {recomputed}",
+                    self.threshold
+                ),
+            ));
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn conformal_rank_and_threshold() {
+        assert_eq!(conformal_rank(50, 0.05).unwrap(), 49); // ceil(51 * 0.95) = ceil(48.45)
+        assert_eq!(conformal_rank(19, 0.05).unwrap(), 19); // 20 * 0.95 = 19 exactly, not 20
+        let scores: Vec<f64> = (1..=50).rev().map(f64::from).collect();
+        assert_eq!(
+            threshold(&scores, 0.05, QuantileRule::Conformal).unwrap(),
+            49.0
+        );
+    }
+
+    #[test]
+    fn conformal_threshold_is_undefined_for_small_m() {
+        let scores: Vec<f64> = (1..=10).map(f64::from).collect();
+        match threshold(&scores, 0.05, QuantileRule::Conformal) {
+            Err(MonitorError::TooFewCalibrationEpisodes {
+                episodes: 10,
+                rank: 11,
+                min_episodes: 19,
+                ..
+            }) => {}
+            other => panic!("{other:?}"),
+        }
+        // The plain rule is defined: numpy.quantile(1..=10, 0.95) = 9.55.
+        let plain = threshold(&scores, 0.05, QuantileRule::Plain).unwrap();
+        assert!((plain - 9.55).abs() < 1e-12, "{plain}");
+    }
+
+    #[test]
+    fn plain_rule_matches_numpy_quantile() {
+        // numpy.quantile([3, 1, 4, 1.5, 9], 0.9) = 7.0; numpy.quantile(..., 0.95) = 8.0;
+        // numpy.quantile([2.5], 0.95) = 2.5; numpy.quantile([0.1, 0.7, 0.2, 0.4], 0.95) = 0.655.
+        let s = [3.0, 1.0, 4.0, 1.5, 9.0];
+        assert!((threshold(&s, 0.1, QuantileRule::Plain).unwrap() - 7.0).abs() < 1e-12);
+        assert!((threshold(&s, 0.05, QuantileRule::Plain).unwrap() - 8.0).abs() < 1e-12);
+        assert_eq!(threshold(&[2.5], 0.05, QuantileRule::Plain).unwrap(), 2.5);
+        let t = threshold(&[0.1, 0.7, 0.2, 0.4], 0.05, QuantileRule::Plain).unwrap();
+        assert!((t - 0.655).abs() < 1e-12, "{t}");
+    }
+
+    #[test]
+    fn invalid_inputs() {
+        assert!(matches!(
+            threshold(&[1.0], 0.0, QuantileRule::Plain),
+            Err(MonitorError::InvalidDelta { .. })
+        ));
+        assert!(matches!(
+            threshold(&[], 0.1, QuantileRule::Plain),
+            Err(MonitorError::Empty { .. })
+        ));
+        assert!(matches!(
+            threshold(&[1.0, f64::NAN], 0.1, QuantileRule::Plain),
+            Err(MonitorError::NonFinite { index: 1, .. })
+        ));
+    }
+}

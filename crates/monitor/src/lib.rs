@@ -1,0 +1,72 @@
+//! Runtime failure detection for diffusion policies: STAC, its conformal calibration, a streaming
+//! detector and offline metrics.
+//!
+//! # Brief overview
+//! - [`StacConfig`] describes the chunks (`h`, `k`, `A`, kept dims) and the [`Statistic`]: `stac-mmd`
+//!   (RBF MMD, bandwidth [`MmdBandwidth`]), `stac-fkl` / `stac-rkl` (Gaussian KDE KL in either direction,
+//!   bandwidth [`KdeBandwidth`]). The [`stac`] module docs define each one exactly.
+//! - [`StacScorer`] computes the distance between the overlapping parts of two consecutive `[B, h, A]`
+//!   batches of sampled chunks, reusing its buffers so that a control loop allocates nothing per step.
+//! - [`Calibration`] turns the final cumulative scores of successful calibration episodes into a
+//!   threshold ([`QuantileRule::Conformal`] by default, which bounds the false-positive rate by `delta`),
+//!   and saves/loads it as JSON.
+//! - [`StacDetector`] is the push-model runtime detector: [`StacDetector::observe`] takes each step's batch
+//!   and returns a [`Verdict`] (score, running sum, latched alarm). [`cumulative_scores`] and
+//!   [`first_exceedance`] are the offline equivalents.
+//! - [`evaluate`] computes [`Metrics`] (TP/TN/FP/FN, rates, balanced accuracy, F1, AUROC, detection
+//!   times) over labelled episodes ([`EpisodeScores`]); [`roc_curve`] gives the curve to plot.
+//! - [`ScoreKind`] names every score function of the evaluation (STAC and the baselines: output
+//!   variance, temporal min, DDPM loss, reconstruction, embedding Mahalanobis); [`Scorer`] computes their
+//!   per-step and cumulative scores over [`RolloutEpisode`]s read by [`read_rollouts`], and calibrates
+//!   them ([`Scorer::calibrate`]). The model-based ones use the policy through
+//!   [`vigil_core::DiffusionScoring`].
+//! - [`bench_stac`] times the scorer for the CLI; [`MonitorError`] is the crate's one error type.
+//!
+//! The modules' docs hold the exact definitions: [`stac`] (overlap, statistics, bandwidths, KL directions),
+//! [`calibration`] (the quantile rules), [`detector`] (steps and the running sum) and [`metrics`].
+//!
+//! ```
+//! use vigil_monitor::{Calibration, QuantileRule, StacConfig, StacDetector, StacScorer};
+//!
+//! // Two batches of B = 4 chunks, h = 16, A = 2 ([B, h, A] row-major): straight lines that `curr`
+//! // continues from where `prev` is after k = 8 steps.
+//! let config = StacConfig::default();
+//! let line = |b: usize, t0: usize| -> Vec<f32> {
+//!     (0..16).flat_map(|t| [(t0 + t) as f32 * 3.0 + b as f32, 100.0 + b as f32]).collect()
+//! };
+//! let prev: Vec<f32> = (0..4).flat_map(|b| line(b, 0)).collect();
+//! let curr: Vec<f32> = (0..4).flat_map(|b| line(b, 8)).collect();
+//! let mut scorer = StacScorer::new(config.clone())?;
+//! let consistent = scorer.distance(&prev, 4, &curr, 4)?;
+//! assert!(consistent < 1e-9); // the overlaps coincide
+//!
+//! // Calibrate on the final scores of 40 successful episodes, then monitor a new episode.
+//! let scores: Vec<f64> = (0..40).map(|i| 0.5 + 0.01 * f64::from(i)).collect();
+//! let calibration = Calibration::stac(&config, scores, 0.05, QuantileRule::Conformal)?;
+//! assert_eq!(calibration.threshold, 0.5 + 0.01 * 38.0); // ceil(41 * 0.95) = 39th smallest
+//! let mut detector = StacDetector::new(&calibration)?;
+//! assert_eq!(detector.observe(&prev, 4)?.score, None); // first step: nothing to compare with
+//! let verdict = detector.observe(&curr, 4)?;
+//! assert!(!verdict.alarm && verdict.cumulative < 1e-9);
+//! # Ok::<(), vigil_monitor::MonitorError>(())
+//! ```
+#![warn(missing_docs)]
+
+pub mod bench;
+pub mod calibration;
+pub mod detector;
+mod error;
+mod linalg;
+pub mod metrics;
+pub mod rollouts;
+pub mod scores;
+pub mod stac;
+
+pub use bench::{BenchReport, StatTiming, bench_stac, bench_statistics};
+pub use calibration::{Calibration, QuantileRule, conformal_rank, threshold};
+pub use detector::{StacDetector, Verdict, cumulative_scores, first_exceedance};
+pub use error::{MonitorError, Result};
+pub use metrics::{EpisodeScores, Metrics, auroc, evaluate, roc_curve};
+pub use rollouts::{RolloutEpisode, read_rollouts};
+pub use scores::{FittedScore, Gaussian, ScoreConfig, ScoreKind, Scorer, running_sum};
+pub use stac::{KdeBandwidth, MmdBandwidth, StacConfig, StacScorer, Statistic, stac_distance};

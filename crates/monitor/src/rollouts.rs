@@ -1,0 +1,204 @@
+//! Recorded rollouts, as the offline detectors read them.
+//!
+//! A rollout dataset (written by `vigil rollout pusht`, layout in `docs/dataset-format.md`) has one row
+//! per policy inference step. The detectors use only what a deployed robot would have: the
+//! observation window the policy conditioned on, the executed chunk, the extra batch of sampled
+//! chunks, and the environment step; the episode's `success` is the label.
+
+use std::path::{Path, PathBuf};
+
+use crate::{MonitorError, Result};
+
+/// One recorded episode: `T` inference steps.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RolloutEpisode {
+    /// The dataset it came from.
+    pub dataset: PathBuf,
+    /// Episode index in the dataset.
+    pub index: usize,
+    /// Reset seed (episode metadata `seed`), when recorded.
+    pub seed: Option<u64>,
+    /// Variation name (episode metadata `variation`).
+    pub variation: String,
+    /// Whether the policy succeeded (the label: a failed episode is a positive).
+    pub success: bool,
+    /// Prediction horizon `h`.
+    pub horizon: usize,
+    /// Action dimension `A`.
+    pub action_dim: usize,
+    /// Sampled chunks per step `B`.
+    pub batch: usize,
+    /// Length of one flattened observation window.
+    pub window_len: usize,
+    /// Actions executed per inference step `k` (consecutive chunks overlap in `h - k` actions).
+    pub execution_horizon: usize,
+    /// Environment step of each inference step, `[T]`.
+    pub env_steps: Vec<usize>,
+    /// Observation windows, `[T, window_len]`.
+    pub obs_windows: Vec<f32>,
+    /// Executed chunks, `[T, h, A]`.
+    pub chunks: Vec<f32>,
+    /// Sampled chunks, `[T, B, h, A]`.
+    pub samples: Vec<f32>,
+}
+
+impl RolloutEpisode {
+    /// Inference steps `T`.
+    pub fn steps(&self) -> usize {
+        self.env_steps.len()
+    }
+
+    /// The observation window of step `t`.
+    pub fn window(&self, t: usize) -> &[f32] {
+        &self.obs_windows[t * self.window_len..(t + 1) * self.window_len]
+    }
+
+    /// The executed chunk of step `t`, `[h, A]`.
+    pub fn chunk(&self, t: usize) -> &[f32] {
+        let per = self.horizon * self.action_dim;
+        &self.chunks[t * per..(t + 1) * per]
+    }
+
+    /// The sampled chunks of step `t`, `[B, h, A]`.
+    pub fn samples(&self, t: usize) -> &[f32] {
+        let per = self.batch * self.horizon * self.action_dim;
+        &self.samples[t * per..(t + 1) * per]
+    }
+}
+
+fn invalid(dataset: &Path, field: &str, reason: impl Into<String>) -> MonitorError {
+    MonitorError::InvalidRollouts {
+        path: dataset.to_owned(),
+        field: field.to_owned(),
+        reason: reason.into(),
+    }
+}
+
+/// Reads every episode of a rollout dataset.
+///
+/// # Errors
+/// [`MonitorError::Data`] when the dataset cannot be read; [`MonitorError::InvalidRollouts`] naming
+/// the dataset and the column or field when it lacks `action.samples` (record with `--batch B`),
+/// shapes disagree, or an episode has no `success` label.
+pub fn read_rollouts(dir: &Path) -> Result<Vec<RolloutEpisode>> {
+    let dataset = vigil_data::Dataset::open(dir).map_err(|e| MonitorError::Data {
+        path: dir.to_owned(),
+        source: Box::new(e),
+    })?;
+    let features = &dataset.info().features;
+    let shape = |name: &str| -> Result<Vec<usize>> {
+        features.get(name).map(|f| f.shape.clone()).ok_or_else(|| {
+            invalid(
+                dir,
+                name,
+                "no such column (record the rollouts with --batch B)",
+            )
+        })
+    };
+    let samples_shape = shape("action.samples")?;
+    let chunk_shape = shape("action.chunk")?;
+    let window_shape = shape("observation.window")?;
+    let [batch, horizon, action_dim] = samples_shape[..] else {
+        return Err(invalid(
+            dir,
+            "action.samples",
+            format!("shape {samples_shape:?} is not [B, h, A]"),
+        ));
+    };
+    if chunk_shape != [horizon, action_dim] {
+        return Err(invalid(
+            dir,
+            "action.chunk",
+            format!("shape {chunk_shape:?} does not match action.samples {samples_shape:?}"),
+        ));
+    }
+    let window_len: usize = window_shape.iter().product();
+    let mut out = Vec::with_capacity(dataset.num_episodes());
+    for meta in dataset.episodes() {
+        let index = meta.episode_index;
+        let ep = dataset
+            .read_episode(index)
+            .map_err(|e| MonitorError::Data {
+                path: dir.to_owned(),
+                source: Box::new(e),
+            })?;
+        let field = |name: &str| format!("episode {index}: {name}");
+        let success = meta
+            .success
+            .ok_or_else(|| invalid(dir, &field("success"), "missing from meta/episodes.jsonl"))?;
+        let column_err = |e: vigil_data::DataError| MonitorError::Data {
+            path: dir.to_owned(),
+            source: Box::new(e),
+        };
+        let env_steps: Vec<usize> = ep
+            .i64_column("env_step")
+            .map_err(column_err)?
+            .iter()
+            .map(|v| usize::try_from(*v).unwrap_or(0))
+            .collect();
+        let execution_horizon = match meta
+            .extra
+            .get("execution_horizon")
+            .and_then(serde_json::Value::as_u64)
+        {
+            Some(k) => k as usize,
+            // Older recordings: the stride between the first two inference steps.
+            None if env_steps.len() >= 2 => env_steps[1] - env_steps[0],
+            None => horizon / 2,
+        };
+        if execution_horizon == 0 || execution_horizon >= horizon {
+            return Err(invalid(
+                dir,
+                &field("execution_horizon"),
+                format!("{execution_horizon} is not in 1..{horizon}"),
+            ));
+        }
+        let episode = RolloutEpisode {
+            dataset: dir.to_owned(),
+            index,
+            seed: meta.extra.get("seed").and_then(serde_json::Value::as_u64),
+            variation: meta
+                .extra
+                .get("variation")
+                .and_then(|v| v.as_str())
+                .unwrap_or("")
+                .to_owned(),
+            success,
+            horizon,
+            action_dim,
+            batch,
+            window_len,
+            execution_horizon,
+            obs_windows: ep
+                .f32_column("observation.window")
+                .map_err(column_err)?
+                .to_vec(),
+            chunks: ep.f32_column("action.chunk").map_err(column_err)?.to_vec(),
+            samples: ep
+                .f32_column("action.samples")
+                .map_err(column_err)?
+                .to_vec(),
+            env_steps,
+        };
+        let t = episode.steps();
+        for (name, len, per) in [
+            ("observation.window", episode.obs_windows.len(), window_len),
+            ("action.chunk", episode.chunks.len(), horizon * action_dim),
+            (
+                "action.samples",
+                episode.samples.len(),
+                batch * horizon * action_dim,
+            ),
+        ] {
+            if len != t * per {
+                return Err(invalid(
+                    dir,
+                    &field(name),
+                    format!("{len} values for {t} steps of {per}"),
+                ));
+            }
+        }
+        out.push(episode);
+    }
+    Ok(out)
+}

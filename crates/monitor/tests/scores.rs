@@ -1,0 +1,301 @@
+//! The score functions over recorded episodes: hand-computed values, the temporal joining, the
+//! embedding fit, calibration round trips and the rollout reader's errors.
+#![allow(clippy::needless_range_loop)] // steps index several parallel arrays
+
+use vigil_core::{BoxError, ChunkBatch, DiffusionScoring};
+use vigil_monitor::{
+    Calibration, Gaussian, QuantileRule, RolloutEpisode, ScoreConfig, ScoreKind, Scorer,
+    StacConfig, StacScorer,
+};
+
+const H: usize = 4;
+const K: usize = 2;
+const A: usize = 2;
+const B: usize = 3;
+
+/// An episode of `t` steps with window length 2; sample `b` of step `t` at index `i`, dim `d` is
+/// `f(t, b, i, d)`; the executed chunk is sample 0 shifted by 0.5.
+fn episode(
+    t_len: usize,
+    success: bool,
+    f: impl Fn(usize, usize, usize, usize) -> f32,
+) -> RolloutEpisode {
+    let mut samples = Vec::new();
+    let mut chunks = Vec::new();
+    let mut windows = Vec::new();
+    for t in 0..t_len {
+        for b in 0..B {
+            for i in 0..H {
+                for d in 0..A {
+                    samples.push(f(t, b, i, d));
+                }
+            }
+        }
+        for i in 0..H {
+            for d in 0..A {
+                chunks.push(f(t, 0, i, d) + 0.5);
+            }
+        }
+        windows.extend([t as f32, 1.0 + (t * t) as f32]);
+    }
+    RolloutEpisode {
+        dataset: "synthetic".into(),
+        index: 0,
+        seed: Some(7),
+        variation: "default".into(),
+        success,
+        horizon: H,
+        action_dim: A,
+        batch: B,
+        window_len: 2,
+        execution_horizon: K,
+        env_steps: (0..t_len).map(|t| t * K).collect(),
+        obs_windows: windows,
+        chunks,
+        samples,
+    }
+}
+
+fn smooth(t: usize, b: usize, i: usize, d: usize) -> f32 {
+    ((t * K + i) as f32) * (1.0 + d as f32) + 0.1 * b as f32
+}
+
+#[test]
+fn output_variance_and_temporal_min_match_hand_values() {
+    let ep = episode(3, true, smooth);
+    let var = Scorer::new(ScoreConfig::of(ScoreKind::OutputVariance), None).unwrap();
+    let s = var.step_scores(&ep).unwrap();
+    // Samples differ by 0.1 * b, b = 0, 1, 2: population variance 0.01 * 2 / 3 at every entry.
+    for v in &s {
+        assert!((v.unwrap() - 0.02 / 3.0).abs() < 1e-6, "{s:?}");
+    }
+    let min = Scorer::new(ScoreConfig::of(ScoreKind::TemporalMin), None).unwrap();
+    let s = min.step_scores(&ep).unwrap();
+    assert_eq!(s[0], None, "no previous chunk at the first step");
+    // prev executed [K..H] = sample 0 of t-1 + 0.5 = sample 0 of t over the overlap + 0.5; the nearest
+    // current sample is b = 2 (0.2 above sample 0): 0.3 in each of the (H-K)*A = 4 entries.
+    for v in &s[1..] {
+        assert!((v.unwrap() - (4.0 * 0.09_f64).sqrt()).abs() < 1e-5, "{s:?}");
+    }
+    let c = min.cumulative(&ep).unwrap();
+    assert_eq!(c.len(), 3);
+    assert!((c[2] - 2.0 * (0.36_f64).sqrt()).abs() < 1e-5);
+}
+
+#[test]
+fn stac_scores_are_the_stac_distance_of_consecutive_batches() {
+    let ep = episode(4, false, |t, b, i, d| {
+        smooth(t, b, i, d) + ((t * 7 + b * 3 + i) % 5) as f32
+    });
+    for kind in [ScoreKind::StacMmd, ScoreKind::StacFkl, ScoreKind::StacRkl] {
+        let scorer = Scorer::new(ScoreConfig::of(kind), None).unwrap();
+        let s = scorer.step_scores(&ep).unwrap();
+        let mut direct = StacScorer::new(StacConfig {
+            horizon: H,
+            execution_horizon: K,
+            action_dim: A,
+            dims: None,
+            statistic: kind.statistic().unwrap(),
+        })
+        .unwrap();
+        assert_eq!(s[0], None);
+        for t in 1..4 {
+            let want = direct
+                .distance(ep.samples(t - 1), B, ep.samples(t), B)
+                .unwrap();
+            assert_eq!(s[t], Some(want), "{kind} step {t}");
+        }
+    }
+}
+
+/// A fake policy: the "loss" of a chunk is its mean value plus the window's first entry; the
+/// reconstruction error is depth / 100; the embedding is the window.
+struct Fake;
+
+impl DiffusionScoring for Fake {
+    fn horizon(&self) -> usize {
+        H
+    }
+    fn action_dim(&self) -> usize {
+        A
+    }
+    fn ddpm_loss(
+        &self,
+        obs_window: &[f32],
+        chunks: &ChunkBatch,
+        _draws: usize,
+        _seed: u64,
+    ) -> Result<Vec<f32>, BoxError> {
+        let [b, h, a] = chunks.shape();
+        Ok((0..b)
+            .map(|i| chunks.sample(i).iter().sum::<f32>() / (h * a) as f32 + obs_window[0])
+            .collect())
+    }
+    fn reconstruction_error(
+        &self,
+        _obs_window: &[f32],
+        chunks: &ChunkBatch,
+        depth: usize,
+        _seed: u64,
+    ) -> Result<Vec<f32>, BoxError> {
+        Ok(vec![depth as f32 / 100.0; chunks.shape()[0]])
+    }
+    fn observation_embedding(&self, obs_window: &[f32]) -> Result<Vec<f32>, BoxError> {
+        Ok(obs_window.to_vec())
+    }
+}
+
+#[test]
+fn model_scores_join_the_previous_executed_actions_and_condition_on_the_previous_window() {
+    let ep = episode(3, true, smooth);
+    let config = ScoreConfig {
+        model_samples: 2,
+        ..ScoreConfig::of(ScoreKind::TemporalDdpmLoss)
+    };
+    let s = Scorer::new(config, Some(&Fake))
+        .unwrap()
+        .step_scores(&ep)
+        .unwrap();
+    assert_eq!(s[0], None);
+    for t in 1..3 {
+        // Joined chunk b: executed chunk of t-1 at [0..K], sample b of t at [0..H-K] after it.
+        let mut want = 0.0;
+        for b in 0..2 {
+            let mut sum = 0.0;
+            for i in 0..H {
+                for d in 0..A {
+                    sum += if i < K {
+                        f64::from(ep.chunk(t - 1)[i * A + d])
+                    } else {
+                        f64::from(smooth(t, b, i - K, d))
+                    };
+                }
+            }
+            want += sum / (H * A) as f64 + f64::from(ep.window(t - 1)[0]);
+        }
+        want /= 2.0;
+        assert!(
+            (s[t].unwrap() - want).abs() < 1e-4,
+            "step {t}: {s:?} vs {want}"
+        );
+    }
+    let recon = Scorer::new(ScoreConfig::of(ScoreKind::Recon), Some(&Fake)).unwrap();
+    let s = recon.step_scores(&ep).unwrap();
+    // Mean of 5, 10, 25, 50 over 100.
+    assert!(s.iter().all(|v| (v.unwrap() - 0.225).abs() < 1e-6), "{s:?}");
+    assert!(matches!(
+        Scorer::new(ScoreConfig::of(ScoreKind::DdpmLoss), None),
+        Err(vigil_monitor::MonitorError::NeedsPolicy { .. })
+    ));
+}
+
+#[test]
+fn gaussian_fit_and_distance() {
+    // Points on a 2-D grid: mean (1, 2), covariance diag(var_x, var_y).
+    let pts: Vec<f64> = [(0.0, 1.0), (2.0, 1.0), (0.0, 3.0), (2.0, 3.0)]
+        .iter()
+        .flat_map(|(x, y)| [*x, *y])
+        .collect();
+    let g = Gaussian::fit(&pts, 2, 0.0).unwrap();
+    assert_eq!(g.mean, vec![1.0, 2.0]);
+    // ddof = 1: variance of (0, 2, 0, 2) is 4/3 in each coordinate.
+    let d = g.distance(&[1.0 + (4.0_f64 / 3.0).sqrt(), 2.0]);
+    assert!((d - 1.0).abs() < 1e-9, "{d}");
+    assert!(Gaussian::fit(&pts[..2], 2, 0.0).is_err(), "one point");
+}
+
+#[test]
+fn calibration_round_trips_and_leaves_each_embedding_episode_out() {
+    let episodes: Vec<RolloutEpisode> = (0..25)
+        .map(|e| {
+            let mut ep = episode(3 + e % 3, true, |t, b, i, d| {
+                smooth(t, b, i, d) + ((e * 13 + t * 7 + b * 3 + i) % 5) as f32
+            });
+            ep.index = e;
+            for (j, w) in ep.obs_windows.iter_mut().enumerate() {
+                *w += ((e * 31 + j * 17) % 11) as f32 * 0.3;
+            }
+            ep
+        })
+        .collect();
+    let refs: Vec<&RolloutEpisode> = episodes.iter().collect();
+    let dir = tempfile::tempdir().unwrap();
+    for kind in [ScoreKind::StacMmd, ScoreKind::EmbeddingMahalanobis] {
+        let scorer = Scorer::new(ScoreConfig::of(kind), Some(&Fake)).unwrap();
+        let cal = scorer
+            .calibrate(&refs, 0.1, QuantileRule::Conformal)
+            .unwrap();
+        assert_eq!(cal.episodes, 25);
+        let path = dir.path().join(format!("{kind}.json"));
+        cal.save(&path).unwrap();
+        let loaded = Calibration::load(&path).unwrap();
+        let again = Scorer::from_calibration(&loaded, Some(&Fake)).unwrap();
+        assert_eq!(again.kind(), kind);
+        if kind == ScoreKind::EmbeddingMahalanobis {
+            // The file's Gaussian is fitted on all episodes; each calibration score used the others
+            // only, so it is at least as large as the in-sample score.
+            let in_sample: Vec<f64> = refs
+                .iter()
+                .map(|e| *again.cumulative(e).unwrap().last().unwrap())
+                .collect();
+            let larger = cal
+                .scores
+                .iter()
+                .zip(&in_sample)
+                .filter(|(held_out, inside)| *held_out > *inside)
+                .count();
+            assert!(
+                larger >= 20,
+                "{larger} of 25 held-out scores above in-sample"
+            );
+        } else {
+            let finals: Vec<f64> = refs
+                .iter()
+                .map(|e| *again.cumulative(e).unwrap().last().unwrap())
+                .collect();
+            assert_eq!(
+                finals, cal.scores,
+                "a loaded calibration scores as it was calibrated"
+            );
+        }
+    }
+}
+
+#[test]
+fn score_names_parse_and_unknown_names_list_the_known_ones() {
+    for kind in ScoreKind::ALL {
+        assert_eq!(ScoreKind::from_name(kind.name()).unwrap(), kind);
+    }
+    let err = ScoreKind::from_name("stac-foo").unwrap_err().to_string();
+    assert!(
+        err.contains("stac-foo") && err.contains("embedding-mahalanobis"),
+        "{err}"
+    );
+}
+
+#[test]
+fn reading_rollouts_without_samples_names_the_column() {
+    use vigil_data::{DType, DatasetSpec, DatasetWriter, EpisodeBuffer, FeatureSpec};
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("rollouts");
+    let spec = DatasetSpec::new(10, "pusht")
+        .with_feature(
+            "observation.window",
+            FeatureSpec::new(DType::Float32, [2, 2]),
+        )
+        .with_feature("action.chunk", FeatureSpec::new(DType::Float32, [H, A]))
+        .with_feature("env_step", FeatureSpec::new(DType::Int64, [1]));
+    let mut w = DatasetWriter::create(&path, spec).unwrap();
+    let mut ep = EpisodeBuffer::new("t");
+    ep.success = Some(true);
+    ep.set("observation.window", vec![0f32; 4]);
+    ep.set("action.chunk", vec![0f32; H * A]);
+    ep.set("env_step", vec![0i64]);
+    w.add_episode(&ep).unwrap();
+    w.finish().unwrap();
+    let err = vigil_monitor::read_rollouts(&path).unwrap_err().to_string();
+    assert!(
+        err.contains("action.samples") && err.contains("rollouts"),
+        "{err}"
+    );
+}
