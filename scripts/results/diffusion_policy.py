@@ -42,19 +42,29 @@ def main() -> int:
     ap.add_argument("--record-episodes", type=int, default=10, help="episodes of the timed recording runs")
     ap.add_argument("--record-batches", default="64,256")
     ap.add_argument("--out", default="results/diffusion-policy")
+    ap.add_argument("--only-modes", action="store_true",
+                    help="rerun only the multimodality measurement; keep the evaluations and recording timings "
+                         "of the existing OUT.json")
     args = ap.parse_args()
     date = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d")
     with open(os.path.join(args.policy, "train_config.json")) as f:
         train_cfg = json.load(f)
     evals = {}
-    for v in VARIATIONS:
+    previous = None
+    if args.only_modes:
+        with open(args.out + ".json") as f:
+            previous = json.load(f)
+        evals = previous["evals"]
+    for v in VARIATIONS if previous is None else []:
         evals[v] = run_json([args.vigil, "eval", "pusht", "--policy", args.policy, "--episodes", str(args.episodes),
                              "--seed", str(args.seed), "--variation", v, "--json"])
     modes_png = args.out + "-modes.png"
+    rotation_png = args.out + "-rotation.png"
     modes = run_json([args.vigil, "eval", "pusht-modes", "--policy", args.policy, "--batch", "256", "--seed", "0",
-                      "--png", modes_png, "--json"])
-    recording = []
-    for b in [int(x) for x in args.record_batches.split(",") if x]:
+                      "--rollouts", "128", "--rollout-steps", "120",
+                      "--png", modes_png, "--rotation-png", rotation_png, "--json"])
+    recording = [] if previous is None else previous["recording"]
+    for b in [int(x) for x in args.record_batches.split(",") if x] if previous is None else []:
         tmp = f"/tmp/vigil-record-b{b}"
         shutil.rmtree(tmp, ignore_errors=True)
         cmd = [args.vigil, "rollout", "pusht", "--policy", args.policy, "--episodes", str(args.record_episodes),
@@ -77,7 +87,10 @@ def main() -> int:
             cpu = next(line.split(":", 1)[1].strip() for line in f if line.startswith("model name"))
     except (OSError, StopIteration):
         pass
-    result = {"date": date, "policy": args.policy, "seed": args.seed, "episodes": args.episodes,
+    closed = modes["closed_loop"]
+    for who in ("policy", "expert"):
+        closed[who].pop("rotation_deg", None)
+    result = {"date": date if previous is None else previous["date"], "modes_date": date, "policy": args.policy, "seed": args.seed, "episodes": args.episodes,
               "train_config": train_cfg, "evals": evals, "modes": {k: modes[k] for k in modes if k != "histogram"},
               "recording": recording, "machine": cpu}
     with open(args.out + ".json", "w") as f:
@@ -87,7 +100,7 @@ def main() -> int:
         "# Diffusion policy on PushT (the shipped checkpoint `models/pusht-dp`)",
         "",
         f"Regenerate: `cargo build --release -p vigil && python3 scripts/results/diffusion_policy.py` "
-        f"(date {date}, evaluation seeds {args.seed}..{args.seed + args.episodes - 1}, {cpu}).",
+        f"(date {date if previous is None else previous['date'] + ', multimodality re-measured ' + date + ' with --only-modes'}, evaluation seeds {args.seed}..{args.seed + args.episodes - 1}, {cpu}).",
         "",
         f"Training: `vigil train pusht-dp --data DEMOS --out models/pusht-dp --steps {train_cfg['steps']} "
         f"--seed {train_cfg['seed']} --lr {train_cfg['optimizer']['lr']} --batch-size {train_cfg['batch_size']}` on `vigil collect pusht --episodes 250 --seed 0 --out DEMOS` (250 high-tier "
@@ -114,10 +127,33 @@ def main() -> int:
         f"--png {os.path.basename(modes_png)}`). Lateral offset of each chunk's last predicted action in the "
         f"block frame: **{modes['left']} end left, {modes['right']} right, {modes['centre']} on the axis** "
         f"(|offset| <= {modes['threshold_px']} px); mean {modes['lateral_mean_px']:.1f} px, std "
-        f"{modes['lateral_std_px']:.1f} px. The policy is stochastic and samples both sides, but as one broad "
-        f"mode around the axis, not two separated modes: multimodality is not clearly shown at this state.",
+        f"{modes['lateral_std_px']:.1f} px. Open loop, one step ahead, this is one broad mode around the axis, "
+        f"not two separated modes.",
         "",
         f"![histogram]({os.path.basename(modes_png)})",
+        "",
+        f"Closed loop the modes separate. From the same state, {closed['policy']['rollouts']} rollouts of the "
+        f"policy (sampling seeds differ) and {closed['expert']['rollouts']} of the scripted expert that made the "
+        f"demonstrations (it draws the side at random when both score alike) ran {closed['steps']} steps each; "
+        f"the unwrapped block rotation says which way round each went (|rotation| > {closed['threshold_deg']:.0f} "
+        f"deg; same command, `--rollouts 128 --rollout-steps 120 --rotation-png "
+        f"{os.path.basename(rotation_png)}`):",
+        "",
+        "| | counter-clockwise | clockwise | neither |",
+        "|---|---|---|---|",
+        f"| diffusion policy | {closed['policy']['counter_clockwise']} | {closed['policy']['clockwise']} | "
+        f"{closed['policy']['neither']} |",
+        f"| scripted expert (demonstrations) | {closed['expert']['counter_clockwise']} | "
+        f"{closed['expert']['clockwise']} | {closed['expert']['neither']} |",
+        "",
+        f"Both go both ways, with {closed['policy']['neither']} (policy) and {closed['expert']['neither']} "
+        f"(expert) rollouts in between: two separated modes where the demonstrations have two. The proportions "
+        f"differ: {100 * closed['policy']['counter_clockwise'] / max(closed['policy']['rollouts'], 1):.0f} % "
+        f"counter-clockwise for the policy, "
+        f"{100 * closed['expert']['counter_clockwise'] / max(closed['expert']['rollouts'], 1):.0f} % for the "
+        f"expert.",
+        "",
+        f"![rotation histogram]({os.path.basename(rotation_png)})",
         "",
         "## Recording rollouts for the detectors",
         "",

@@ -10,6 +10,7 @@ use vigil_envs::pusht::PushTConfig;
 use vigil_envs::pusht::bench::{Throughput, Workload, run_parallel, run_workload};
 
 use crate::util::print_json;
+use serde_json::json;
 
 /// Benchmarks.
 #[derive(Debug, Subcommand)]
@@ -26,6 +27,33 @@ pub enum Command {
     /// The local LLM: prefill and decode tokens per second, and scoring 5 candidates with a shared
     /// prompt cache against one prefill and against 5 independent scorings, in the same run.
     Llm(LlmArgs),
+    /// STAC's per-step cost (each statistic, B sampled chunks against B) against the policy's batch
+    /// sampling time at the same step, and against the NumPy reference implementation (through the
+    /// monitor venv, `bash scripts/monitor/setup.sh`) in the same run.
+    Stac(StacArgs),
+}
+
+/// `vigil bench stac` options.
+#[derive(Debug, clap::Args)]
+pub struct StacArgs {
+    /// Policy directory whose sampling time is the reference.
+    #[arg(long, default_value = "models/pusht-dp")]
+    policy: std::path::PathBuf,
+    /// Sampled chunks per step (each batch).
+    #[arg(long, default_value_t = 256)]
+    batch: usize,
+    /// Timed STAC calls per statistic.
+    #[arg(long, default_value_t = 100)]
+    repeats: usize,
+    /// Timed policy sampling calls (1 + B chunks each).
+    #[arg(long, default_value_t = 5)]
+    sampling_repeats: usize,
+    /// Python with numpy and scipy (default: .venv-monitor/bin/python when it exists; `none` skips).
+    #[arg(long)]
+    python: Option<String>,
+    /// Print JSON.
+    #[arg(long)]
+    json: bool,
 }
 
 /// `vigil bench llm` options.
@@ -271,6 +299,7 @@ pub fn run(command: Command) -> anyhow::Result<ExitCode> {
         Command::Table(args) => return run_table(&args),
         Command::Dp(args) => return crate::bench_dp::run(&args),
         Command::Llm(args) => return run_llm(&args),
+        Command::Stac(args) => return run_stac(&args),
     };
     let config = PushTConfig::default();
     let threads = std::thread::available_parallelism().map_or(1, std::num::NonZero::get);
@@ -362,4 +391,123 @@ pub fn run(command: Command) -> anyhow::Result<ExitCode> {
         }
     }
     Ok(ExitCode::SUCCESS)
+}
+
+fn run_stac(args: &StacArgs) -> anyhow::Result<ExitCode> {
+    let policy = vigil_policy::diffusion::DiffusionPolicy::load(&args.policy)
+        .with_context(|| format!("loading the policy in {}", args.policy.display()))?;
+    let pc = policy.config().clone();
+    let window = vec![0.0_f32; pc.n_obs_steps * pc.obs_dim];
+    let mut rng = vigil_core::rng::seeded(0);
+    policy.sample(&window, 1 + args.batch, &mut rng)?; // warm-up
+    let mut sampling: Vec<f64> = (0..args.sampling_repeats.max(1))
+        .map(|_| {
+            let t = std::time::Instant::now();
+            policy
+                .sample(&window, 1 + args.batch, &mut rng)
+                .map(|_| t.elapsed().as_secs_f64())
+        })
+        .collect::<Result<_, _>>()?;
+    let sampling_s = median(&mut sampling);
+    let k = pc.n_action_steps;
+    let report =
+        vigil_monitor::bench_stac(args.batch, pc.horizon, k, pc.action_dim, args.repeats, 0)?;
+    let python = match args.python.as_deref() {
+        Some("none") => None,
+        Some(p) => Some(p.to_owned()),
+        None => std::path::Path::new(".venv-monitor/bin/python")
+            .exists()
+            .then(|| ".venv-monitor/bin/python".to_owned()),
+    };
+    let numpy: Option<serde_json::Value> = match &python {
+        Some(py) => {
+            let out = std::process::Command::new(py)
+                .args(["scripts/monitor/stac_reference.py", "--bench", "--batch"])
+                .arg(args.batch.to_string())
+                .output()
+                .with_context(|| format!("running {py} scripts/monitor/stac_reference.py"))?;
+            if !out.status.success() {
+                bail!(
+                    "the NumPy reference failed: {}",
+                    String::from_utf8_lossy(&out.stderr)
+                );
+            }
+            Some(serde_json::from_slice(&out.stdout).context("parsing the NumPy timings")?)
+        }
+        None => None,
+    };
+    let numpy_ns = |label: &str| -> Option<f64> {
+        numpy.as_ref()?["timings"]
+            .as_array()?
+            .iter()
+            .find(|t| t["statistic"] == label)?["median_ns"]
+            .as_f64()
+    };
+    let rows: Vec<serde_json::Value> = report
+        .timings
+        .iter()
+        .map(|t| {
+            let np = numpy_ns(&t.statistic);
+            json!({
+                "statistic": t.statistic,
+                "vigil_ms": t.median_ns / 1e6,
+                "numpy_ms": np.map(|v| v / 1e6),
+                "numpy_over_vigil": np.map(|v| v / t.median_ns),
+                "fraction_of_sampling": t.median_ns / 1e9 / sampling_s,
+            })
+        })
+        .collect();
+    let out = json!({
+        "batch": args.batch,
+        "horizon": pc.horizon,
+        "execution_horizon": k,
+        "overlap": format!("{} x {}", pc.horizon - k, pc.action_dim),
+        "sampler": pc.sampler,
+        "sampling_chunks": 1 + args.batch,
+        "sampling_median_s": sampling_s,
+        "threads": std::thread::available_parallelism().map_or(1, std::num::NonZero::get),
+        "stac_threads": 1,
+        "numpy": numpy.as_ref().map(|n| n["numpy"].clone()),
+        "rows": rows,
+    });
+    if args.json {
+        print_json(&out)?;
+    } else {
+        println!(
+            "policy sampling of {} chunks ({:?}): {:.1} ms (median of {})",
+            1 + args.batch,
+            pc.sampler,
+            sampling_s * 1e3,
+            args.sampling_repeats.max(1)
+        );
+        println!("| statistic | vigil (ms) | NumPy (ms) | NumPy / vigil | vigil / sampling |");
+        println!("| --- | --- | --- | --- | --- |");
+        for r in &rows {
+            println!(
+                "| {} | {:.3} | {} | {} | {:.2} % |",
+                r["statistic"].as_str().unwrap_or(""),
+                r["vigil_ms"].as_f64().unwrap_or(f64::NAN),
+                r["numpy_ms"]
+                    .as_f64()
+                    .map_or("-".into(), |v| format!("{v:.3}")),
+                r["numpy_over_vigil"]
+                    .as_f64()
+                    .map_or("-".into(), |v| format!("{v:.1}x")),
+                100.0 * r["fraction_of_sampling"].as_f64().unwrap_or(f64::NAN),
+            );
+        }
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+fn median(values: &mut [f64]) -> f64 {
+    values.sort_by(f64::total_cmp);
+    let n = values.len();
+    if n == 0 {
+        f64::NAN
+    } else if n % 2 == 1 {
+        values[n / 2]
+    } else {
+        0.5 * (values[n / 2 - 1] + values[n / 2])
+    }
 }

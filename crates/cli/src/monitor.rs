@@ -23,6 +23,37 @@ pub enum Command {
     Eval(EvalArgs),
     /// Per episode and inference step: the score and the cumulative score.
     Scores(ScoresArgs),
+    /// Check the false-positive guarantee on real rollouts: pool the successful episodes of the given
+    /// datasets, re-draw calibration/test splits, and report the mean false-positive rate of each rule.
+    Splits(SplitsArgs),
+}
+
+/// `vigil monitor splits` options.
+#[derive(Debug, clap::Args)]
+pub struct SplitsArgs {
+    /// Rollout datasets whose successful episodes are pooled (in distribution, same policy).
+    #[arg(long, num_args = 1.., required = true)]
+    pub rollouts: Vec<PathBuf>,
+    /// Score functions, comma-separated.
+    #[arg(long, value_delimiter = ',', default_value = "stac-mmd")]
+    pub score: Vec<String>,
+    /// Calibration episodes per split, M.
+    #[arg(long, default_value_t = 50)]
+    pub calibration_episodes: usize,
+    /// Random splits.
+    #[arg(long, default_value_t = 1000)]
+    pub splits: usize,
+    /// Miscoverage.
+    #[arg(long, default_value_t = 0.05)]
+    pub delta: f64,
+    /// Seed of the splits.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    #[command(flatten)]
+    pub options: ScoreOptions,
+    /// Print JSON.
+    #[arg(long)]
+    pub json: bool,
 }
 
 /// Options shared by the commands that score rollouts.
@@ -38,6 +69,13 @@ pub struct ScoreOptions {
     /// Action dimensions to keep, comma-separated (default: all).
     #[arg(long, value_delimiter = ',')]
     pub dims: Option<Vec<usize>>,
+    /// Use only the first B sampled chunks of each step (batch-size ablation; default: all).
+    #[arg(long)]
+    pub batch: Option<usize>,
+    /// Only the first T inference steps of every episode count, calibration included (a
+    /// horizon-limited evaluation that takes episode length out of the comparison; default: all).
+    #[arg(long)]
+    pub horizon: Option<usize>,
 }
 
 /// `vigil monitor calibrate` options.
@@ -115,6 +153,7 @@ pub fn run(command: Command) -> anyhow::Result<ExitCode> {
         Command::Calibrate(args) => calibrate(&args),
         Command::Eval(args) => eval(&args),
         Command::Scores(args) => scores(&args),
+        Command::Splits(args) => splits(&args),
     }
 }
 
@@ -177,6 +216,8 @@ fn calibrate(args: &CalibrateArgs) -> anyhow::Result<ExitCode> {
         let config = ScoreConfig {
             model_samples: args.options.model_samples,
             dims: args.options.dims.clone(),
+            batch_limit: args.options.batch,
+            horizon: args.options.horizon,
             ..ScoreConfig::of(kind)
         };
         let scorer = Scorer::new(
@@ -277,8 +318,8 @@ fn eval(args: &EvalArgs) -> anyhow::Result<ExitCode> {
                 .zip(cumulative)
                 .map(|(e, c)| EpisodeScores {
                     failed: !e.success,
+                    env_steps: Some(e.env_steps[..c.len()].to_vec()),
                     cumulative: c,
-                    env_steps: Some(e.env_steps.clone()),
                 })
                 .collect();
             let metrics = vigil_monitor::evaluate(&episodes, calibration.threshold)?;
@@ -603,6 +644,8 @@ fn scores(args: &ScoresArgs) -> anyhow::Result<ExitCode> {
             ScoreConfig {
                 model_samples: args.options.model_samples,
                 dims: args.options.dims.clone(),
+                batch_limit: args.options.batch,
+                horizon: args.options.horizon,
                 ..ScoreConfig::of(kind)
             },
             dyn_policy,
@@ -612,7 +655,7 @@ fn scores(args: &ScoresArgs) -> anyhow::Result<ExitCode> {
     let mut out = Vec::new();
     for ep in &episodes {
         let steps = scorer.step_scores(ep)?;
-        let cumulative = vigil_monitor::running_sum(&steps);
+        let cumulative = scorer.cumulative(ep)?;
         if !args.json {
             println!(
                 "episode {} (seed {}, {}): {} steps, final cumulative {:.4}",
@@ -636,6 +679,72 @@ fn scores(args: &ScoresArgs) -> anyhow::Result<ExitCode> {
         print_json(
             &json!({"score": scorer.kind().name(), "rollouts": args.rollouts, "episodes": out}),
         )?;
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+fn splits(args: &SplitsArgs) -> anyhow::Result<ExitCode> {
+    let policy = load_policy(&args.options)?;
+    let mut pool = Vec::new();
+    for dir in &args.rollouts {
+        pool.extend(read(dir)?.into_iter().filter(|e| e.success));
+    }
+    let refs: Vec<&RolloutEpisode> = pool.iter().collect();
+    let mut out = Vec::new();
+    for kind in score_kinds(&args.score)? {
+        if kind == ScoreKind::EmbeddingMahalanobis {
+            bail!(
+                "embedding-mahalanobis is fitted per calibration set; `splits` checks fixed scores"
+            );
+        }
+        let scorer = Scorer::new(
+            ScoreConfig {
+                model_samples: args.options.model_samples,
+                dims: args.options.dims.clone(),
+                batch_limit: args.options.batch,
+                horizon: args.options.horizon,
+                ..ScoreConfig::of(kind)
+            },
+            policy
+                .as_ref()
+                .map(|p| p as &dyn vigil_core::DiffusionScoring),
+        )?;
+        let finals: Vec<f64> = scorer
+            .cumulative_all(&refs)?
+            .iter()
+            .map(|c| c.last().copied().unwrap_or(0.0))
+            .collect();
+        for rule in [QuantileRule::Conformal, QuantileRule::Plain] {
+            let c = vigil_monitor::split_check(
+                &finals,
+                args.calibration_episodes,
+                args.delta,
+                rule,
+                args.splits,
+                args.seed,
+            )?;
+            if !args.json {
+                println!(
+                    "{kind} ({rule:?}): mean FPR {:.4} ± {:.4} (SE) over {} splits of {} successful episodes (M = {}); delta {}, conformal expectation {:.4}; {}",
+                    c.mean_fpr,
+                    c.mean_fpr_se,
+                    c.splits,
+                    c.episodes,
+                    c.calibration_episodes,
+                    c.delta,
+                    c.conformal_expectation,
+                    if c.within_bound {
+                        "within delta + 3 SE"
+                    } else {
+                        "ABOVE delta + 3 SE"
+                    }
+                );
+            }
+            out.push(json!({"score": kind.name(), "check": c}));
+        }
+    }
+    if args.json {
+        print_json(&json!({"rollouts": args.rollouts, "results": out}))?;
     }
     Ok(ExitCode::SUCCESS)
 }

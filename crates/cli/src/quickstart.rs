@@ -83,17 +83,35 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
         replay.max_state_error
     );
 
+    let calibration_path = args.policy.join("monitor/stac-mmd.json");
+    let calibration = vigil_monitor::Calibration::load(&calibration_path).with_context(|| {
+        format!(
+            "loading the shipped STAC calibration {}",
+            calibration_path.display()
+        )
+    })?;
+    let fitted: vigil_monitor::FittedScore = serde_json::from_value(calibration.config.clone())
+        .with_context(|| format!("{}: config", calibration_path.display()))?;
+    let batch = fitted.batch.unwrap_or(128);
     println!(
-        "[4/5] rolling out the diffusion policy in {} ({} episodes per variation, seeds from 100000)",
+        "[4/5] rolling out the diffusion policy in {} ({} episodes per variation, seeds from 100000) with STAC \
+         live: {batch} sampled chunks per inference step, alarm when the cumulative MMD exceeds {:.3} \
+         (calibrated on {} successful rollouts, delta {})",
         args.policy.display(),
-        args.rollouts
+        args.rollouts,
+        calibration.threshold,
+        calibration.episodes,
+        calibration.delta
     );
     let policy = vigil_policy::diffusion::DiffusionPolicy::load(&args.policy)
         .with_context(|| format!("loading the shipped policy {}", args.policy.display()))?;
     let opts = vigil_policy::rollout::RolloutOptions {
         gif_size: 256,
+        samples: batch,
         ..Default::default()
     };
+    let mut detector = vigil_monitor::StacDetector::new(&calibration)?;
+    let mut scored = Vec::new();
     for variation in ["default", "scale-ood"] {
         let config = vigil_envs::pusht::PushTConfig {
             variation: vigil_envs::pusht::Variation::from_name(variation)?,
@@ -101,23 +119,77 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
         };
         for i in 0..args.rollouts {
             let seed = 100_000 + i as u64;
-            let r = vigil_policy::rollout::rollout_pusht(
+            detector.reset();
+            let mut cumulative = Vec::new();
+            let mut failure = None;
+            let mut observe = |env_step: usize, samples: &[f32]| -> bool {
+                match detector.observe(samples, batch) {
+                    Ok(v) => {
+                        if v.alarm && v.first_alarm_step == Some(v.step) {
+                            println!(
+                                "      {variation:<9} seed {seed}: STAC ALARM at env step {env_step} \
+                                 (inference step {}, cumulative {:.3} > {:.3})",
+                                v.step, v.cumulative, calibration.threshold
+                            );
+                        }
+                        cumulative.push(v.cumulative);
+                        true
+                    }
+                    Err(e) => {
+                        failure = Some(e);
+                        false
+                    }
+                }
+            };
+            let r = vigil_policy::rollout::rollout_pusht_observed(
                 &policy,
                 &config,
                 seed,
                 vigil_core::rng::derive_seed(100_000, i as u64),
                 &opts,
+                &mut observe,
             )?;
+            if let Some(e) = failure {
+                return Err(e).context("the STAC detector failed");
+            }
             let gif = args.out.join(format!("policy-{variation}-seed{seed}.gif"));
             vigil_envs::pusht::write_gif(&gif, &r.gif_frames, 10.0)?;
             println!(
-                "      {variation:<9} seed {seed}: {} after {} steps (max coverage {:.2}) -> {}",
+                "      {variation:<9} seed {seed}: {} after {} steps (max coverage {:.2}), {} -> {}",
                 if r.success { "success" } else { "failure" },
                 r.env_steps,
                 r.max_coverage,
+                if detector.cumulative() > calibration.threshold {
+                    "flagged"
+                } else {
+                    "not flagged"
+                },
                 gif.display()
             );
+            scored.push((
+                variation,
+                vigil_monitor::EpisodeScores::new(!r.success, cumulative),
+            ));
         }
+    }
+    println!("      detection (positive = failed episode):");
+    println!("      | split | episodes | failed | TP | FP | TN | FN |");
+    for split in ["default", "scale-ood", "both"] {
+        let episodes: Vec<vigil_monitor::EpisodeScores> = scored
+            .iter()
+            .filter(|(v, _)| split == "both" || *v == split)
+            .map(|(_, e)| e.clone())
+            .collect();
+        let m = vigil_monitor::evaluate(&episodes, calibration.threshold)?;
+        println!(
+            "      | {split} | {} | {} | {} | {} | {} | {} |",
+            m.n_episodes,
+            m.tp + m.fn_,
+            m.tp,
+            m.fp,
+            m.tn,
+            m.fn_
+        );
     }
 
     println!(

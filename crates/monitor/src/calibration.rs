@@ -176,14 +176,27 @@ impl Calibration {
         Self::from_scores(config.statistic.name(), value, scores, delta, rule)
     }
 
-    /// The stored config as a [`StacConfig`].
+    /// The stored config as a [`StacConfig`]: either the config itself ([`Calibration::stac`]) or the
+    /// resolved STAC config of a [`crate::FittedScore`] ([`crate::Scorer::calibrate`]).
     ///
     /// # Errors
     /// [`MonitorError::ConfigMismatch`] when the config is not a STAC config.
     pub fn stac_config(&self) -> Result<StacConfig> {
-        serde_json::from_value(self.config.clone()).map_err(|source| MonitorError::ConfigMismatch {
+        if let Ok(config) = serde_json::from_value::<StacConfig>(self.config.clone()) {
+            return Ok(config);
+        }
+        // A file from `vigil monitor calibrate` holds a `FittedScore` with the resolved STAC config.
+        let fitted: crate::scores::FittedScore = serde_json::from_value(self.config.clone())
+            .map_err(|source| MonitorError::ConfigMismatch {
+                expected: "StacConfig",
+                source,
+            })?;
+        fitted.stac.ok_or_else(|| MonitorError::ConfigMismatch {
             expected: "StacConfig",
-            source,
+            source: serde::de::Error::custom(format!(
+                "score {} is not a STAC statistic",
+                self.score_name
+            )),
         })
     }
 
@@ -328,4 +341,89 @@ mod tests {
             Err(MonitorError::NonFinite { index: 1, .. })
         ));
     }
+}
+
+/// The result of [`split_check`].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SplitCheck {
+    /// Episodes in the pool (all successful: every alarm on them is a false positive).
+    pub episodes: usize,
+    /// Calibration episodes per split `M`; the other `episodes - M` are the test set.
+    pub calibration_episodes: usize,
+    /// Random splits.
+    pub splits: usize,
+    /// Miscoverage.
+    pub delta: f64,
+    /// The quantile rule.
+    pub rule: QuantileRule,
+    /// Mean over splits of the test set's false-positive rate.
+    pub mean_fpr: f64,
+    /// Standard error of that mean (sample std over splits / sqrt(splits)).
+    pub mean_fpr_se: f64,
+    /// Standard deviation of the per-split FPR.
+    pub fpr_std: f64,
+    /// The bound the conformal rule guarantees on the mean: `1 - r / (M + 1)`, `r = ceil((M+1)(1-delta))`
+    /// (`<= delta`), exact for continuous exchangeable scores.
+    pub conformal_expectation: f64,
+    /// `mean_fpr <= delta + 3 * mean_fpr_se`.
+    pub within_bound: bool,
+}
+
+/// Re-draws calibration/test splits of the final scores of successful episodes: each split calibrates
+/// on `m` random episodes and counts alarms on the others. With exchangeable episodes the conformal
+/// rule's mean false-positive rate is at most `delta`; this checks it on real rollouts.
+///
+/// # Errors
+/// [`MonitorError::Empty`] when `m` leaves no test episode; the quantile's errors.
+pub fn split_check(
+    final_scores: &[f64],
+    m: usize,
+    delta: f64,
+    rule: QuantileRule,
+    splits: usize,
+    seed: u64,
+) -> Result<SplitCheck> {
+    use rand::seq::SliceRandom as _;
+    let n = final_scores.len();
+    if m == 0 || m >= n || splits == 0 {
+        return Err(MonitorError::Empty {
+            what: "split check (needs 0 < M < episodes and at least one split)",
+        });
+    }
+    let mut rng = vigil_core::rng::seeded(seed);
+    let mut order: Vec<usize> = (0..n).collect();
+    let mut fpr = Vec::with_capacity(splits);
+    let mut cal = Vec::with_capacity(m);
+    for _ in 0..splits {
+        order.shuffle(&mut rng);
+        cal.clear();
+        cal.extend(order[..m].iter().map(|&i| final_scores[i]));
+        let thr = threshold(&cal, delta, rule)?;
+        let alarms = order[m..]
+            .iter()
+            .filter(|&&i| final_scores[i] > thr)
+            .count();
+        fpr.push(alarms as f64 / (n - m) as f64);
+    }
+    let k = splits as f64;
+    let mean = fpr.iter().sum::<f64>() / k;
+    let var = if splits > 1 {
+        fpr.iter().map(|x| (x - mean) * (x - mean)).sum::<f64>() / (k - 1.0)
+    } else {
+        0.0
+    };
+    let se = (var / k).sqrt();
+    let r = conformal_rank(m, delta).unwrap_or(m + 1);
+    Ok(SplitCheck {
+        episodes: n,
+        calibration_episodes: m,
+        splits,
+        delta,
+        rule,
+        mean_fpr: mean,
+        mean_fpr_se: se,
+        fpr_std: var.sqrt(),
+        conformal_expectation: 1.0 - r as f64 / (m + 1) as f64,
+        within_bound: mean <= delta + 3.0 * se,
+    })
 }

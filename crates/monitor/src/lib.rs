@@ -63,7 +63,9 @@ pub mod scores;
 pub mod stac;
 
 pub use bench::{BenchReport, StatTiming, bench_stac, bench_statistics};
-pub use calibration::{Calibration, QuantileRule, conformal_rank, threshold};
+pub use calibration::{
+    Calibration, QuantileRule, SplitCheck, conformal_rank, split_check, threshold,
+};
 pub use detector::{StacDetector, Verdict, cumulative_scores, first_exceedance};
 pub use error::{MonitorError, Result};
 pub use metrics::{EpisodeScores, Metrics, auroc, evaluate, roc_curve};

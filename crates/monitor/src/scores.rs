@@ -14,6 +14,7 @@
 //! | `temporal-ddpm-loss` | the same on `[a_{t-1}[0..k], x_t^b[0..h-k]]`, conditioned on `o_{t-1}` | policy |
 //! | `recon` | mean over `S` samples and the depths of the reconstruction MSE after noising to each depth and denoising back (DDPM steps), conditioned on `o_t` | policy |
 //! | `temporal-recon` | the same on `[a_{t-1}[0..k], x_t^b[0..h-k]]`, conditioned on `o_{t-1}` | policy |
+//! | `elapsed-time` | 1 (a control: the cumulative score is the episode's length so far) | nothing |
 //! | `embedding-mahalanobis` | `sqrt((e_t - mu)^T (Sigma + r I)^-1 (e_t - mu))` of the policy's observation embedding `e_t`; `mu`, `Sigma` fitted on the calibration episodes (leave-one-episode-out while calibrating) | policy |
 //!
 //! The joined temporal chunk is time-aligned under any executed-index convention: with a stride of `k`
@@ -53,11 +54,15 @@ pub enum ScoreKind {
     TemporalRecon,
     /// Mahalanobis distance of the observation embedding.
     EmbeddingMahalanobis,
+    /// 1 per inference step: the cumulative score is the elapsed time. A control, not a detector: it
+    /// measures how much of a detector's accuracy episode length alone explains (failed PushT episodes
+    /// run to the step limit, successful ones stop early).
+    ElapsedTime,
 }
 
 impl ScoreKind {
     /// Every score function, STAC first.
-    pub const ALL: [Self; 10] = [
+    pub const ALL: [Self; 11] = [
         Self::StacMmd,
         Self::StacFkl,
         Self::StacRkl,
@@ -68,6 +73,7 @@ impl ScoreKind {
         Self::Recon,
         Self::TemporalRecon,
         Self::EmbeddingMahalanobis,
+        Self::ElapsedTime,
     ];
 
     /// The CLI name, e.g. `stac-mmd`.
@@ -83,6 +89,7 @@ impl ScoreKind {
             Self::Recon => "recon",
             Self::TemporalRecon => "temporal-recon",
             Self::EmbeddingMahalanobis => "embedding-mahalanobis",
+            Self::ElapsedTime => "elapsed-time",
         }
     }
 
@@ -149,6 +156,15 @@ pub struct ScoreConfig {
     pub ridge: f64,
     /// Seed of the model-based scores' noise (default 0).
     pub seed: u64,
+    /// Use only the first this many sampled chunks of each step (default: all `B`), e.g. to ablate the
+    /// batch size on one recording (the chunks of a step are independent draws).
+    pub batch_limit: Option<usize>,
+    /// Only the first this many inference steps of an episode count (default: all): a
+    /// horizon-limited evaluation. On PushT, failed episodes run to the step limit while successes stop
+    /// early, so any cumulative score (even elapsed time) separates them by length; cutting every
+    /// episode, calibration episodes included, at a horizon that many successes outlive leaves only the
+    /// score's rate to tell them apart.
+    pub horizon: Option<usize>,
 }
 
 impl Default for ScoreConfig {
@@ -162,6 +178,8 @@ impl Default for ScoreConfig {
             recon_depths: vec![5, 10, 25, 50],
             ridge: 1e-6,
             seed: 0,
+            batch_limit: None,
+            horizon: None,
         }
     }
 }
@@ -275,6 +293,10 @@ pub struct FittedScore {
     /// The embedding Gaussian fitted on all calibration episodes (embedding baseline only).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub gaussian: Option<Gaussian>,
+    /// Sampled chunks per step `B` the calibration used: STAC's statistics depend on it (the biased MMD
+    /// grows as `B` shrinks), so a runtime detector must sample as many.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub batch: Option<usize>,
 }
 
 /// Scores recorded episodes with one score function.
@@ -308,6 +330,7 @@ impl<'a> Scorer<'a> {
                 score: config,
                 stac: None,
                 gaussian: None,
+                batch: None,
             },
             policy,
         })
@@ -406,27 +429,24 @@ impl<'a> Scorer<'a> {
         let (h, a, k) = (ep.horizon, ep.action_dim, ep.execution_horizon);
         let dims: Vec<usize> = cfg.dims.clone().unwrap_or_else(|| (0..a).collect());
         let mut out = vec![None; t_len];
+        let nb = cfg.batch_limit.map_or(ep.batch, |l| l.clamp(1, ep.batch));
+        let samples = |t: usize| &ep.samples(t)[..nb * h * a];
         match cfg.kind {
             ScoreKind::StacMmd | ScoreKind::StacFkl | ScoreKind::StacRkl => {
                 let mut scorer = StacScorer::new(cfg.stac_config(ep)?)?;
                 for t in 1..t_len {
-                    out[t] = Some(scorer.distance(
-                        ep.samples(t - 1),
-                        ep.batch,
-                        ep.samples(t),
-                        ep.batch,
-                    )?);
+                    out[t] = Some(scorer.distance(samples(t - 1), nb, samples(t), nb)?);
                 }
             }
             ScoreKind::OutputVariance => {
-                let n = ep.batch as f64;
+                let n = nb as f64;
                 for (t, slot) in out.iter_mut().enumerate() {
-                    let s = ep.samples(t);
+                    let s = samples(t);
                     let mut total = 0.0;
                     for i in 0..h {
                         for &d in &dims {
                             let (mut sum, mut sq) = (0.0, 0.0);
-                            for b in 0..ep.batch {
+                            for b in 0..nb {
                                 let v = f64::from(s[(b * h + i) * a + d]);
                                 sum += v;
                                 sq += v * v;
@@ -441,9 +461,9 @@ impl<'a> Scorer<'a> {
             ScoreKind::TemporalMin => {
                 for t in 1..t_len {
                     let prev = ep.chunk(t - 1);
-                    let s = ep.samples(t);
+                    let s = samples(t);
                     let mut best = f64::INFINITY;
-                    for b in 0..ep.batch {
+                    for b in 0..nb {
                         let mut sq = 0.0;
                         for i in 0..h - k {
                             for &d in &dims {
@@ -466,7 +486,7 @@ impl<'a> Scorer<'a> {
                     cfg.kind,
                     ScoreKind::TemporalDdpmLoss | ScoreKind::TemporalRecon
                 );
-                let s_count = cfg.model_samples.clamp(1, ep.batch);
+                let s_count = cfg.model_samples.clamp(1, nb);
                 let per = h * a;
                 let episode_seed = derive_seed(cfg.seed, ep.seed.unwrap_or(ep.index as u64));
                 for t in usize::from(temporal)..t_len {
@@ -518,6 +538,7 @@ impl<'a> Scorer<'a> {
                     out[t] = Some(value);
                 }
             }
+            ScoreKind::ElapsedTime => out.fill(Some(1.0)),
             ScoreKind::EmbeddingMahalanobis => {
                 let g = self.fitted.gaussian.as_ref().ok_or(MonitorError::Empty {
                     what: "embedding Gaussian (calibrate first)",
@@ -532,12 +553,17 @@ impl<'a> Scorer<'a> {
         Ok(out)
     }
 
-    /// The cumulative score of an episode at each inference step, `[T]`.
+    /// The cumulative score of an episode at each inference step, `[T]` (cut at
+    /// [`ScoreConfig::horizon`]).
     ///
     /// # Errors
     /// As [`Scorer::step_scores`].
     pub fn cumulative(&self, ep: &RolloutEpisode) -> Result<Vec<f64>> {
-        Ok(running_sum(&self.step_scores(ep)?))
+        let mut steps = self.step_scores(ep)?;
+        if let Some(t) = self.fitted.score.horizon {
+            steps.truncate(t.max(1));
+        }
+        Ok(running_sum(&steps))
     }
 
     /// Cumulative scores of many episodes, in parallel.
@@ -567,6 +593,12 @@ impl<'a> Scorer<'a> {
         if self.kind().statistic().is_some() {
             self.fitted.stac = Some(self.fitted.score.stac_config(first)?);
         }
+        self.fitted.batch = Some(
+            self.fitted
+                .score
+                .batch_limit
+                .map_or(first.batch, |l| l.clamp(1, first.batch)),
+        );
         let finals: Vec<f64> = if self.kind() == ScoreKind::EmbeddingMahalanobis {
             (0..episodes.len())
                 .into_par_iter()

@@ -62,3 +62,21 @@ fn conformal_rule_controls_the_fpr_and_plain_does_not() {
     );
     assert!(plain > conf, "plain {plain} <= conformal {conf}");
 }
+
+#[test]
+fn split_check_agrees_with_the_simulation_and_rejects_bad_sizes() {
+    let mut rng = vigil_core::rng::seeded(7);
+    let scores: Vec<f64> = (0..150).map(|_| rng.random::<f64>()).collect();
+    let c =
+        vigil_monitor::split_check(&scores, 50, 0.05, QuantileRule::Conformal, 1_000, 1).unwrap();
+    assert!(c.within_bound, "{c:?}");
+    assert!((c.conformal_expectation - 2.0 / 51.0).abs() < 1e-12);
+    let p = vigil_monitor::split_check(&scores, 50, 0.05, QuantileRule::Plain, 1_000, 1).unwrap();
+    assert!(p.mean_fpr > c.mean_fpr, "{p:?} vs {c:?}");
+    let again =
+        vigil_monitor::split_check(&scores, 50, 0.05, QuantileRule::Conformal, 1_000, 1).unwrap();
+    assert_eq!(again, c, "seeded");
+    assert!(
+        vigil_monitor::split_check(&scores, 150, 0.05, QuantileRule::Conformal, 10, 1).is_err()
+    );
+}

@@ -77,6 +77,18 @@ fn output_variance_and_temporal_min_match_hand_values() {
     for v in &s[1..] {
         assert!((v.unwrap() - (4.0 * 0.09_f64).sqrt()).abs() < 1e-5, "{s:?}");
     }
+    let elapsed = Scorer::new(ScoreConfig::of(ScoreKind::ElapsedTime), None).unwrap();
+    assert_eq!(elapsed.cumulative(&ep).unwrap(), vec![1.0, 2.0, 3.0]);
+    let cut = ScoreConfig {
+        horizon: Some(2),
+        ..ScoreConfig::of(ScoreKind::ElapsedTime)
+    };
+    let cut = Scorer::new(cut, None).unwrap();
+    assert_eq!(
+        cut.cumulative(&ep).unwrap(),
+        vec![1.0, 2.0],
+        "only the first 2 steps count"
+    );
     let c = min.cumulative(&ep).unwrap();
     assert_eq!(c.len(), 3);
     assert!((c[2] - 2.0 * (0.36_f64).sqrt()).abs() < 1e-5);
@@ -231,6 +243,19 @@ fn calibration_round_trips_and_leaves_each_embedding_episode_out() {
         let loaded = Calibration::load(&path).unwrap();
         let again = Scorer::from_calibration(&loaded, Some(&Fake)).unwrap();
         assert_eq!(again.kind(), kind);
+        assert_eq!(again.fitted().batch, Some(B));
+        if kind == ScoreKind::StacMmd {
+            // The streaming detector runs from the same file and agrees with the offline scorer.
+            let mut detector = vigil_monitor::StacDetector::new(&loaded).unwrap();
+            let offline = again.cumulative(refs[3]).unwrap();
+            for (t, want) in offline.iter().enumerate() {
+                let v = detector.observe(refs[3].samples(t), B).unwrap();
+                assert!(
+                    (v.cumulative - want).abs() <= 1e-12 * want.abs().max(1.0),
+                    "step {t}"
+                );
+            }
+        }
         if kind == ScoreKind::EmbeddingMahalanobis {
             // The file's Gaussian is fitted on all episodes; each calibration score used the others
             // only, so it is at least as large as the in-sample score.

@@ -249,6 +249,44 @@ fn rollouts_execute_pred_1_to_9_and_record_the_documented_columns() {
     // Same seeds, same rollout.
     let again = rollout_pusht(&policy, &PushTConfig::default(), 3, 11, &opts).unwrap();
     assert_eq!(again.actions, r.actions);
+    assert_eq!(r.execution_horizon, 8);
+    assert_eq!(
+        r.block_poses.len(),
+        r.env_steps + 1,
+        "before the first action and after each"
+    );
+
+    // A shorter execution horizon: the first k of the executed range, from a given start state.
+    let state = [100.0, 120.0, 300.0, 260.0, 0.5];
+    let short = RolloutOptions {
+        execution_horizon: Some(4),
+        initial_state: Some(state),
+        ..opts.clone()
+    };
+    let r4 = rollout_pusht(&policy, &PushTConfig::default(), 3, 11, &short).unwrap();
+    assert_eq!(r4.execution_horizon, 4);
+    assert_eq!(r4.steps.len(), 5, "20 steps at 4 per inference step");
+    assert_eq!(r4.steps[1].env_step, 4);
+    assert_eq!(
+        r4.actions[3],
+        [r4.steps[0].chunk[8], r4.steps[0].chunk[9]],
+        "pred[4]"
+    );
+    assert_eq!(
+        r4.actions[4],
+        [r4.steps[1].chunk[2], r4.steps[1].chunk[3]],
+        "pred[1] again"
+    );
+    let [x, y, angle] = r4.block_poses[0];
+    assert!((x - 300.0).abs() < 1e-6 && (y - 260.0).abs() < 1e-6 && (angle - 0.5).abs() < 1e-6);
+    for bad in [0, 16] {
+        let o = RolloutOptions {
+            execution_horizon: Some(bad),
+            ..opts.clone()
+        };
+        let err = rollout_pusht(&policy, &PushTConfig::default(), 3, 11, &o).unwrap_err();
+        assert!(err.to_string().contains("execution horizon"), "{err}");
+    }
 
     let dir = tmp.path().join("rollouts");
     let mut w = DatasetWriter::create(&dir, rollout_spec(&policy, &opts)).unwrap();

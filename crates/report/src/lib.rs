@@ -298,23 +298,24 @@ impl Histogram {
     }
 }
 
-/// A bar chart: one bar per category, with an optional error bar (e.g. mean and std over seeds).
+/// A horizontal bar chart: one bar per category (listed top to bottom), with an optional error bar
+/// (e.g. mean and std over seeds).
 #[derive(Debug, Clone, Default)]
 pub struct BarChart {
     /// Title.
     pub title: String,
-    /// y-axis label.
+    /// Value-axis label.
     pub y_label: String,
-    /// y-axis range (`None`: from 0 to 10 % above the highest bar).
+    /// Value-axis range (`None`: from 0 to 10 % above the longest bar).
     pub y_range: Option<(f64, f64)>,
-    /// `(category label, value, error half-width)`, drawn left to right.
+    /// `(category label, value, error half-width)`, drawn top to bottom.
     pub bars: Vec<(String, f64, f64)>,
     /// Colour index into the palette of each bar (same length as `bars`, or empty for one colour).
     pub colors: Vec<usize>,
 }
 
 impl BarChart {
-    /// Draws the chart into a PNG; category labels are written inside the bars' x range, rotated.
+    /// Draws the chart into a PNG, category labels left of the bars.
     ///
     /// # Errors
     /// [`ReportError`] naming the file.
@@ -331,51 +332,48 @@ impl BarChart {
             .map(|b| b.1 + b.2)
             .filter(|v| v.is_finite())
             .fold(0.0, f64::max);
-        let (y0, y1) = self.y_range.unwrap_or((0.0, (top * 1.1).max(1e-9)));
+        let (v0, v1) = self.y_range.unwrap_or((0.0, (top * 1.1).max(1e-9)));
         let n = self.bars.len();
-        let labels: Vec<String> = self.bars.iter().map(|b| b.0.clone()).collect();
+        // Row i (from the top) sits at y = n - 1 - i.
+        let labels: Vec<String> = self.bars.iter().rev().map(|b| b.0.clone()).collect();
+        let longest = labels.iter().map(String::len).max().unwrap_or(0) as u32;
         let root = BitMapBackend::new(path, (width, height)).into_drawing_area();
         root.fill(&WHITE).map_err(|e| draw_err(path, e))?;
         let mut chart = ChartBuilder::on(&root)
             .caption(&self.title, ("sans-serif", 20))
             .margin(12)
-            .x_label_area_size(120)
-            .y_label_area_size(60)
-            .build_cartesian_2d(-0.5..(n as f64 - 0.5), y0..y1)
+            .x_label_area_size(40)
+            .y_label_area_size(20 + 8 * longest)
+            .build_cartesian_2d(v0..v1, -0.5..(n as f64 - 0.5))
             .map_err(|e| draw_err(path, e))?;
         chart
             .configure_mesh()
-            .disable_x_mesh()
-            .x_labels(n)
-            .x_label_formatter(&|x: &f64| {
-                let i = x.round();
-                if (x - i).abs() < 1e-6 && i >= 0.0 && (i as usize) < labels.len() {
+            .disable_y_mesh()
+            .y_labels(2 * n + 1)
+            .y_label_formatter(&|y: &f64| {
+                let i = y.round();
+                if (y - i).abs() < 1e-6 && i >= 0.0 && (i as usize) < labels.len() {
                     labels[i as usize].clone()
                 } else {
                     String::new()
                 }
             })
-            .x_label_style(
-                ("sans-serif", 13)
-                    .into_font()
-                    .transform(FontTransform::Rotate270),
-            )
-            .y_desc(&self.y_label)
+            .x_desc(&self.y_label)
             .draw()
             .map_err(|e| draw_err(path, e))?;
         for (i, (_, value, err)) in self.bars.iter().enumerate() {
             let color = PALETTE[self.colors.get(i).copied().unwrap_or(0) % PALETTE.len()];
-            let x = i as f64;
+            let y = (n - 1 - i) as f64;
             chart
                 .draw_series(std::iter::once(Rectangle::new(
-                    [(x - 0.35, y0), (x + 0.35, value.clamp(y0, y1))],
+                    [(v0, y - 0.35), (value.clamp(v0, v1), y + 0.35)],
                     color.mix(0.7).filled(),
                 )))
                 .map_err(|e| draw_err(path, e))?;
             if *err > 0.0 {
                 chart
                     .draw_series(std::iter::once(PathElement::new(
-                        vec![(x, (value - err).max(y0)), (x, (value + err).min(y1))],
+                        vec![((value - err).max(v0), y), ((value + err).min(v1), y)],
                         BLACK.stroke_width(2),
                     )))
                     .map_err(|e| draw_err(path, e))?;

@@ -1,0 +1,228 @@
+#!/usr/bin/env python3
+"""Renders results/sentinel-pusht.md from the outputs of the Sentinel PushT experiment.
+
+Run from the repository root, after recording and evaluating (both resumable scripts):
+    bash scripts/sentinel/record_pusht.sh          # rollouts into runs/sentinel-pusht (B = 128)
+    bash scripts/sentinel/evaluate_pusht.sh        # results/sentinel-pusht/{calibration,metrics.json,...}
+    python3 scripts/results/sentinel_pusht.py
+Standard library only.
+"""
+import datetime
+import json
+import os
+import sys
+
+OUT = "results/sentinel-pusht"
+
+
+def cell(m, digits=3):
+    if m is None or m.get("mean") is None:
+        return "-"
+    return f"{m['mean']:.{digits}f} ± {m['std']:.{digits}f}"
+
+
+def main() -> int:
+    with open(os.path.join(OUT, "metrics.json")) as f:
+        report = json.load(f)
+    runs = os.path.dirname(report["rollouts"][0])
+    meta = {}
+    for split in ["calibration"] + [os.path.basename(r) for r in report["rollouts"]]:
+        path = os.path.join(runs, split, "meta", "episodes.jsonl")
+        if os.path.exists(path):
+            with open(path) as f:
+                eps = [json.loads(line) for line in f]
+            meta[split] = {"episodes": len(eps), "successes": sum(1 for e in eps if e.get("success")),
+                           "steps": sum(e["length"] for e in eps)}
+    batch = None
+    run_file = os.path.join(runs, "calibration", "meta", "vigil_run.json")
+    if os.path.exists(run_file):
+        with open(run_file) as f:
+            batch = json.load(f)["options"]["samples"]
+    date = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d")
+    lines = [
+        "# Sentinel on PushT: STAC against the baselines",
+        "",
+        f"Regenerate: `bash scripts/sentinel/record_pusht.sh && bash scripts/sentinel/evaluate_pusht.sh && "
+        f"python3 scripts/results/sentinel_pusht.py` (date {date}; policy `models/pusht-dp`; "
+        f"B = {batch} sampled chunks per inference step, DDIM-10; h = 16, k = 8).",
+        "",
+        "Setup. In distribution = `default` (the policy's training distribution: T scale 1.0; Sentinel's own "
+        "PushT trains on scales U(1.0, 1.3), which our policy never saw); out of distribution = `scale-ood` "
+        "(T scaled per axis by U(1.0, 2.0), aspect <= 1.33, as Sentinel). Calibration: the first 50 successful "
+        "episodes of 80 in-distribution rollouts (seeds 900000..), delta = 0.05, conformal quantile "
+        "ceil((M+1)(1-delta))/M. Test: 50 in-distribution + 50 OOD episodes per rollout seed (reset seeds "
+        "100000.., 200000.., 300000..), pooled per seed; the table gives mean ± std over the 3 seeds. "
+        "Success = coverage >= 0.90 within 300 steps; positive = failed episode; an episode is flagged when its "
+        "cumulative score exceeds the threshold at any inference step; detection step = the first such step.",
+        "",
+        "| split | episodes | successes | inference steps |",
+        "|---|---|---|---|",
+    ]
+    for split, m in meta.items():
+        lines.append(f"| {split} | {m['episodes']} | {m['successes']} | {m['steps']} |")
+    lines += [
+        "",
+        "## Balanced accuracy and the other metrics (mean ± std over 3 rollout seeds)",
+        "",
+        "| score | balanced accuracy | TPR | TNR | AUROC | detection step |",
+        "|---|---|---|---|---|---|",
+    ]
+    for m in report["summary_over_pools"]:
+        lines.append(f"| {m['score']} | {cell(m['balanced_accuracy'])} | {cell(m['tpr'], 2)} | {cell(m['tnr'], 2)} | "
+                     f"{cell(m['auroc'])} | {cell(m['detection_time_mean'], 1)} |")
+    recon_path = os.path.join(OUT, "recon.json")
+    if os.path.exists(recon_path):
+        with open(recon_path) as f:
+            recon = json.load(f)
+        for m in recon["summary_over_pools"]:
+            lines.append(f"| {m['score']} (1 seed, 4 chunks per step) | {cell(m['balanced_accuracy'])} | "
+                         f"{cell(m['tpr'], 2)} | {cell(m['tnr'], 2)} | {cell(m['auroc'])} | "
+                         f"{cell(m['detection_time_mean'], 1)} |")
+    summ = {m["score"]: m for m in report["summary_over_pools"]}
+    ba = lambda name: summ[name]["balanced_accuracy"]["mean"] if name in summ else None
+    det = lambda name: summ[name]["detection_time_mean"]["mean"] if name in summ else None
+    stac = max((n for n in summ if n.startswith("stac")), key=ba)
+    baselines = [n for n in summ if not n.startswith("stac") and n != "elapsed-time"]
+    best_base = max(baselines, key=ba) if baselines else None
+    lines += [
+        "",
+        f"Target (STAC >= 0.90 balanced accuracy and above every baseline): best STAC `{stac}` "
+        f"{ba(stac):.3f} ({'meets' if ba(stac) >= 0.90 else 'misses'} 0.90); best baseline `{best_base}` "
+        f"{ba(best_base):.3f}, so STAC is {'above' if ba(stac) > ba(best_base) else 'not above'} every baseline "
+        f"(the differences between the top scores are within one std over seeds).",
+    ]
+    if "elapsed-time" in summ:
+        lines += [
+            "",
+            f"Read with the `elapsed-time` control (score 1 per inference step, calibrated the same way): it "
+            f"reaches {ba('elapsed-time'):.3f}, detecting at inference step {det('elapsed-time'):.1f}, i.e. it "
+            f"flags an episode that is still running when 95 % of successes have ended. Failed episodes run to "
+            f"the step limit, so end-of-episode classification on this benchmark is nearly free; what a detector "
+            f"adds is time: `{stac}` flags failures at step {det(stac):.1f} (environment step ~{8 * det(stac):.0f} "
+            f"of 300), {det('elapsed-time') - det(stac):.1f} inference steps before the control. The "
+            f"horizon-limited evaluation below removes the length signal.",
+        ]
+    lines += [
+        "",
+        "![balanced accuracy](sentinel-pusht/balanced-accuracy.png)",
+        "",
+        "Per split (TPR on an all-failure split, TNR on an all-success one, are the meaningful rates):",
+        "",
+        "| score | split | episodes | TPR | TNR | balanced acc. | AUROC |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for r in report["results"]:
+        if r["split"].startswith("seed-"):
+            continue
+        m = r["metrics"]
+        f = lambda v, d=2: "-" if v is None else f"{v:.{d}f}"
+        lines.append(f"| {r['score']} | {r['split']} | {m['n_episodes']} | {f(m['tpr'])} | {f(m['tnr'])} | "
+                     f"{f(m['balanced_accuracy'], 3)} | {f(m['auroc'], 3)} |")
+    abl = []
+    for b in (32, 64, 128):
+        path = os.path.join(OUT, "ablation-batch", f"b{b}.json")
+        if os.path.exists(path):
+            with open(path) as f:
+                e = json.load(f)
+            for m in e["summary_over_pools"]:
+                abl.append((b, m))
+    if abl:
+        lines += [
+            "",
+            "## Ablation: batch size B (the first B of the 128 recorded chunks of each step)",
+            "",
+            "| B | score | balanced accuracy | TPR | TNR | AUROC |",
+            "|---|---|---|---|---|---|",
+        ]
+        for b, m in abl:
+            lines.append(f"| {b} | {m['score']} | {cell(m['balanced_accuracy'])} | {cell(m['tpr'], 2)} | "
+                         f"{cell(m['tnr'], 2)} | {cell(m['auroc'])} |")
+    abl_k = []
+    for k in (8, 4, 2):
+        path = os.path.join(OUT, "ablation-k", f"k{k}.json")
+        if os.path.exists(path):
+            with open(path) as f:
+                e = json.load(f)
+            for m in e["summary_over_pools"]:
+                abl_k.append((k, m))
+    if abl_k:
+        lines += [
+            "",
+            "## Ablation: execution horizon k (B = 64, one rollout seed: seeds 100000.., in distribution + OOD)",
+            "",
+            "Each k is its own recording (the policy executes k actions per inference step, so the closed loop "
+            "changes), calibrated on its own 50 successes. Commands: `bash scripts/sentinel/record_ablation_k.sh "
+            "&& bash scripts/sentinel/evaluate_ablation_k.sh`.",
+            "",
+            "| k | score | balanced accuracy | TPR | TNR | AUROC | detection step |",
+            "|---|---|---|---|---|---|---|",
+        ]
+        for k, m in abl_k:
+            v = lambda key, d: "-" if m[key]["mean"] is None else f"{m[key]['mean']:.{d}f}"
+            lines.append(f"| {k} | {m['score']} | {v('balanced_accuracy', 3)} | {v('tpr', 2)} | {v('tnr', 2)} | "
+                         f"{v('auroc', 3)} | {v('detection_time_mean', 1)} |")
+    hz = sorted(int(f[len("horizon-"):-len(".json")]) for f in os.listdir(OUT)
+                if f.startswith("horizon-") and f.endswith(".json"))
+    for t in hz:
+        with open(os.path.join(OUT, f"horizon-{t}.json")) as f:
+            e = json.load(f)
+        lines += [
+            "",
+            f"## Horizon-limited evaluation: only the first {t} inference steps ({8 * t} environment steps) count",
+            "",
+            "Beyond the thesis. Failed PushT episodes run to the 300-step limit (38 inference steps) while "
+            "successes stop early, so at the end of an episode any growing cumulative score separates them by "
+            "length alone: the `elapsed-time` control (score 1 per step) reaches the accuracy above. Here every "
+            f"episode, calibration included, is cut after {t} inference steps, which many successes outlive; "
+            "the control then has no power and what is left is each score's rate. Command: "
+            f"`bash scripts/sentinel/evaluate_horizon.sh {t}`.",
+            "",
+            "| score | balanced accuracy | TPR | TNR | AUROC | detection step |",
+            "|---|---|---|---|---|---|",
+        ]
+        for m in e["summary_over_pools"]:
+            lines.append(f"| {m['score']} | {cell(m['balanced_accuracy'])} | {cell(m['tpr'], 2)} | "
+                         f"{cell(m['tnr'], 2)} | {cell(m['auroc'])} | {cell(m['detection_time_mean'], 1)} |")
+    splits_path = os.path.join(OUT, "splits.json")
+    if os.path.exists(splits_path):
+        with open(splits_path) as f:
+            sp = json.load(f)
+        first = sp["results"][0]["check"]
+        lines += [
+            "",
+            "## The false-positive guarantee on real rollouts",
+            "",
+            f"All {first['episodes']} successful in-distribution episodes (calibration + the three test seeds) "
+            f"re-split {first['splits']} times into M = {first['calibration_episodes']} calibration and "
+            f"{first['episodes'] - first['calibration_episodes']} test episodes; mean false-positive rate on the "
+            f"test part (`vigil monitor splits`). With exchangeable episodes the conformal rule's expectation is "
+            f"{first['conformal_expectation']:.4f} <= delta = {first['delta']}.",
+            "",
+            "| score | rule | mean FPR ± SE | within delta + 3 SE |",
+            "|---|---|---|---|",
+        ]
+        for r in sp["results"]:
+            c = r["check"]
+            lines.append(f"| {r['score']} | {c['rule']} | {c['mean_fpr']:.4f} ± {c['mean_fpr_se']:.4f} | "
+                         f"{'yes' if c['within_bound'] else 'no'} |")
+    lines += [
+        "",
+        "## Cumulative scores: failures grow faster",
+        "",
+        "![stac-mmd](sentinel-pusht/cumulative-stac-mmd.png)",
+        "",
+        "![ROC](sentinel-pusht/roc.png)",
+        "",
+    ]
+    notes_path = os.path.join(OUT, "notes.md")
+    if os.path.exists(notes_path):
+        with open(notes_path) as f:
+            lines += [f.read()]
+    with open(OUT + ".md", "w") as f:
+        f.write("\n".join(lines) + "\n")
+    print(f"wrote {OUT}.md", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
