@@ -21,6 +21,18 @@ def cell(m, digits=3):
     return f"{m['mean']:.{digits}f} ± {m['std']:.{digits}f}"
 
 
+def env_detection(report, score):
+    """Mean and std over the pools of the detection time in environment steps (from the per-pool rows,
+    for reports written before the summary carried it)."""
+    pools = {p["name"] for p in report.get("pools", [])}
+    v = [r["metrics"]["detection_time_env_mean"] for r in report["results"]
+         if r["score"] == score and r["split"] in pools and r["metrics"].get("detection_time_env_mean") is not None]
+    if not v:
+        return None
+    mean = sum(v) / len(v)
+    return {"mean": mean, "std": (sum((x - mean) ** 2 for x in v) / len(v)) ** 0.5}
+
+
 def main() -> int:
     with open(os.path.join(OUT, "metrics.json")) as f:
         report = json.load(f)
@@ -64,12 +76,13 @@ def main() -> int:
         "",
         "## Balanced accuracy and the other metrics (mean ± std over 3 rollout seeds)",
         "",
-        "| score | balanced accuracy | TPR | TNR | AUROC | detection step |",
-        "|---|---|---|---|---|---|",
+        "| score | balanced accuracy | TPR | TNR | AUROC | detection (inference step) | detection (env step) |",
+        "|---|---|---|---|---|---|---|",
     ]
     for m in report["summary_over_pools"]:
         lines.append(f"| {m['score']} | {cell(m['balanced_accuracy'])} | {cell(m['tpr'], 2)} | {cell(m['tnr'], 2)} | "
-                     f"{cell(m['auroc'])} | {cell(m['detection_time_mean'], 1)} |")
+                     f"{cell(m['auroc'])} | {cell(m['detection_time_mean'], 1)} | "
+                     f"{cell(m.get('detection_time_env_mean') or env_detection(report, m['score']), 0)} |")
     recon_path = os.path.join(OUT, "recon.json")
     if os.path.exists(recon_path):
         with open(recon_path) as f:
@@ -77,7 +90,8 @@ def main() -> int:
         for m in recon["summary_over_pools"]:
             lines.append(f"| {m['score']} (1 seed, 4 chunks per step) | {cell(m['balanced_accuracy'])} | "
                          f"{cell(m['tpr'], 2)} | {cell(m['tnr'], 2)} | {cell(m['auroc'])} | "
-                         f"{cell(m['detection_time_mean'], 1)} |")
+                         f"{cell(m['detection_time_mean'], 1)} | "
+                         f"{cell(m.get('detection_time_env_mean') or env_detection(recon, m['score']), 0)} |")
     summ = {m["score"]: m for m in report["summary_over_pools"]}
     ba = lambda name: summ[name]["balanced_accuracy"]["mean"] if name in summ else None
     det = lambda name: summ[name]["detection_time_mean"]["mean"] if name in summ else None
@@ -138,11 +152,13 @@ def main() -> int:
             lines.append(f"| {b} | {m['score']} | {cell(m['balanced_accuracy'])} | {cell(m['tpr'], 2)} | "
                          f"{cell(m['tnr'], 2)} | {cell(m['auroc'])} |")
     abl_k = []
+    e_k = {}
     for k in (8, 4, 2):
         path = os.path.join(OUT, "ablation-k", f"k{k}.json")
         if os.path.exists(path):
             with open(path) as f:
                 e = json.load(f)
+            e_k[k] = e
             for m in e["summary_over_pools"]:
                 abl_k.append((k, m))
     if abl_k:
@@ -154,13 +170,14 @@ def main() -> int:
             "changes), calibrated on its own 50 successes. Commands: `bash scripts/sentinel/record_ablation_k.sh "
             "&& bash scripts/sentinel/evaluate_ablation_k.sh`.",
             "",
-            "| k | score | balanced accuracy | TPR | TNR | AUROC | detection step |",
-            "|---|---|---|---|---|---|---|",
+            "| k | score | balanced accuracy | TPR | TNR | AUROC | detection (inference step) | detection (env step) |",
+            "|---|---|---|---|---|---|---|---|",
         ]
         for k, m in abl_k:
             v = lambda key, d: "-" if m[key]["mean"] is None else f"{m[key]['mean']:.{d}f}"
             lines.append(f"| {k} | {m['score']} | {v('balanced_accuracy', 3)} | {v('tpr', 2)} | {v('tnr', 2)} | "
-                         f"{v('auroc', 3)} | {v('detection_time_mean', 1)} |")
+                         f"{v('auroc', 3)} | {v('detection_time_mean', 1)} | "
+                         f"{cell(m.get('detection_time_env_mean') or env_detection(e_k[k], m['score']), 0)} |")
     hz = sorted(int(f[len("horizon-"):-len(".json")]) for f in os.listdir(OUT)
                 if f.startswith("horizon-") and f.endswith(".json"))
     for t in hz:

@@ -13,6 +13,10 @@ vigil="${VIGIL_BIN:-target/release/vigil}"
 scores="stac-mmd,stac-fkl,stac-rkl,temporal-min,elapsed-time"
 for k in 8 4 2; do
     if [ "$k" = 8 ]; then base="$runs"; else base="$runs/k$k"; fi
+    if [ ! -d "$base/ood-100000" ]; then
+        echo "skipping k = $k: $base is not recorded yet (scripts/sentinel/record_ablation_k.sh)" >&2
+        continue
+    fi
     mkdir -p "$out/k$k"
     "$vigil" monitor calibrate --rollouts "$base/calibration" --score "$scores" --batch 64 \
         --episodes 50 --out "$out/k$k"

@@ -409,6 +409,7 @@ fn summarise(score: &str, pools: &[serde_json::Value]) -> serde_json::Value {
         "f1",
         "auroc",
         "detection_time_mean",
+        "detection_time_env_mean",
     ] {
         let v: Vec<f64> = pools.iter().filter_map(|m| m[key].as_f64()).collect();
         if v.is_empty() {

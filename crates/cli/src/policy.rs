@@ -45,6 +45,12 @@ pub struct TrainArgs {
     /// Inference sampler stored with the policy: `ddpm` or `ddim-K`.
     #[arg(long, default_value = "ddim-10")]
     pub sampler: String,
+    /// Prediction horizon h (actions per sampled chunk).
+    #[arg(long, default_value_t = 16)]
+    pub horizon: usize,
+    /// Execution horizon k (actions executed per inference step; < h).
+    #[arg(long, default_value_t = 8)]
+    pub n_action_steps: usize,
     /// Steps between checkpoints.
     #[arg(long, default_value_t = 1000)]
     pub checkpoint_every: u64,
@@ -75,6 +81,8 @@ pub fn run_train(command: TrainCommand) -> anyhow::Result<ExitCode> {
             down_dims: args.down_dims.clone(),
             sampler: parse_sampler(&args.sampler)?,
             checkpoint_every: args.checkpoint_every.max(1),
+            horizon: args.horizon,
+            n_action_steps: args.n_action_steps,
             ..TrainConfig::default()
         };
         cfg.optimizer.lr = args.lr;
