@@ -84,14 +84,15 @@ def main() -> int:
                      f"{cell(m['auroc'])} | {cell(m['detection_time_mean'], 1)} | "
                      f"{cell(m.get('detection_time_env_mean') or env_detection(report, m['score']), 0)} |")
     recon_path = os.path.join(OUT, "recon.json")
-    if os.path.exists(recon_path):
+    recon = None
+    if os.path.exists(recon_path) and os.path.getsize(recon_path) > 0:
         with open(recon_path) as f:
             recon = json.load(f)
-        for m in recon["summary_over_pools"]:
-            lines.append(f"| {m['score']} (1 seed, 4 chunks per step) | {cell(m['balanced_accuracy'])} | "
-                         f"{cell(m['tpr'], 2)} | {cell(m['tnr'], 2)} | {cell(m['auroc'])} | "
-                         f"{cell(m['detection_time_mean'], 1)} | "
-                         f"{cell(m.get('detection_time_env_mean') or env_detection(recon, m['score']), 0)} |")
+    for m in recon["summary_over_pools"] if recon else []:
+        lines.append(f"| {m['score']} (1 seed, 4 chunks per step) | {cell(m['balanced_accuracy'])} | "
+                     f"{cell(m['tpr'], 2)} | {cell(m['tnr'], 2)} | {cell(m['auroc'])} | "
+                     f"{cell(m['detection_time_mean'], 1)} | "
+                     f"{cell(m.get('detection_time_env_mean') or env_detection(recon, m['score']), 0)} |")
     summ = {m["score"]: m for m in report["summary_over_pools"]}
     ba = lambda name: summ[name]["balanced_accuracy"]["mean"] if name in summ else None
     det = lambda name: summ[name]["detection_time_mean"]["mean"] if name in summ else None
