@@ -170,6 +170,17 @@ fn load_policy(
         .transpose()
 }
 
+/// The settings of `kind` with the command line's options.
+fn score_config(kind: ScoreKind, options: &ScoreOptions) -> ScoreConfig {
+    ScoreConfig {
+        model_samples: options.model_samples,
+        dims: options.dims.clone(),
+        batch_limit: options.batch,
+        horizon: options.horizon,
+        ..ScoreConfig::of(kind)
+    }
+}
+
 fn score_kinds(names: &[String]) -> anyhow::Result<Vec<ScoreKind>> {
     if names.iter().any(|n| n == "all") {
         return Ok(ScoreKind::ALL.to_vec());
@@ -213,13 +224,7 @@ fn calibrate(args: &CalibrateArgs) -> anyhow::Result<ExitCode> {
     }
     for kind in kinds {
         let start = std::time::Instant::now();
-        let config = ScoreConfig {
-            model_samples: args.options.model_samples,
-            dims: args.options.dims.clone(),
-            batch_limit: args.options.batch,
-            horizon: args.options.horizon,
-            ..ScoreConfig::of(kind)
-        };
+        let config = score_config(kind, &args.options);
         let scorer = Scorer::new(
             config,
             policy
@@ -641,16 +646,7 @@ fn scores(args: &ScoresArgs) -> anyhow::Result<ExitCode> {
                 "embedding-mahalanobis is fitted on calibration rollouts: pass --calibration FILE"
             );
         }
-        Scorer::new(
-            ScoreConfig {
-                model_samples: args.options.model_samples,
-                dims: args.options.dims.clone(),
-                batch_limit: args.options.batch,
-                horizon: args.options.horizon,
-                ..ScoreConfig::of(kind)
-            },
-            dyn_policy,
-        )?
+        Scorer::new(score_config(kind, &args.options), dyn_policy)?
     };
     let episodes = read(&args.rollouts)?;
     let mut out = Vec::new();
@@ -699,13 +695,7 @@ fn splits(args: &SplitsArgs) -> anyhow::Result<ExitCode> {
             );
         }
         let scorer = Scorer::new(
-            ScoreConfig {
-                model_samples: args.options.model_samples,
-                dims: args.options.dims.clone(),
-                batch_limit: args.options.batch,
-                horizon: args.options.horizon,
-                ..ScoreConfig::of(kind)
-            },
+            score_config(kind, &args.options),
             policy
                 .as_ref()
                 .map(|p| p as &dyn vigil_core::DiffusionScoring),
