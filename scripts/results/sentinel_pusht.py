@@ -119,7 +119,12 @@ def main() -> int:
         ]
     lines += [
         "",
-        "![balanced accuracy](sentinel-pusht/balanced-accuracy.png)",
+        "STAC against the baselines (left in the thesis's figure) and against the temporal variants and the "
+        "non-distributional ablation (right), with the elapsed-time control:",
+        "",
+        "![balanced accuracy, baselines](sentinel-pusht/balanced-accuracy-baselines.png)",
+        "",
+        "![balanced accuracy, temporal variants](sentinel-pusht/balanced-accuracy-temporal.png)",
         "",
         "Per split (TPR on an all-failure split, TNR on an all-success one, are the meaningful rates):",
         "",

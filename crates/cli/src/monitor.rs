@@ -596,28 +596,47 @@ fn write_report(
             )
         })
         .collect();
-    if !bars.is_empty() {
-        let colors = bars
-            .iter()
-            .map(|(name, _, _)| {
-                if name.starts_with("stac") {
-                    0
-                } else if name.starts_with("temporal") {
-                    2
-                } else {
-                    1
-                }
-            })
-            .collect();
-        let pools = report["pools"].as_array().map_or(0, Vec::len);
+    let pools = report["pools"].as_array().map_or(0, Vec::len);
+    let color = |name: &str| {
+        if name.starts_with("stac") {
+            0
+        } else if name.starts_with("temporal") {
+            2
+        } else if name == "elapsed-time" {
+            3
+        } else {
+            1
+        }
+    };
+    // The thesis's PushT figure: left, STAC against the baselines; right, the temporal variants and the
+    // non-distributional ablation (with STAC again for reference). Plus everything in one chart.
+    let temporal = |name: &str| name.starts_with("temporal") || name == "elapsed-time";
+    let charts: [(&str, &str, Box<dyn Fn(&str) -> bool>); 3] = [
+        ("balanced-accuracy.png", "all scores", Box::new(|_| true)),
+        (
+            "balanced-accuracy-baselines.png",
+            "STAC vs baselines",
+            Box::new(|n| !temporal(n)),
+        ),
+        (
+            "balanced-accuracy-temporal.png",
+            "STAC vs temporal variants",
+            Box::new(|n| n.starts_with("stac") || temporal(n)),
+        ),
+    ];
+    for (file, what, keep) in &charts {
+        let chosen: Vec<(String, f64, f64)> = bars.iter().filter(|b| keep(&b.0)).cloned().collect();
+        if chosen.is_empty() {
+            continue;
+        }
         vigil_report::BarChart {
-            title: format!("balanced accuracy (mean and std over {pools} pools)"),
+            title: format!("balanced accuracy, {what} ({pools} pools)"),
             y_label: "balanced accuracy".into(),
             y_range: Some((0.0, 1.0)),
-            bars,
-            colors,
+            colors: chosen.iter().map(|b| color(&b.0)).collect(),
+            bars: chosen,
         }
-        .write_png(&dir.join("balanced-accuracy.png"), 900, 550)?;
+        .write_png(&dir.join(file), 900, 120 + 40 * bars.len() as u32)?;
     }
     if !roc_series.is_empty() {
         vigil_report::LinePlot {
