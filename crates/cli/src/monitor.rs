@@ -368,6 +368,17 @@ fn eval(args: &EvalArgs) -> anyhow::Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
+/// Chart 0 shows every score, 1 STAC and the baselines, 2 STAC, the temporal variants and the
+/// elapsed-time control (the two panels of the thesis's PushT figure).
+fn chart_keeps(chart: usize, name: &str) -> bool {
+    let temporal = name.starts_with("temporal") || name == "elapsed-time";
+    match chart {
+        0 => true,
+        1 => !temporal,
+        _ => name.starts_with("stac") || temporal,
+    }
+}
+
 fn summary_rows(report: &serde_json::Value) -> Vec<serde_json::Value> {
     report["summary_over_pools"]
         .as_array()
@@ -610,22 +621,20 @@ fn write_report(
     };
     // The thesis's PushT figure: left, STAC against the baselines; right, the temporal variants and the
     // non-distributional ablation (with STAC again for reference). Plus everything in one chart.
-    let temporal = |name: &str| name.starts_with("temporal") || name == "elapsed-time";
-    let charts: [(&str, &str, Box<dyn Fn(&str) -> bool>); 3] = [
-        ("balanced-accuracy.png", "all scores", Box::new(|_| true)),
-        (
-            "balanced-accuracy-baselines.png",
-            "STAC vs baselines",
-            Box::new(|n| !temporal(n)),
-        ),
+    let charts = [
+        ("balanced-accuracy.png", "all scores"),
+        ("balanced-accuracy-baselines.png", "STAC vs baselines"),
         (
             "balanced-accuracy-temporal.png",
             "STAC vs temporal variants",
-            Box::new(|n| n.starts_with("stac") || temporal(n)),
         ),
     ];
-    for (file, what, keep) in &charts {
-        let chosen: Vec<(String, f64, f64)> = bars.iter().filter(|b| keep(&b.0)).cloned().collect();
+    for (chart, (file, what)) in charts.iter().enumerate() {
+        let chosen: Vec<(String, f64, f64)> = bars
+            .iter()
+            .filter(|b| chart_keeps(chart, &b.0))
+            .cloned()
+            .collect();
         if chosen.is_empty() {
             continue;
         }
