@@ -679,8 +679,9 @@ fn scores(args: &ScoresArgs) -> anyhow::Result<ExitCode> {
     let episodes = read(&args.rollouts)?;
     let mut out = Vec::new();
     for ep in &episodes {
-        let steps = scorer.step_scores(ep)?;
-        let cumulative = scorer.cumulative(ep)?;
+        // One scoring pass: the model-based scores cost forward passes of the policy.
+        let steps = scorer.counted_scores(ep)?;
+        let cumulative = vigil_monitor::running_sum(&steps);
         if !args.json {
             println!(
                 "episode {} (seed {}, {}): {} steps, final cumulative {:.4}",

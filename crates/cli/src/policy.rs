@@ -604,9 +604,10 @@ fn closed_loop_modes(
             for _ in 0..args.rollout_steps {
                 let action = expert.act(&env);
                 env.step(&action)?;
-                let now = env.sim_state().block.angle_rad;
-                let turn = std::f64::consts::TAU;
-                angle += (now - angle + turn / 2.0).rem_euclid(turn) - turn / 2.0;
+                angle = vigil_envs::pusht::geometry::unwrap_angle(
+                    angle,
+                    env.sim_state().block.angle_rad,
+                );
             }
             Ok((angle - first).to_degrees())
         })

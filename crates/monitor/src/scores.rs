@@ -559,11 +559,19 @@ impl<'a> Scorer<'a> {
     /// # Errors
     /// As [`Scorer::step_scores`].
     pub fn cumulative(&self, ep: &RolloutEpisode) -> Result<Vec<f64>> {
+        Ok(running_sum(&self.counted_scores(ep)?))
+    }
+
+    /// [`Scorer::step_scores`] of the steps that count: the first [`ScoreConfig::horizon`] ones.
+    ///
+    /// # Errors
+    /// As [`Scorer::step_scores`].
+    pub fn counted_scores(&self, ep: &RolloutEpisode) -> Result<Vec<Option<f64>>> {
         let mut steps = self.step_scores(ep)?;
         if let Some(t) = self.fitted.score.horizon {
             steps.truncate(t.max(1));
         }
-        Ok(running_sum(&steps))
+        Ok(steps)
     }
 
     /// Cumulative scores of many episodes, in parallel.

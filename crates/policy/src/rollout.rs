@@ -245,9 +245,8 @@ pub fn rollout_pusht_observed(
             out.actions.push([chunk[i * a], chunk[i * a + 1]]);
             let [x, y, angle] = block_pose(&env);
             let last = out.block_poses.last().map_or(angle, |p| p[2]);
-            // Unwrap: the step's rotation is far below half a turn.
-            let turn = std::f64::consts::TAU;
-            let unwrapped = last + (angle - last + turn / 2.0).rem_euclid(turn) - turn / 2.0;
+            // The step's rotation is far below half a turn.
+            let unwrapped = vigil_envs::pusht::geometry::unwrap_angle(last, angle);
             out.block_poses.push([x, y, unwrapped]);
             out.env_steps += 1;
             executed += 1;

@@ -299,6 +299,13 @@ fn moment_for_poly_about_origin(mass: f64, verts: &[[f64; 2]]) -> f64 {
     mass * sum1 / (6.0 * sum2)
 }
 
+/// `angle_rad` moved onto the branch nearest `previous_rad` (both radians): successive calls accumulate
+/// whole turns instead of wrapping, as long as each step turns by less than half a turn.
+pub fn unwrap_angle(previous_rad: f64, angle_rad: f64) -> f64 {
+    let turn = std::f64::consts::TAU;
+    previous_rad + (angle_rad - previous_rad + turn / 2.0).rem_euclid(turn) - turn / 2.0
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -352,5 +359,13 @@ mod tests {
         let w = p.transform_point([4.0, 5.0]);
         let l = p.inverse_transform_point(w);
         assert!((l[0] - 4.0).abs() < 1e-12 && (l[1] - 5.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn unwrap_angle_accumulates_turns() {
+        let a = unwrap_angle(3.0, -3.0); // -3 is 2 pi - 3 ahead of 3 going counter-clockwise
+        assert!((a - (std::f64::consts::TAU - 3.0)).abs() < 1e-12, "{a}");
+        assert!((unwrap_angle(-3.0, 3.0) + std::f64::consts::TAU - 3.0).abs() < 1e-12);
+        assert!((unwrap_angle(0.1, 0.2) - 0.2).abs() < 1e-12);
     }
 }
