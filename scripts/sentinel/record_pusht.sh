@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Records the rollout datasets of the Sentinel PushT experiment (results/sentinel-pusht.md) with the
 # shipped policy: calibration rollouts in distribution, and three rollout seeds of in-distribution
-# (`default`) and out-of-distribution (`scale-ood`) test rollouts, B sampled chunks per inference step.
+# (`default`) and out-of-distribution (`scale-ood`) test rollouts, B sampled chunks per inference step,
+# and the task-progression failure split (`goal-shift`: the goal moves, the keypoint policy cannot see it).
 # Resumable: a dataset that already exists is kept (each is written atomically).
 #
 #   bash scripts/sentinel/record_pusht.sh [OUT_DIR] [BATCH]     # default runs/sentinel-pusht, 128
@@ -28,4 +29,8 @@ record calibration default 900000 80
 for seed in 100000 200000 300000; do
     record "id-$seed" default "$seed" 50
     record "ood-$seed" scale-ood "$seed" 50
+done
+# Task-progression failures (issue 5): the policy confidently pushes the block to the usual goal.
+for seed in 100000 200000 300000; do
+    record "goal-shift-$seed" goal-shift "$seed" 50
 done

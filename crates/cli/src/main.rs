@@ -9,6 +9,7 @@ mod collect;
 mod dataset;
 mod llm;
 mod monitor;
+mod monitor_vlm;
 mod policy;
 mod pusht;
 mod quickstart;

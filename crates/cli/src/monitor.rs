@@ -8,19 +8,21 @@ use anyhow::{Context, bail};
 use clap::Subcommand;
 use serde_json::json;
 use vigil_monitor::{
-    Calibration, EpisodeScores, QuantileRule, RolloutEpisode, ScoreConfig, ScoreKind, Scorer,
+    Calibration, EpisodeScores, JointCalibration, QuantileRule, RolloutEpisode, ScoreConfig,
+    ScoreKind, Scorer,
 };
 
+use crate::monitor_vlm::{Vlm, VlmArgs};
 use crate::util::print_json;
 
 /// `vigil monitor` subcommands.
 #[derive(Debug, Subcommand)]
 pub enum Command {
     /// Calibrate score functions on the successful episodes of a rollout dataset (conformal threshold).
-    Calibrate(CalibrateArgs),
+    Calibrate(Box<CalibrateArgs>),
     /// Evaluate calibrated detectors on rollout datasets: TP/TN/FP/FN, rates, balanced accuracy, F1,
     /// AUROC, detection time (positive = failed episode).
-    Eval(EvalArgs),
+    Eval(Box<EvalArgs>),
     /// Per episode and inference step: the score and the cumulative score.
     Scores(ScoresArgs),
     /// Check the false-positive guarantee on real rollouts: pool the successful episodes of the given
@@ -98,6 +100,12 @@ pub struct CalibrateArgs {
     #[arg(long, default_value_t = 50)]
     pub episodes: usize,
     #[command(flatten)]
+    pub vlm: VlmArgs,
+    /// With --vlm and one score: also calibrate STAC OR VLM jointly (one conformal quantile over both,
+    /// so that the combination's false-positive rate is <= delta) and write it here.
+    #[arg(long)]
+    pub joint_out: Option<PathBuf>,
+    #[command(flatten)]
     pub options: ScoreOptions,
     /// Output: a calibration file for one score, a directory (one `<score>.json` each) for several.
     #[arg(long)]
@@ -123,6 +131,12 @@ pub struct EvalArgs {
     /// Also write metrics.json, report.md and plots (cumulative scores, ROC) into this directory.
     #[arg(long)]
     pub report: Option<PathBuf>,
+    #[command(flatten)]
+    pub vlm: VlmArgs,
+    /// Joint STAC + VLM calibrations (from `vigil monitor calibrate --vlm .. --joint-out FILE`): adds
+    /// `sentinel-joint:<score>` rows; the STAC calibration of the same score must be passed too.
+    #[arg(long, num_args = 1..)]
+    pub joint_calibration: Vec<PathBuf>,
     /// Print JSON.
     #[arg(long)]
     pub json: bool,
@@ -218,6 +232,16 @@ fn calibrate(args: &CalibrateArgs) -> anyhow::Result<ExitCode> {
         );
     }
     let several = kinds.len() > 1;
+    let vlm = Vlm::from_args(&args.vlm)?;
+    if args.joint_out.is_some() && (several || vlm.is_none()) {
+        bail!("--joint-out needs exactly one --score and a VLM (--vlm or --vlm-config)");
+    }
+    if args.joint_out.is_some() && rule != QuantileRule::Conformal {
+        bail!(
+            "--joint-out calibrates with the conformal rule only (drop --rule {})",
+            args.rule
+        );
+    }
     if several {
         std::fs::create_dir_all(&args.out)
             .with_context(|| format!("creating {}", args.out.display()))?;
@@ -240,6 +264,26 @@ fn calibrate(args: &CalibrateArgs) -> anyhow::Result<ExitCode> {
             args.out.clone()
         };
         calibration.save(&path)?;
+        if let (Some(vlm), Some(joint_out)) = (&vlm, &args.joint_out) {
+            let (alarms, _) = vlm.run("calibration", &successes)?;
+            let flagged: Vec<bool> = alarms.iter().map(Option::is_some).collect();
+            let joint =
+                JointCalibration::new(calibration.clone(), flagged, args.delta, vlm.describe())
+                    .with_context(|| {
+                        format!("joint calibration of {kind} and {}", vlm.row_name())
+                    })?;
+            joint.save(joint_out)?;
+            eprintln!(
+                "sentinel ({kind} OR {}): the VLM flagged {} of {} calibration successes; STAC threshold \
+                 {:.4} (alone {:.4}) -> {}",
+                vlm.row_name(),
+                joint.vlm_false_alarms,
+                calibration.episodes,
+                joint.stac_threshold,
+                calibration.threshold,
+                joint_out.display()
+            );
+        }
         eprintln!(
             "{kind}: threshold {:.4} from {} successful episodes (delta {}, {} rule) -> {} ({:.1} s)",
             calibration.threshold,
@@ -300,9 +344,33 @@ fn eval(args: &EvalArgs) -> anyhow::Result<ExitCode> {
         .collect::<anyhow::Result<_>>()?;
     let split_names: Vec<String> = splits.iter().map(|(n, _)| n.clone()).collect();
     let pools = parse_pools(&args.pool, &split_names)?;
-    let mut rows = Vec::new();
-    let mut summary = Vec::new();
+    let vlm = Vlm::from_args(&args.vlm)?;
+    if vlm.is_none() && !args.joint_calibration.is_empty() {
+        bail!("--joint-calibration needs the VLM it was calibrated with (--vlm or --vlm-config)");
+    }
+    // The VLM's first failure per episode and split (the inference step of its query).
+    let vlm_alarms: Option<Vec<Vec<Option<usize>>>> = vlm
+        .as_ref()
+        .map(|v| {
+            splits
+                .iter()
+                .map(|(name, episodes)| {
+                    let refs: Vec<&RolloutEpisode> = episodes.iter().collect();
+                    Ok(v.run(name, &refs)?.0)
+                })
+                .collect::<anyhow::Result<_>>()
+        })
+        .transpose()?;
+    let mut table = Table {
+        pools: &pools,
+        rows: Vec::new(),
+        summary: Vec::new(),
+    };
     let mut per_score = Vec::new();
+    if let (Some(vlm), Some(alarms)) = (&vlm, &vlm_alarms) {
+        let scored = alarm_scored(&splits, alarms, None, f64::INFINITY);
+        table.add(&vlm.row_name(), ALARM_THRESHOLD, &scored)?;
+    }
     for file in calibration_files(&args.calibration)? {
         let calibration = Calibration::load(&file)?;
         let scorer = Scorer::from_calibration(
@@ -327,32 +395,51 @@ fn eval(args: &EvalArgs) -> anyhow::Result<ExitCode> {
                     cumulative: c,
                 })
                 .collect();
-            let metrics = vigil_monitor::evaluate(&episodes, calibration.threshold)?;
-            rows.push(json!({"score": calibration.score_name, "split": split, "metrics": metrics}));
             scored.push(Scored {
                 split: split.clone(),
                 episodes,
             });
         }
-        let mut pool_metrics = Vec::new();
-        for (name, members) in &pools {
-            let pooled: Vec<EpisodeScores> = scored
-                .iter()
-                .filter(|s| members.contains(&s.split))
-                .flat_map(|s| s.episodes.iter().cloned())
-                .collect();
-            let metrics = vigil_monitor::evaluate(&pooled, calibration.threshold)?;
-            let value = serde_json::to_value(&metrics)?;
-            rows.push(json!({"score": calibration.score_name, "split": name, "metrics": value}));
-            pool_metrics.push(value);
+        table.add(&calibration.score_name, calibration.threshold, &scored)?;
+        if let Some(alarms) = &vlm_alarms {
+            let sentinel = alarm_scored(&splits, alarms, Some(&scored), calibration.threshold);
+            table.add(
+                &format!("sentinel:{}", calibration.score_name),
+                ALARM_THRESHOLD,
+                &sentinel,
+            )?;
         }
-        summary.push(summarise(&calibration.score_name, &pool_metrics));
         per_score.push((calibration, scored));
     }
+    for file in &args.joint_calibration {
+        let joint = JointCalibration::load(file)?;
+        let Some((_, scored)) = per_score
+            .iter()
+            .find(|(c, _)| c.score_name == joint.stac.score_name && c.config == joint.stac.config)
+        else {
+            bail!(
+                "--joint-calibration {}: pass the STAC calibration of the same score and config \
+                 ({}) with --calibration too",
+                file.display(),
+                joint.stac.score_name
+            );
+        };
+        let alarms = vlm_alarms
+            .as_ref()
+            .context("the joint calibration needs --vlm")?;
+        let sentinel = alarm_scored(&splits, alarms, Some(scored), joint.stac_threshold);
+        table.add(
+            &format!("sentinel-joint:{}", joint.stac.score_name),
+            ALARM_THRESHOLD,
+            &sentinel,
+        )?;
+    }
+    let Table { rows, summary, .. } = table;
     let report = json!({
         "success_criterion": "coverage >= 0.90 within 300 steps; positive = failed episode",
         "rollouts": args.rollouts,
         "pools": pools.iter().map(|(n, m)| json!({"name": n, "splits": m})).collect::<Vec<_>>(),
+        "vlm": vlm.as_ref().map(Vlm::describe),
         "results": rows,
         "summary_over_pools": summary,
     });
@@ -366,6 +453,75 @@ fn eval(args: &EvalArgs) -> anyhow::Result<ExitCode> {
         println!("{}", markdown_table(&rows));
     }
     Ok(ExitCode::SUCCESS)
+}
+
+/// Alarm-based rows (VLM, Sentinel) are 0/1 series evaluated at this threshold.
+const ALARM_THRESHOLD: f64 = 0.5;
+
+/// The result rows of `vigil monitor eval`: per split, per pool, and the summary over pools.
+struct Table<'a> {
+    pools: &'a [(String, Vec<String>)],
+    rows: Vec<serde_json::Value>,
+    summary: Vec<serde_json::Value>,
+}
+
+impl Table<'_> {
+    fn add(&mut self, name: &str, threshold: f64, scored: &[Scored]) -> anyhow::Result<()> {
+        for s in scored {
+            let metrics = vigil_monitor::evaluate(&s.episodes, threshold)?;
+            self.rows
+                .push(json!({"score": name, "split": s.split, "metrics": metrics}));
+        }
+        let mut pool_metrics = Vec::new();
+        for (pool, members) in self.pools {
+            let pooled: Vec<EpisodeScores> = scored
+                .iter()
+                .filter(|s| members.contains(&s.split))
+                .flat_map(|s| s.episodes.iter().cloned())
+                .collect();
+            let value = serde_json::to_value(vigil_monitor::evaluate(&pooled, threshold)?)?;
+            self.rows
+                .push(json!({"score": name, "split": pool, "metrics": value}));
+            pool_metrics.push(value);
+        }
+        self.summary.push(summarise(name, &pool_metrics));
+        Ok(())
+    }
+}
+
+/// Per split, episodes flagged at the earlier of the VLM's alarm and (when `stac` is given) the first
+/// step at which the STAC cumulative score exceeds `threshold`.
+fn alarm_scored(
+    splits: &[(String, Vec<RolloutEpisode>)],
+    vlm_alarms: &[Vec<Option<usize>>],
+    stac: Option<&[Scored]>,
+    threshold: f64,
+) -> Vec<Scored> {
+    splits
+        .iter()
+        .enumerate()
+        .map(|(i, (split, episodes))| Scored {
+            split: split.clone(),
+            episodes: episodes
+                .iter()
+                .enumerate()
+                .map(|(j, e)| {
+                    let stac_alarm = stac.and_then(|s| {
+                        vigil_monitor::first_exceedance(&s[i].episodes[j].cumulative, threshold)
+                    });
+                    let env_steps = stac.map_or_else(
+                        || e.env_steps.clone(),
+                        |s| s[i].episodes[j].env_steps.clone().unwrap_or_default(),
+                    );
+                    vigil_monitor::alarm_episode(
+                        !e.success,
+                        vigil_monitor::combine_alarms(stac_alarm, vlm_alarms[i][j]),
+                        Some(env_steps),
+                    )
+                })
+                .collect(),
+        })
+        .collect()
 }
 
 /// Chart 0 shows every score, 1 STAC and the baselines, 2 STAC, the temporal variants and the

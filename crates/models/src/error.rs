@@ -129,6 +129,13 @@ pub enum ModelError {
         /// The start of the response body.
         body: String,
     },
+    /// The backend's request budget (`max_requests`, HTTP attempts including retries) is spent; the
+    /// request was not sent.
+    #[error("request budget exhausted: all {limit} allowed HTTP requests have been made")]
+    BudgetExhausted {
+        /// The configured number of requests.
+        limit: u64,
+    },
     /// The backend cannot score continuations (e.g. a chat endpoint without prompt log-probabilities).
     #[error("backend `{backend}` cannot score continuations: {reason}")]
     ScoringUnsupported {

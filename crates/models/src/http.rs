@@ -16,6 +16,7 @@
 
 use std::fmt::Write as _;
 use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::Duration;
 
 use serde::{Deserialize, Serialize};
@@ -30,7 +31,9 @@ use crate::{ModelError, Result};
 pub const API_KEY_ENV: &str = "VIGIL_LLM_API_KEY";
 
 /// Connection options of an HTTP backend.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+///
+/// `Debug` prints the API key as `Some("[redacted]")`; serialising skips it.
+#[derive(Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct HttpConfig {
     /// Base URL up to the API version, e.g. `http://localhost:8000/v1` (vLLM) or
@@ -79,6 +82,26 @@ impl HttpConfig {
     }
 }
 
+impl std::fmt::Debug for HttpConfig {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("HttpConfig")
+            .field("base_url", &self.base_url)
+            .field("model", &self.model)
+            .field("api_key", &redacted(self.api_key.as_ref()))
+            .field("timeout_secs", &self.timeout_secs)
+            .field("max_retries", &self.max_retries)
+            .field("backoff_secs", &self.backoff_secs)
+            .field("max_backoff_secs", &self.max_backoff_secs)
+            .field("seed", &self.seed)
+            .finish()
+    }
+}
+
+/// What `Debug` shows in place of an API key.
+pub(crate) fn redacted(key: Option<&String>) -> Option<&'static str> {
+    key.map(|_| "[redacted]")
+}
+
 fn api_key_from_env() -> Option<String> {
     [API_KEY_ENV, "OPENAI_API_KEY"]
         .iter()
@@ -86,7 +109,7 @@ fn api_key_from_env() -> Option<String> {
 }
 
 /// The start of a body, for error messages.
-fn snippet(body: &str) -> String {
+pub(crate) fn snippet(body: &str) -> String {
     const MAX: usize = 300;
     if body.len() <= MAX {
         return body.to_string();
@@ -98,15 +121,48 @@ fn snippet(body: &str) -> String {
     format!("{}...", &body[..end])
 }
 
-/// A blocking JSON-over-HTTP client with timeouts and bounded retries.
+/// How the API key is sent.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum Auth {
+    /// `Authorization: Bearer KEY` (OpenAI-compatible servers).
+    Bearer,
+    /// The key as the whole value of this header (Anthropic's `x-api-key`).
+    Header(&'static str),
+}
+
+/// A request budget shared by the clones of one client: HTTP attempts, retries included.
+#[derive(Debug)]
+struct Budget {
+    limit: u64,
+    used: AtomicU64,
+}
+
+impl Budget {
+    /// Takes one request from the budget, or says it is spent.
+    fn take(&self) -> Result<()> {
+        self.used
+            .fetch_update(Ordering::SeqCst, Ordering::SeqCst, |used| {
+                (used < self.limit).then_some(used + 1)
+            })
+            .map(|_| ())
+            .map_err(|_| ModelError::BudgetExhausted { limit: self.limit })
+    }
+}
+
+/// A blocking JSON-over-HTTP client with timeouts and bounded retries. `Debug` redacts the API key
+/// (through [`HttpConfig`]'s `Debug`).
 #[derive(Debug, Clone)]
-struct Client {
+pub(crate) struct Client {
     agent: ureq::Agent,
-    config: HttpConfig,
+    pub(crate) config: HttpConfig,
+    auth: Auth,
+    /// Sent with every request, after the auth header.
+    headers: Vec<(&'static str, &'static str)>,
+    budget: Option<Arc<Budget>>,
 }
 
 impl Client {
-    fn new(config: HttpConfig) -> Result<Self> {
+    pub(crate) fn new(config: HttpConfig) -> Result<Self> {
         if !(config.timeout_secs.is_finite() && config.timeout_secs > 0.0) {
             return Err(ModelError::InvalidArgument {
                 name: "timeout_secs",
@@ -128,10 +184,40 @@ impl Client {
             .tls_config(tls)
             .build()
             .into();
-        Ok(Self { agent, config })
+        Ok(Self {
+            agent,
+            config,
+            auth: Auth::Bearer,
+            headers: Vec::new(),
+            budget: None,
+        })
     }
 
-    fn url(&self, path: &str) -> String {
+    /// Sends the API key as `auth` says (default [`Auth::Bearer`]).
+    pub(crate) fn with_auth(mut self, auth: Auth) -> Self {
+        self.auth = auth;
+        self
+    }
+
+    /// Adds a header to every request.
+    pub(crate) fn with_header(mut self, name: &'static str, value: &'static str) -> Self {
+        self.headers.push((name, value));
+        self
+    }
+
+    /// Limits the HTTP attempts (retries included) over the life of this client and its clones; past
+    /// the limit a request is not sent and fails with [`ModelError::BudgetExhausted`].
+    pub(crate) fn with_budget(mut self, max_requests: Option<u64>) -> Self {
+        self.budget = max_requests.map(|limit| {
+            Arc::new(Budget {
+                limit,
+                used: AtomicU64::new(0),
+            })
+        });
+        self
+    }
+
+    pub(crate) fn url(&self, path: &str) -> String {
         format!("{}/{path}", self.config.base_url.trim_end_matches('/'))
     }
 
@@ -158,9 +244,17 @@ impl Client {
 
     /// POSTs `body` to `path` and returns the parsed JSON answer.
     fn post(&self, path: &str, body: &Value) -> Result<Value> {
+        self.post_counted(path, body).map(|(answer, _)| answer)
+    }
+
+    /// POSTs `body` to `path` and returns the parsed JSON answer and the number of HTTP attempts made.
+    pub(crate) fn post_counted(&self, path: &str, body: &Value) -> Result<(Value, u32)> {
         let url = self.url(path);
         let mut attempts = 0u32;
         loop {
+            if let Some(budget) = &self.budget {
+                budget.take()?;
+            }
             attempts += 1;
             let _span = tracing::debug_span!("llm_http", url = %url, attempt = attempts).entered();
             let mut req = self
@@ -168,7 +262,13 @@ impl Client {
                 .post(&url)
                 .header("Content-Type", "application/json");
             if let Some(key) = &self.config.api_key {
-                req = req.header("Authorization", &format!("Bearer {key}"));
+                req = match self.auth {
+                    Auth::Bearer => req.header("Authorization", &format!("Bearer {key}")),
+                    Auth::Header(name) => req.header(name, key),
+                };
+            }
+            for (name, value) in &self.headers {
+                req = req.header(*name, *value);
             }
             let mut resp = req
                 .send(body.to_string().as_bytes())
@@ -185,11 +285,13 @@ impl Client {
                 .read_to_string()
                 .map_err(|e| self.map_transport(&url, e))?;
             if (200..300).contains(&status) {
-                return serde_json::from_str(&text).map_err(|e| ModelError::MalformedResponse {
-                    url: url.clone(),
-                    reason: format!("not JSON: {e}"),
-                    body: snippet(&text),
-                });
+                return serde_json::from_str(&text)
+                    .map(|answer| (answer, attempts))
+                    .map_err(|e| ModelError::MalformedResponse {
+                        url: url.clone(),
+                        reason: format!("not JSON: {e}"),
+                        body: snippet(&text),
+                    });
             }
             let retryable = status == 429 || (500..600).contains(&status);
             if retryable && attempts <= self.config.max_retries {
@@ -221,7 +323,12 @@ impl Client {
         }
     }
 
-    fn malformed(&self, path: &str, reason: impl Into<String>, body: &Value) -> ModelError {
+    pub(crate) fn malformed(
+        &self,
+        path: &str,
+        reason: impl Into<String>,
+        body: &Value,
+    ) -> ModelError {
         ModelError::MalformedResponse {
             url: self.url(path),
             reason: reason.into(),

@@ -14,8 +14,13 @@
 //! - [`OpenAiCompletions`] and [`OpenAiChat`] talk to OpenAI-compatible servers over HTTP
 //!   ([`HttpConfig`]): completions score by `echo` + `logprobs`; chat completions generate, and score
 //!   only by an approximation the caller opts into ([`ChatScoring`]).
+//! - [`VisionLanguageModel`] ([`vlm`]) is the interface for text-and-image questions
+//!   ([`VlmRequest`] of ordered [`VlmPart`]s in, [`VlmResponse`] out), with HTTP backends
+//!   [`OpenAiVision`] (OpenAI-compatible chat completions) and [`AnthropicVision`] (Anthropic
+//!   messages); [`VlmConfig`] configures them (with an optional request budget) and [`connect`]
+//!   builds the one it names. API keys are redacted from `Debug` output and never serialised.
 //! - [`ModelError`] is the one error type: fetch, checksum, GGUF, tokenizer, timeouts, rate limits,
-//!   HTTP statuses and malformed responses, each with the offending values.
+//!   HTTP statuses, malformed responses and spent request budgets, each with the offending values.
 //!
 //! ```
 //! use vigil_models::{ContinuationScore, FinishReason, Generation, LanguageModel, Result};
@@ -56,6 +61,7 @@ pub mod llama;
 mod lm;
 mod local;
 pub mod tokenizer;
+pub mod vlm;
 
 pub use error::{ModelError, Result};
 pub use http::{ChatScoring, HttpConfig, OpenAiChat, OpenAiCompletions};
@@ -63,3 +69,7 @@ pub use llama::WeightFormat;
 pub use lm::{ContinuationScore, FinishReason, Generation, LanguageModel};
 pub use local::{LocalConfig, LocalModel, TokenLogprobs};
 pub use tokenizer::GgufTokenizer;
+pub use vlm::{
+    AnthropicVision, OpenAiVision, VisionLanguageModel, VlmBackend, VlmConfig, VlmImage, VlmPart,
+    VlmRequest, VlmResponse, connect,
+};

@@ -101,6 +101,32 @@ pub enum MonitorError {
         /// The parse error.
         source: serde_json::Error,
     },
+    /// A line of a JSON-lines file does not parse.
+    #[error("{}:{line}: {source}", path.display())]
+    JsonLine {
+        /// The file.
+        path: PathBuf,
+        /// The line (1-based).
+        line: usize,
+        /// The parse error.
+        source: serde_json::Error,
+    },
+    /// The VLM's false alarms on the calibration episodes alone use up the joint budget `delta`.
+    #[error(
+        "the VLM flags {false_alarms} of {episodes} successful calibration episodes: more than the \
+         {allowed} that delta = {delta} allows the combined detector; raise delta, use more \
+         calibration episodes, or fix the VLM prompt"
+    )]
+    VlmExceedsBudget {
+        /// Calibration successes the VLM flagged.
+        false_alarms: usize,
+        /// Calibration episodes.
+        episodes: usize,
+        /// The most false alarms the rank allows: `M - ceil((M + 1)(1 - delta))`.
+        allowed: usize,
+        /// The joint delta.
+        delta: f64,
+    },
     /// A calibration file parses but one of its fields is inconsistent.
     #[error("{}: field `{field}`: {reason}", path.display())]
     InvalidCalibrationFile {

@@ -20,6 +20,13 @@
 //!   per-step and cumulative scores over [`RolloutEpisode`]s read by [`read_rollouts`], and calibrates
 //!   them ([`Scorer::calibrate`]). The model-based ones use the policy through
 //!   [`vigil_core::DiffusionScoring`].
+//! - [`VlmMonitor`] ([`vlm`]) is the VLM task-progress monitor: the thesis's prompt templates
+//!   ([`PromptTemplate`]), chain-of-thought answers parsed into ok / failure / unparseable
+//!   ([`parse_assessment`]), prompt ensembles by majority vote, its own schedule ([`VlmSchedule`]) and
+//!   worker threads, so the control loop never waits on the network. Backends are
+//!   [`vigil_models::VisionLanguageModel`]s.
+//! - [`Sentinel`] ([`sentinel`]) runs STAC OR the VLM in one loop; [`JointCalibration`] calibrates the
+//!   combination with one conformal quantile so that its false-positive rate stays below `delta`.
 //! - [`bench_stac`] times the scorer for the CLI; [`MonitorError`] is the crate's one error type.
 //!
 //! The modules' docs hold the exact definitions: [`stac`] (overlap, statistics, bandwidths, KL directions),
@@ -60,7 +67,9 @@ mod linalg;
 pub mod metrics;
 pub mod rollouts;
 pub mod scores;
+pub mod sentinel;
 pub mod stac;
+pub mod vlm;
 
 pub use bench::{BenchReport, StatTiming, bench_stac, bench_statistics};
 pub use calibration::{
@@ -71,4 +80,12 @@ pub use error::{MonitorError, Result};
 pub use metrics::{EpisodeScores, Metrics, auroc, evaluate, roc_curve};
 pub use rollouts::{RolloutEpisode, read_rollouts};
 pub use scores::{FittedScore, Gaussian, ScoreConfig, ScoreKind, Scorer, running_sum};
+pub use sentinel::{
+    Alarm, Detector, JointCalibration, Sentinel, SentinelVerdict, alarm_episode, alarm_series,
+    combine_alarms,
+};
 pub use stac::{KdeBandwidth, MmdBandwidth, StacConfig, StacScorer, Statistic, stac_distance};
+pub use vlm::{
+    Assessment, Frame, Outcome, PromptAnswer, PromptTemplate, TaskSpec, VlmMonitor,
+    VlmMonitorConfig, VlmSchedule, VlmVerdict, parse_assessment,
+};

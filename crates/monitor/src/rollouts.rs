@@ -40,6 +40,11 @@ pub struct RolloutEpisode {
     pub chunks: Vec<f32>,
     /// Sampled chunks, `[T, B, h, A]`.
     pub samples: Vec<f32>,
+    /// Length of one `observation.state` row (0 when the dataset has no such column).
+    pub state_dim: usize,
+    /// Environment states at each inference step, `[T, state_dim]` (empty without the column): what the
+    /// CLI re-renders the VLM monitor's frames from.
+    pub states: Vec<f32>,
 }
 
 impl RolloutEpisode {
@@ -57,6 +62,13 @@ impl RolloutEpisode {
     pub fn chunk(&self, t: usize) -> &[f32] {
         let per = self.horizon * self.action_dim;
         &self.chunks[t * per..(t + 1) * per]
+    }
+
+    /// The environment state at step `t`, `[state_dim]` (empty without `observation.state`).
+    pub fn state(&self, t: usize) -> &[f32] {
+        self.states
+            .get(t * self.state_dim..(t + 1) * self.state_dim)
+            .unwrap_or(&[])
     }
 
     /// The sampled chunks of step `t`, `[B, h, A]`.
@@ -113,6 +125,9 @@ pub fn read_rollouts(dir: &Path) -> Result<Vec<RolloutEpisode>> {
         ));
     }
     let window_len: usize = window_shape.iter().product();
+    let state_dim: usize = features
+        .get("observation.state")
+        .map_or(0, |f| f.shape.iter().product());
     let mut out = Vec::with_capacity(dataset.num_episodes());
     for meta in dataset.episodes() {
         let index = meta.episode_index;
@@ -178,6 +193,14 @@ pub fn read_rollouts(dir: &Path) -> Result<Vec<RolloutEpisode>> {
                 .f32_column("action.samples")
                 .map_err(column_err)?
                 .to_vec(),
+            state_dim,
+            states: if state_dim > 0 {
+                ep.f32_column("observation.state")
+                    .map_err(column_err)?
+                    .to_vec()
+            } else {
+                Vec::new()
+            },
             env_steps,
         };
         let t = episode.steps();
@@ -189,6 +212,7 @@ pub fn read_rollouts(dir: &Path) -> Result<Vec<RolloutEpisode>> {
                 episode.samples.len(),
                 batch * horizon * action_dim,
             ),
+            ("observation.state", episode.states.len(), state_dim),
         ] {
             if len != t * per {
                 return Err(invalid(

@@ -53,6 +53,8 @@ fn episode(
         obs_windows: windows,
         chunks,
         samples,
+        state_dim: 0,
+        states: Vec::new(),
     }
 }
 

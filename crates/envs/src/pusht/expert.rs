@@ -115,7 +115,7 @@ use serde::{Deserialize, Serialize};
 use vigil_core::Env as _;
 use vigil_core::rng::{derive_seed, seeded};
 
-use super::{AGENT_RADIUS, GOAL_POSE, Pose2, PushTEnv, TShape, WORLD_SIZE};
+use super::{AGENT_RADIUS, Pose2, PushTEnv, TShape, WORLD_SIZE};
 use crate::{EnvError, Result};
 
 /// Agent-centre limits: the walls' inner faces are at 7 and 504 px (segments at 5 / 506, radius 2).
@@ -1159,7 +1159,8 @@ impl PlanContext {
         let geo = Geometry::new(&shape, config.clearance_px);
         let pose = env.sim_state().block;
         let local_keypoints = shape.local_keypoints();
-        let goal_keypoints = local_keypoints.map(|k| GOAL_POSE.transform_point(k));
+        let goal = env.variation_params().goal;
+        let goal_keypoints = local_keypoints.map(|k| goal.transform_point(k));
         let mut ctx = Self {
             cog_world: pose.transform_point(geo.cog),
             geo,
@@ -1782,6 +1783,7 @@ mod tests {
 
     #[test]
     fn cost_is_zero_at_the_goal_and_pose_distance_is_a_metric() {
+        use crate::pusht::GOAL_POSE;
         let mut env = PushTEnv::new(PushTConfig::default());
         env.reset(0);
         let ctx = PlanContext::new(&env, &ExpertConfig::default());

@@ -308,7 +308,7 @@ impl PushTEnv {
     pub fn coverage(&self) -> f64 {
         self.params
             .shape
-            .coverage(&self.physics.block_pose(), &GOAL_POSE)
+            .coverage(&self.physics.block_pose(), &self.params.goal)
     }
 
     /// The observation of the current state.
@@ -344,6 +344,7 @@ impl PushTEnv {
                 agent_xy: self.physics.agent_position(),
                 block: self.physics.block_pose(),
                 shape: self.params.shape,
+                goal: self.params.goal,
                 action: if show_action { self.last_action } else { None },
             },
             size,

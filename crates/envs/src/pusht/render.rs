@@ -9,7 +9,9 @@ use std::path::Path;
 
 use tiny_skia::{Color, FillRule, Paint, PathBuilder, Pixmap, Stroke, Transform};
 
-use super::geometry::{GOAL_POSE, Pose2, TShape};
+#[cfg(test)]
+use super::geometry::GOAL_POSE;
+use super::geometry::{Pose2, TShape};
 use super::physics::AGENT_RADIUS;
 use crate::{EnvError, Result};
 
@@ -77,6 +79,8 @@ pub struct Scene {
     pub block: Pose2,
     /// The T's shape.
     pub shape: TShape,
+    /// The goal pose, drawn in light green under the block ([`GOAL_POSE`](super::geometry::GOAL_POSE) but in `goal-shift`).
+    pub goal: Pose2,
     /// The last action (target), drawn as a red cross when given.
     pub action: Option<[f64; 2]>,
 }
@@ -117,7 +121,7 @@ pub fn render(scene: &Scene, size: u32) -> RgbImage {
     let s = size as f32 / 512.0;
     let tf = Transform::from_scale(s, s);
 
-    fill_t(&mut pixmap, &scene.shape, &GOAL_POSE, LIGHT_GREEN, tf);
+    fill_t(&mut pixmap, &scene.shape, &scene.goal, LIGHT_GREEN, tf);
 
     let mut walls = PathBuilder::new();
     walls.move_to(5.0, 506.0);
@@ -234,6 +238,7 @@ mod tests {
             agent_xy: [100.0, 400.0],
             block: Pose2::new(380.0, 120.0, 0.0),
             shape: TShape::default(),
+            goal: GOAL_POSE,
             action: None,
         };
         let img = render(&scene, 512);

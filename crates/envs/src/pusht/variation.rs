@@ -6,7 +6,7 @@
 use rand::Rng as _;
 use serde::{Deserialize, Serialize};
 
-use super::geometry::TShape;
+use super::geometry::{GOAL_POSE, Pose2, TShape};
 use crate::{EnvError, Result};
 
 /// The physical parameters an episode runs with.
@@ -19,6 +19,14 @@ pub struct VariationParams {
     pub block_mass: f64,
     /// Coulomb friction coefficient between the agent and the block (the reference has 0).
     pub agent_block_friction: f64,
+    /// The goal pose the block must cover ([`GOAL_POSE`] except in `goal-shift`). Rendered in every frame;
+    /// not part of the policy's keypoint observation.
+    #[serde(default = "default_goal")]
+    pub goal: Pose2,
+}
+
+fn default_goal() -> Pose2 {
+    GOAL_POSE
 }
 
 impl Default for VariationParams {
@@ -27,6 +35,7 @@ impl Default for VariationParams {
             shape: TShape::default(),
             block_mass: 1.0,
             agent_block_friction: 0.0,
+            goal: GOAL_POSE,
         }
     }
 }
@@ -46,16 +55,21 @@ pub enum Variation {
     MassShift,
     /// Agent-block contact friction `U(0.3, 0.8)` instead of 0.
     FrictionShift,
+    /// A task-progression failure split: the goal moves (centre 80-140 px away from the usual one, turned
+    /// by `U(pi/2, 3pi/2)`) and success is coverage of the new goal. The frames show it; a keypoint policy
+    /// does not see it, so it confidently pushes the block to the usual goal.
+    GoalShift,
 }
 
 impl Variation {
     /// Every variation, in display order.
-    pub const ALL: [Self; 5] = [
+    pub const ALL: [Self; 6] = [
         Self::Default,
         Self::ScaleId,
         Self::ScaleOod,
         Self::MassShift,
         Self::FrictionShift,
+        Self::GoalShift,
     ];
 
     /// The command-line name.
@@ -66,6 +80,7 @@ impl Variation {
             Self::ScaleOod => "scale-ood",
             Self::MassShift => "mass-shift",
             Self::FrictionShift => "friction-shift",
+            Self::GoalShift => "goal-shift",
         }
     }
 
@@ -79,6 +94,9 @@ impl Variation {
             }
             Self::MassShift => "block mass U(2, 4) (inertia by the reference formula)",
             Self::FrictionShift => "agent-block friction U(0.3, 0.8)",
+            Self::GoalShift => {
+                "goal moved 80-140 px and turned by U(pi/2, 3pi/2) (a task-progression failure split)"
+            }
         }
     }
 
@@ -131,6 +149,18 @@ impl Variation {
             },
             Self::MassShift => p.block_mass = rng.random_range(2.0..4.0),
             Self::FrictionShift => p.agent_block_friction = rng.random_range(0.3..0.8),
+            Self::GoalShift => {
+                let distance_px: f64 = rng.random_range(80.0..140.0);
+                let direction_rad: f64 = rng.random_range(0.0..std::f64::consts::TAU);
+                let turn_rad: f64 = rng
+                    .random_range(std::f64::consts::FRAC_PI_2..3.0 * std::f64::consts::FRAC_PI_2);
+                let (sin, cos) = direction_rad.sin_cos();
+                p.goal = Pose2::new(
+                    (GOAL_POSE.x + distance_px * cos).clamp(140.0, 372.0),
+                    (GOAL_POSE.y + distance_px * sin).clamp(140.0, 372.0),
+                    (GOAL_POSE.angle_rad + turn_rad).rem_euclid(std::f64::consts::TAU),
+                );
+            }
         }
         p
     }
@@ -175,5 +205,13 @@ mod tests {
             assert_eq!(ood, Variation::ScaleOod.sample(seed));
         }
         assert_eq!(Variation::Default.sample(3), VariationParams::default());
+        for seed in 0..200 {
+            let g = Variation::GoalShift.sample(seed).goal;
+            let moved = (g.x - GOAL_POSE.x).hypot(g.y - GOAL_POSE.y);
+            assert!(moved > 50.0 && (140.0..=372.0).contains(&g.x), "{g:?}");
+            let turn = (g.angle_rad - GOAL_POSE.angle_rad).rem_euclid(std::f64::consts::TAU);
+            assert!((1.5..4.8).contains(&turn), "{g:?}");
+            assert_eq!(Variation::GoalShift.sample(seed).shape, TShape::default());
+        }
     }
 }

@@ -1,0 +1,315 @@
+//! The VLM monitor in `vigil monitor calibrate|eval`: flags, frames re-rendered from recorded PushT
+//! states, and the offline run of the monitor over recorded episodes.
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::time::Duration;
+
+use anyhow::{Context, bail};
+use vigil_envs::pusht::{Pose2, Scene, Variation, render};
+use vigil_models::{VisionLanguageModel, VlmBackend, VlmConfig, VlmImage};
+use vigil_monitor::vlm::first_failure;
+use vigil_monitor::{
+    Frame, PromptTemplate, RolloutEpisode, VlmMonitor, VlmMonitorConfig, VlmSchedule, VlmVerdict,
+};
+
+/// PushT's control period: 10 Hz.
+const CONTROL_DT_SECS: f64 = 0.1;
+
+/// The VLM monitor's options (no `--vlm`: no VLM).
+#[derive(Debug, Clone, clap::Args)]
+pub struct VlmArgs {
+    /// VLM backend: `openai` (OpenAI-compatible chat completions: OpenAI, vLLM, Ollama, llama.cpp
+    /// server, Gemini's compatible endpoint) or `anthropic` (Messages API). The API key comes from
+    /// VIGIL_VLM_API_KEY, else OPENAI_API_KEY / ANTHROPIC_API_KEY; it is never logged or recorded.
+    #[arg(long)]
+    pub vlm: Option<String>,
+    /// Base URL up to the API version (default: the vendor's, e.g. https://api.openai.com/v1).
+    #[arg(long)]
+    pub vlm_base_url: Option<String>,
+    /// Model name (default: gpt-4o / the backend's default).
+    #[arg(long)]
+    pub vlm_model: Option<String>,
+    /// A TOML file with `[backend]` (a `VlmConfig`) and `[monitor]` (a `VlmMonitorConfig`) tables;
+    /// the flags above override its backend, base URL and model.
+    #[arg(long)]
+    pub vlm_config: Option<PathBuf>,
+    /// Prompt ensemble, comma-separated: video-qa, image-qa, video-qa-success-video,
+    /// video-qa-goal-images (majority vote).
+    #[arg(long, value_delimiter = ',')]
+    pub vlm_templates: Option<Vec<String>>,
+    /// Query every N inference steps (default: at half the time limit and at the end of the episode).
+    #[arg(long)]
+    pub vlm_every: Option<usize>,
+    /// Fractions of the time limit at which to query, comma-separated (default 0.5).
+    #[arg(long, value_delimiter = ',')]
+    pub vlm_at: Option<Vec<f64>>,
+    /// Do not query again at the end of the episode.
+    #[arg(long)]
+    pub vlm_no_end: bool,
+    /// nu: keep every nu-th inference step's frame in the video.
+    #[arg(long)]
+    pub vlm_frame_stride: Option<usize>,
+    /// Frame size sent to the VLM, pixels (square renders of the recorded states).
+    #[arg(long, default_value_t = 256)]
+    pub vlm_frame_px: u32,
+    /// Request budget for the whole run (HTTP attempts, retries included).
+    #[arg(long)]
+    pub vlm_max_requests: Option<u64>,
+    /// Per-request timeout, seconds.
+    #[arg(long)]
+    pub vlm_timeout_secs: Option<f64>,
+    /// Count answers without a parseable `Overall assessment` as failure votes.
+    #[arg(long)]
+    pub vlm_unparseable_as_failure: bool,
+    /// A rollout dataset whose successful episodes give the example success video and goal images of
+    /// the ensemble variants.
+    #[arg(long)]
+    pub vlm_examples: Option<PathBuf>,
+    /// Write every query (prompts, frame lists, responses, errors) as JSON lines into this directory,
+    /// one `<split>.jsonl` per dataset.
+    #[arg(long)]
+    pub vlm_record: Option<PathBuf>,
+}
+
+#[derive(Debug, Default, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+struct VlmFile {
+    #[serde(default)]
+    backend: Option<VlmConfig>,
+    #[serde(default)]
+    monitor: Option<VlmMonitorConfig>,
+}
+
+/// A configured VLM: the backend and the monitor settings.
+pub struct Vlm {
+    pub model: Arc<dyn VisionLanguageModel>,
+    pub backend: VlmConfig,
+    pub monitor: VlmMonitorConfig,
+    examples: (Vec<VlmImage>, Vec<VlmImage>),
+    record: Option<PathBuf>,
+    frame_px: u32,
+}
+
+impl Vlm {
+    /// From the flags; `None` without `--vlm` and `--vlm-config`.
+    pub fn from_args(args: &VlmArgs) -> anyhow::Result<Option<Self>> {
+        if args.vlm.is_none() && args.vlm_config.is_none() {
+            return Ok(None);
+        }
+        let file: VlmFile = match &args.vlm_config {
+            Some(path) => {
+                let text = std::fs::read_to_string(path)
+                    .with_context(|| format!("reading {}", path.display()))?;
+                toml::from_str(&text).with_context(|| format!("parsing {}", path.display()))?
+            }
+            None => VlmFile::default(),
+        };
+        let mut backend = file.backend.unwrap_or_default();
+        if let Some(name) = &args.vlm {
+            let kind: VlmBackend = name.parse().with_context(|| format!("--vlm {name}"))?;
+            if kind != backend.backend {
+                backend = VlmConfig {
+                    api_key: None,
+                    ..VlmConfig::new(kind)
+                };
+            }
+        }
+        if let Some(url) = &args.vlm_base_url {
+            backend.base_url = Some(url.clone());
+        }
+        if let Some(model) = &args.vlm_model {
+            backend.model.clone_from(model);
+        }
+        if let Some(n) = args.vlm_max_requests {
+            backend.max_requests = Some(n);
+        }
+        if let Some(t) = args.vlm_timeout_secs {
+            backend.timeout_secs = t;
+        }
+        let mut monitor = file.monitor.unwrap_or_default();
+        if let Some(names) = &args.vlm_templates {
+            monitor.templates = names
+                .iter()
+                .map(|n| {
+                    PromptTemplate::from_name(n).with_context(|| format!("--vlm-templates {n}"))
+                })
+                .collect::<anyhow::Result<_>>()?;
+        }
+        if args.vlm_every.is_some() || args.vlm_at.is_some() || args.vlm_no_end {
+            monitor.schedule = VlmSchedule {
+                every_inference_steps: args.vlm_every,
+                at_fractions: args.vlm_at.clone().unwrap_or_else(|| {
+                    if args.vlm_every.is_some() {
+                        Vec::new()
+                    } else {
+                        vec![0.5]
+                    }
+                }),
+                at_end: !args.vlm_no_end,
+            };
+        }
+        if let Some(nu) = args.vlm_frame_stride {
+            monitor.frame_stride = nu;
+        }
+        monitor.unparseable_as_failure |= args.vlm_unparseable_as_failure;
+        monitor.max_tokens = backend.max_tokens;
+        monitor.temperature = backend.temperature;
+        monitor.validate().context("VLM monitor settings")?;
+        let model: Arc<dyn VisionLanguageModel> =
+            Arc::from(vigil_models::connect(&backend).context("VLM backend settings")?);
+        let examples = match &args.vlm_examples {
+            Some(dir) => examples(dir, args.vlm_frame_px)?,
+            None => (Vec::new(), Vec::new()),
+        };
+        Ok(Some(Self {
+            model,
+            backend,
+            monitor,
+            examples,
+            record: args.vlm_record.clone(),
+            frame_px: args.vlm_frame_px,
+        }))
+    }
+
+    /// What the verdicts depend on (stored with a joint calibration; no key).
+    pub fn describe(&self) -> serde_json::Value {
+        serde_json::json!({
+            "model": self.model.name(),
+            "backend": self.backend,
+            "monitor": self.monitor,
+            "frame_px": self.frame_px,
+        })
+    }
+
+    /// A short row name, e.g. `vlm:openai:gpt-4o:video-qa`.
+    pub fn row_name(&self) -> String {
+        let templates: Vec<&str> = self.monitor.templates.iter().map(|t| t.name()).collect();
+        format!("vlm:{}:{}", self.model.name(), templates.join("+"))
+    }
+
+    fn new_monitor(&self) -> anyhow::Result<VlmMonitor> {
+        Ok(VlmMonitor::with_examples(
+            Arc::clone(&self.model),
+            self.monitor.clone(),
+            self.examples.0.clone(),
+            self.examples.1.clone(),
+        )?)
+    }
+
+    /// Runs the monitor over recorded episodes as it would have run live (the episode's frames in
+    /// order, then the end of episode), waiting for each episode's answers. Returns, per episode, the
+    /// inference step of the first failure verdict's query, and writes the records when asked.
+    pub fn run(
+        &self,
+        split: &str,
+        episodes: &[&RolloutEpisode],
+    ) -> anyhow::Result<(Vec<Option<usize>>, Vec<VlmVerdict>)> {
+        let mut monitor = self.new_monitor()?;
+        let patience = Duration::from_secs_f64(
+            self.backend.timeout_secs * f64::from(self.backend.max_retries + 1)
+                + self.backend.max_backoff_secs * f64::from(self.backend.max_retries)
+                + 5.0,
+        );
+        let bar = crate::util::progress(episodes.len() as u64, &format!("VLM on {split}"));
+        let mut alarms = Vec::with_capacity(episodes.len());
+        let mut records = Vec::new();
+        for ep in episodes {
+            monitor.start_episode(ep.index as u64);
+            let mut verdicts = Vec::new();
+            for frame in frames(ep, self.frame_px)? {
+                verdicts.extend(monitor.observe(frame));
+            }
+            verdicts.extend(monitor.finish());
+            verdicts.extend(monitor.wait(patience));
+            if monitor.in_flight() > 0 {
+                bail!(
+                    "{split} episode {}: the VLM did not answer within {:.0} s",
+                    ep.index,
+                    patience.as_secs_f64()
+                );
+            }
+            verdicts.sort_by_key(|v| v.query);
+            alarms.push(first_failure(&verdicts).map(|v| v.inference_step));
+            records.extend(verdicts);
+            bar.inc(1);
+        }
+        bar.finish_and_clear();
+        let faults: usize = records.iter().map(VlmVerdict::faults).sum();
+        if faults > 0 || monitor.skipped_queries() > 0 {
+            eprintln!(
+                "warning: VLM on {split}: {faults} faulty answers (unparseable or errors), {} skipped \
+                 queries; see the records for each",
+                monitor.skipped_queries()
+            );
+        }
+        if let Some(dir) = &self.record {
+            std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+            let path = dir.join(format!("{split}.jsonl"));
+            vigil_monitor::vlm::write_records(&path, &records)?;
+        }
+        Ok((alarms, records))
+    }
+}
+
+/// Re-renders an episode's frames from its recorded `observation.state` (agent x, y, block x, y,
+/// angle) with the T's shape and goal of its variation and seed.
+pub fn frames(ep: &RolloutEpisode, px: u32) -> anyhow::Result<Vec<Frame>> {
+    if ep.state_dim != 5 {
+        bail!(
+            "{} episode {}: the VLM monitor needs `observation.state` [5] (PushT rollouts), found {} values",
+            ep.dataset.display(),
+            ep.index,
+            ep.state_dim
+        );
+    }
+    let Some(seed) = ep.seed else {
+        bail!(
+            "{} episode {}: no `seed` in the episode metadata (needed for the variation's shape and goal)",
+            ep.dataset.display(),
+            ep.index
+        );
+    };
+    let variation = Variation::from_name(&ep.variation)
+        .with_context(|| format!("{} episode {}", ep.dataset.display(), ep.index))?;
+    let params = variation.sample(seed);
+    (0..ep.steps())
+        .map(|t| {
+            let s = ep.state(t);
+            let scene = Scene {
+                agent_xy: [f64::from(s[0]), f64::from(s[1])],
+                block: Pose2::new(f64::from(s[2]), f64::from(s[3]), f64::from(s[4])),
+                shape: params.shape,
+                goal: params.goal,
+                action: None,
+            };
+            let png = render(&scene, px).to_png()?;
+            Ok(Frame {
+                inference_step: t,
+                env_step: ep.env_steps[t],
+                elapsed_secs: ep.env_steps[t] as f64 * CONTROL_DT_SECS,
+                image: VlmImage::png(png),
+            })
+        })
+        .collect()
+}
+
+/// The ensemble variants' examples: the first successful episode's frames (the success video) and
+/// the last frame of the first three successes (the goal images).
+fn examples(dir: &Path, px: u32) -> anyhow::Result<(Vec<VlmImage>, Vec<VlmImage>)> {
+    let episodes = vigil_monitor::read_rollouts(dir)
+        .with_context(|| format!("reading --vlm-examples {}", dir.display()))?;
+    let successes: Vec<&RolloutEpisode> = episodes.iter().filter(|e| e.success).take(3).collect();
+    let Some(first) = successes.first() else {
+        bail!("--vlm-examples {}: no successful episode", dir.display());
+    };
+    let video = frames(first, px)?.into_iter().map(|f| f.image).collect();
+    let goals = successes
+        .iter()
+        .map(|e| Ok(frames(e, px)?.pop().map(|f| f.image)))
+        .collect::<anyhow::Result<Vec<_>>>()?
+        .into_iter()
+        .flatten()
+        .collect();
+    Ok((video, goals))
+}
