@@ -161,3 +161,125 @@ fn monitor_errors_name_what_is_wrong() {
         stderr(&o)
     );
 }
+
+/// `vigil rollout --variation goal-shift` -> `vigil monitor calibrate` -> `vigil monitor eval --vlm ..`
+/// against a local server playing the VLM (no real VLM is reachable from these machines): the VLM and
+/// Sentinel rows appear beside STAC's, and every query is recorded without the API key.
+#[test]
+fn eval_with_a_scripted_vlm_adds_vlm_and_sentinel_rows() {
+    use vigil_models::testing::{Reply, TestServer};
+    let tmp = tempfile::tempdir().unwrap();
+    let record_split = |name: &str, variation: &str, episodes: &str| {
+        let dir = tmp.path().join(name);
+        let o = vigil(&[
+            "rollout",
+            "pusht",
+            "--policy",
+            &policy_dir(),
+            "--variation",
+            variation,
+            "--episodes",
+            episodes,
+            "--seed",
+            "100000",
+            "--batch",
+            "8",
+            "--out",
+            dir.to_str().unwrap(),
+        ]);
+        assert!(o.status.success(), "{}", stderr(&o));
+        dir.to_string_lossy().into_owned()
+    };
+    let id = record_split("default", "default", "2");
+    let r = &record_split("goal-shift", "goal-shift", "1");
+    let cal = tmp.path().join("stac-mmd.json");
+    let o = vigil(&[
+        "monitor",
+        "calibrate",
+        "--rollouts",
+        &id,
+        "--score",
+        "stac-mmd",
+        "--rule",
+        "plain",
+        "--episodes",
+        "2",
+        "--out",
+        cal.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let answer = serde_json::json!({
+        "choices": [{"index": 0, "finish_reason": "stop", "message": {"role": "assistant",
+            "content": "Analysis: the block is far from the green target.\nOverall assessment: failure"}}],
+    });
+    let server = TestServer::start(vec![Reply::json(&answer)]);
+    let record = tmp.path().join("vlm-records");
+    let o = std::process::Command::new(env!("CARGO_BIN_EXE_vigil"))
+        .args([
+            "monitor",
+            "eval",
+            "--calibration",
+            cal.to_str().unwrap(),
+            "--rollouts",
+            r,
+            "--vlm",
+            "openai",
+            "--vlm-base-url",
+            &server.base_url,
+            "--vlm-model",
+            "test-vlm",
+            "--vlm-record",
+            record.to_str().unwrap(),
+            "--json",
+        ])
+        .env("VIGIL_VLM_API_KEY", "sk-cli-secret-42")
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", stderr(&o));
+    let v: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
+    let names: Vec<&str> = v["results"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|r| r["score"].as_str().unwrap())
+        .collect();
+    for name in [
+        "vlm:openai:test-vlm:video-qa",
+        "stac-mmd",
+        "sentinel:stac-mmd",
+    ] {
+        assert!(names.contains(&name), "{name} in {names:?}");
+    }
+    // The scripted VLM says failure every time: it flags the episode, and so does Sentinel.
+    for row in v["results"].as_array().unwrap() {
+        if row["score"] != "stac-mmd" {
+            let m = &row["metrics"];
+            assert_eq!(
+                (m["tp"].as_u64(), m["fp"].as_u64()),
+                (Some(1), Some(0)),
+                "{row}"
+            );
+        }
+    }
+    // Twice per episode (half-way and at the end; the failure runs the whole 30 s), each a 256 px PNG
+    // video of the recorded states, the key in the header only.
+    let requests = server.requests();
+    assert_eq!(requests.len(), 2);
+    assert!(requests.iter().all(|q| q.headers.contains(&(
+        "authorization".to_owned(),
+        "Bearer sk-cli-secret-42".to_owned()
+    ))));
+    let content = &requests[0].body["messages"][0]["content"];
+    let text = content[0]["text"].as_str().unwrap();
+    assert!(text.contains("The robot's current task is to push the gray T-shaped block"));
+    assert!(
+        content[1]["image_url"]["url"]
+            .as_str()
+            .unwrap()
+            .starts_with("data:image/png;base64,")
+    );
+    let records = std::fs::read_to_string(record.join("goal-shift.jsonl")).unwrap();
+    assert_eq!(records.lines().count(), 2);
+    assert!(records.contains("Overall assessment: failure"));
+    assert!(!records.contains("sk-cli-secret-42") && !stdout(&o).contains("sk-cli-secret-42"));
+}

@@ -60,6 +60,7 @@ pub mod http;
 pub mod llama;
 mod lm;
 mod local;
+pub mod testing;
 pub mod tokenizer;
 pub mod vlm;
 
