@@ -188,6 +188,15 @@ impl Vlm {
         format!("vlm:{}:{}", self.model.name(), templates.join("+"))
     }
 
+    /// How long to wait for one query's answers: every attempt's timeout and backoff, plus slack.
+    fn patience(&self) -> Duration {
+        Duration::from_secs_f64(
+            self.backend.timeout_secs * f64::from(self.backend.max_retries + 1)
+                + self.backend.max_backoff_secs * f64::from(self.backend.max_retries)
+                + 5.0,
+        )
+    }
+
     fn new_monitor(&self) -> anyhow::Result<VlmMonitor> {
         Ok(VlmMonitor::with_examples(
             Arc::clone(&self.model),
@@ -206,11 +215,7 @@ impl Vlm {
         episodes: &[&RolloutEpisode],
     ) -> anyhow::Result<(Vec<Option<usize>>, Vec<VlmVerdict>)> {
         let mut monitor = self.new_monitor()?;
-        let patience = Duration::from_secs_f64(
-            self.backend.timeout_secs * f64::from(self.backend.max_retries + 1)
-                + self.backend.max_backoff_secs * f64::from(self.backend.max_retries)
-                + 5.0,
-        );
+        let patience = self.patience();
         let bar = crate::util::progress(episodes.len() as u64, &format!("VLM on {split}"));
         let mut alarms = Vec::with_capacity(episodes.len());
         let mut records = Vec::new();
@@ -312,4 +317,177 @@ fn examples(dir: &Path, px: u32) -> anyhow::Result<(Vec<VlmImage>, Vec<VlmImage>
         .flatten()
         .collect();
     Ok((video, goals))
+}
+
+/// `vigil rollout pusht --stac CAL [--vlm ..]`: Sentinel live in the rollout loop.
+pub struct LiveSentinel {
+    calibration: vigil_monitor::Calibration,
+    threshold: f64,
+    vlm: Option<Vlm>,
+    stop_on_alarm: bool,
+}
+
+impl LiveSentinel {
+    /// From the rollout's flags; `None` without `--stac`.
+    pub fn from_args(
+        stac: Option<&Path>,
+        joint: Option<&Path>,
+        vlm: &VlmArgs,
+        stop_on_alarm: bool,
+        batch: usize,
+    ) -> anyhow::Result<Option<Self>> {
+        let vlm = Vlm::from_args(vlm)?;
+        let (calibration, threshold) = match (stac, joint) {
+            (_, Some(joint)) => {
+                if vlm.is_none() {
+                    bail!(
+                        "--joint {} needs the VLM it was calibrated with (--vlm)",
+                        joint.display()
+                    );
+                }
+                let j = vigil_monitor::JointCalibration::load(joint)?;
+                let t = j.stac_threshold;
+                (j.stac, t)
+            }
+            (Some(stac), None) => {
+                let c = vigil_monitor::Calibration::load(stac)?;
+                let t = c.threshold;
+                (c, t)
+            }
+            (None, None) => {
+                if vlm.is_some() {
+                    bail!(
+                        "live monitoring runs STAC OR the VLM: pass a STAC calibration with --stac"
+                    );
+                }
+                return Ok(None);
+            }
+        };
+        if batch == 0 {
+            bail!("live STAC needs sampled chunks: pass --batch B (e.g. 64)");
+        }
+        Ok(Some(Self {
+            calibration,
+            threshold,
+            vlm,
+            stop_on_alarm,
+        }))
+    }
+
+    /// A fresh monitor for one episode.
+    pub fn episode(&self, seed: u64) -> anyhow::Result<EpisodeMonitor> {
+        let stac = vigil_monitor::StacDetector::from_config(
+            self.calibration.stac_config()?,
+            self.threshold,
+        )?;
+        let vlm = self.vlm.as_ref().map(Vlm::new_monitor).transpose()?;
+        Ok(EpisodeMonitor {
+            sentinel: vigil_monitor::Sentinel::new(stac, vlm),
+            frame_px: self.vlm.as_ref().map_or(256, |v| v.frame_px),
+            patience: self.vlm.as_ref().map_or(Duration::ZERO, Vlm::patience),
+            stop_on_alarm: self.stop_on_alarm,
+            seed,
+            scores: Vec::new(),
+            verdicts: Vec::new(),
+            error: None,
+            printed: false,
+        })
+    }
+
+    /// What the records depend on.
+    pub fn describe(&self) -> serde_json::Value {
+        serde_json::json!({
+            "stac": {"score": self.calibration.score_name, "threshold": self.threshold},
+            "vlm": self.vlm.as_ref().map(Vlm::describe),
+            "stop_on_alarm": self.stop_on_alarm,
+        })
+    }
+}
+
+/// Sentinel over one live episode, fed by the rollout's observer.
+pub struct EpisodeMonitor {
+    sentinel: vigil_monitor::Sentinel,
+    frame_px: u32,
+    patience: Duration,
+    stop_on_alarm: bool,
+    seed: u64,
+    scores: Vec<Option<f64>>,
+    verdicts: Vec<VlmVerdict>,
+    error: Option<anyhow::Error>,
+    printed: bool,
+}
+
+impl EpisodeMonitor {
+    /// One inference step: STAC scores the batch, the VLM gets the frame; returns whether the episode
+    /// goes on (false after an alarm with `--stop-on-alarm`, or on an error).
+    pub fn observe(
+        &mut self,
+        env_step: usize,
+        samples: &[f32],
+        batch: usize,
+        env: &vigil_envs::pusht::PushTEnv,
+    ) -> bool {
+        let frame = match env.render(self.frame_px, false).to_png() {
+            Ok(png) => Frame {
+                inference_step: self.scores.len(),
+                env_step,
+                elapsed_secs: env_step as f64 * CONTROL_DT_SECS,
+                image: VlmImage::png(png),
+            },
+            Err(e) => {
+                self.error = Some(e.into());
+                return false;
+            }
+        };
+        match self.sentinel.observe(samples, batch, Some(frame)) {
+            Ok(v) => {
+                self.scores.push(v.stac.score);
+                self.verdicts.extend(v.vlm);
+                self.report_alarm(env_step);
+                !(self.stop_on_alarm && v.alarm.is_some())
+            }
+            Err(e) => {
+                self.error = Some(e.into());
+                false
+            }
+        }
+    }
+
+    fn report_alarm(&mut self, env_step: usize) {
+        if let Some(alarm) = self.sentinel.alarm()
+            && !self.printed
+        {
+            self.printed = true;
+            eprintln!(
+                "seed {}: {} ALARM at inference step {} (env step {env_step})",
+                self.seed,
+                match alarm.detector {
+                    vigil_monitor::Detector::Stac => "STAC",
+                    vigil_monitor::Detector::Vlm => "VLM",
+                },
+                alarm.inference_step
+            );
+        }
+    }
+
+    /// Ends the episode (the VLM's last query and its outstanding answers) and returns its record.
+    pub fn finish(mut self, index: usize, success: bool) -> anyhow::Result<serde_json::Value> {
+        if let Some(e) = self.error.take() {
+            return Err(e.context(format!("Sentinel in episode {index} (seed {})", self.seed)));
+        }
+        self.verdicts.extend(self.sentinel.finish());
+        self.verdicts.extend(self.sentinel.wait(self.patience));
+        self.report_alarm(0);
+        self.verdicts.sort_by_key(|v| v.query);
+        let cumulative = self.sentinel.stac().cumulative();
+        Ok(serde_json::json!({
+            "episode_index": index,
+            "seed": self.seed,
+            "success": success,
+            "alarm": self.sentinel.alarm(),
+            "stac": {"scores": self.scores, "cumulative": cumulative},
+            "vlm": self.verdicts,
+            "vlm_outstanding": self.sentinel.vlm().map_or(0, VlmMonitor::in_flight),
+        }))
+    }
 }

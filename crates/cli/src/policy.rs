@@ -126,7 +126,7 @@ pub fn run_train(command: TrainCommand) -> anyhow::Result<ExitCode> {
 #[derive(Debug, Subcommand)]
 pub enum RolloutCommand {
     /// Roll out a diffusion policy on PushT and record every inference step (dataset layout).
-    Pusht(RolloutArgs),
+    Pusht(Box<RolloutArgs>),
 }
 
 /// `vigil eval ...`.
@@ -218,6 +218,19 @@ pub struct RolloutArgs {
     /// Also write one GIF per episode into this directory.
     #[arg(long)]
     pub gif_dir: Option<PathBuf>,
+    /// Run Sentinel live: STAC with this calibration (from `vigil monitor calibrate`) on the sampled
+    /// chunks (needs --batch), OR the VLM (--vlm ..) on the frames; alarms are printed as they happen
+    /// and every score, query and verdict is recorded in `meta/sentinel.jsonl`.
+    #[arg(long)]
+    pub stac: Option<PathBuf>,
+    /// A joint STAC + VLM calibration instead (`vigil monitor calibrate --joint-out`).
+    #[arg(long)]
+    pub joint: Option<PathBuf>,
+    /// Stop an episode at Sentinel's first alarm (hand over to a human), before the chunk runs.
+    #[arg(long)]
+    pub stop_on_alarm: bool,
+    #[command(flatten)]
+    pub vlm: crate::monitor_vlm::VlmArgs,
 }
 
 /// `vigil eval pusht` options.
@@ -250,6 +263,25 @@ fn run_episodes(
     opts: &vigil_policy::rollout::RolloutOptions,
     what: &str,
 ) -> anyhow::Result<Vec<vigil_policy::rollout::PushTRollout>> {
+    Ok(run_monitored(policy, run, opts, what, None)?
+        .into_iter()
+        .map(|(r, _)| r)
+        .collect())
+}
+
+/// [`run_episodes`] with Sentinel live in each episode; returns each episode's record with it.
+fn run_monitored(
+    policy: &vigil_policy::diffusion::DiffusionPolicy,
+    run: &PolicyRunArgs,
+    opts: &vigil_policy::rollout::RolloutOptions,
+    what: &str,
+    live: Option<&crate::monitor_vlm::LiveSentinel>,
+) -> anyhow::Result<
+    Vec<(
+        vigil_policy::rollout::PushTRollout,
+        Option<serde_json::Value>,
+    )>,
+> {
     use rayon::prelude::*;
     let config = env_config(&run.variation)?;
     let mut opts = opts.clone();
@@ -269,9 +301,33 @@ fn run_episodes(
             .map(|i| {
                 let seed = run.seed + i as u64;
                 let sample_seed = vigil_core::rng::derive_seed(run.seed, i as u64);
-                let r =
-                    vigil_policy::rollout::rollout_pusht(policy, &config, seed, sample_seed, &opts)
-                        .with_context(|| format!("episode {i} (seed {seed})"));
+                let r = match live {
+                    None => vigil_policy::rollout::rollout_pusht(
+                        policy,
+                        &config,
+                        seed,
+                        sample_seed,
+                        &opts,
+                    )
+                    .map(|r| (r, None))
+                    .map_err(anyhow::Error::from),
+                    Some(live) => live.episode(seed).and_then(|mut monitor| {
+                        let batch = opts.samples;
+                        let r = vigil_policy::rollout::rollout_pusht_observed(
+                            policy,
+                            &config,
+                            seed,
+                            sample_seed,
+                            &opts,
+                            &mut |env_step, samples, env| {
+                                monitor.observe(env_step, samples, batch, env)
+                            },
+                        )?;
+                        let record = monitor.finish(i, r.success)?;
+                        Ok((r, Some(record)))
+                    }),
+                }
+                .with_context(|| format!("episode {i} (seed {seed})"));
                 bar.inc(1);
                 r
             })
@@ -351,7 +407,27 @@ pub fn run_rollout(command: RolloutCommand) -> anyhow::Result<ExitCode> {
         },
     )
     .with_context(|| format!("creating dataset {}", args.out.display()))?;
-    let rollouts = run_episodes(&policy, &args.run, &opts, "rolling out")?;
+    let live = crate::monitor_vlm::LiveSentinel::from_args(
+        args.stac.as_deref(),
+        args.joint.as_deref(),
+        &args.vlm,
+        args.stop_on_alarm,
+        args.batch,
+    )?;
+    let monitored = run_monitored(&policy, &args.run, &opts, "rolling out", live.as_ref())?;
+    let (rollouts, records): (Vec<_>, Vec<_>) = monitored.into_iter().unzip();
+    if let Some(live) = &live {
+        let mut text = serde_json::to_string(&json!({"sentinel": live.describe()}))?;
+        text.push('\n');
+        for record in records.iter().flatten() {
+            text.push_str(&serde_json::to_string(record)?);
+            text.push('\n');
+        }
+        crate::util::write_atomic(
+            &writer.staging_dir().join("meta/sentinel.jsonl"),
+            text.as_bytes(),
+        )?;
+    }
     for r in &rollouts {
         let buffer = vigil_policy::rollout::rollout_buffer(r, &opts)?;
         writer

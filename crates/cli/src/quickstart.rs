@@ -122,7 +122,10 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
             detector.reset();
             let mut cumulative = Vec::new();
             let mut failure = None;
-            let mut observe = |env_step: usize, samples: &[f32]| -> bool {
+            let mut observe = |env_step: usize,
+                               samples: &[f32],
+                               _: &vigil_envs::pusht::PushTEnv|
+             -> bool {
                 match detector.observe(samples, batch) {
                     Ok(v) => {
                         if v.alarm && v.first_alarm_step == Some(v.step) {

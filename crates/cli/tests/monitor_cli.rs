@@ -282,4 +282,58 @@ fn eval_with_a_scripted_vlm_adds_vlm_and_sentinel_rows() {
     assert_eq!(records.lines().count(), 2);
     assert!(records.contains("Overall assessment: failure"));
     assert!(!records.contains("sk-cli-secret-42") && !stdout(&o).contains("sk-cli-secret-42"));
+
+    // Live: Sentinel in the rollout loop, every score and verdict recorded with the rollout.
+    let live = tmp.path().join("live");
+    let o = std::process::Command::new(env!("CARGO_BIN_EXE_vigil"))
+        .args([
+            "rollout",
+            "pusht",
+            "--policy",
+            &policy_dir(),
+            "--variation",
+            "goal-shift",
+            "--episodes",
+            "1",
+            "--seed",
+            "100000",
+            "--batch",
+            "8",
+            "--stac",
+            cal.to_str().unwrap(),
+            "--vlm",
+            "openai",
+            "--vlm-base-url",
+            &server.base_url,
+            "--vlm-model",
+            "test-vlm",
+            "--vlm-every",
+            "10",
+            "--out",
+            live.to_str().unwrap(),
+        ])
+        .env("VIGIL_VLM_API_KEY", "sk-cli-secret-42")
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains("ALARM at inference step"),
+        "{}",
+        stderr(&o)
+    );
+    let text = std::fs::read_to_string(live.join("meta/sentinel.jsonl")).unwrap();
+    let lines: Vec<serde_json::Value> = text
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(lines.len(), 2, "a header and one episode");
+    assert_eq!(lines[0]["sentinel"]["stac"]["score"], "stac-mmd");
+    let episode = &lines[1];
+    // Queries every 10 inference steps (10, 20, 30) and at the end: all answered "failure".
+    let vlm = episode["vlm"].as_array().unwrap();
+    assert_eq!(vlm.len(), 4, "{episode}");
+    assert!(vlm.iter().all(|v| v["failure"] == true));
+    assert!(episode["alarm"]["detector"].is_string());
+    assert_eq!(episode["stac"]["scores"].as_array().unwrap().len(), 38);
+    assert!(!text.contains("sk-cli-secret-42"));
 }

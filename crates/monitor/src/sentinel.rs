@@ -146,12 +146,43 @@ impl Sentinel {
         }
     }
 
-    /// Ends the episode: the VLM's end-of-episode query is issued and whatever has completed returned.
+    /// Ends the episode: the VLM's end-of-episode query is issued and whatever has completed returned
+    /// (a failure among them raises the alarm at the step after the last one).
     pub fn finish(&mut self) -> Vec<VlmVerdict> {
-        self.vlm
+        let verdicts = self
+            .vlm
             .as_mut()
             .map(VlmMonitor::finish)
-            .unwrap_or_default()
+            .unwrap_or_default();
+        self.note_vlm(&verdicts);
+        verdicts
+    }
+
+    /// Waits up to `timeout` for the VLM's outstanding queries (after [`Sentinel::finish`], to complete
+    /// an episode's record; never in the control loop). A failure among them raises the alarm as in
+    /// [`Sentinel::finish`].
+    pub fn wait(&mut self, timeout: std::time::Duration) -> Vec<VlmVerdict> {
+        let verdicts = self
+            .vlm
+            .as_mut()
+            .map(|v| v.wait(timeout))
+            .unwrap_or_default();
+        self.note_vlm(&verdicts);
+        verdicts
+    }
+
+    /// The episode's first alarm so far.
+    pub fn alarm(&self) -> Option<Alarm> {
+        self.alarm
+    }
+
+    fn note_vlm(&mut self, verdicts: &[VlmVerdict]) {
+        if self.alarm.is_none() && verdicts.iter().any(|v| v.failure) {
+            self.alarm = Some(Alarm {
+                detector: Detector::Vlm,
+                inference_step: self.step,
+            });
+        }
     }
 
     /// Starts a new episode for both detectors.

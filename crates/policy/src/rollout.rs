@@ -148,14 +148,20 @@ pub fn rollout_pusht(
     sample_seed: u64,
     opts: &RolloutOptions,
 ) -> Result<PushTRollout, PolicyError> {
-    rollout_pusht_observed(policy, env_config, seed, sample_seed, opts, &mut |_, _| {
-        true
-    })
+    rollout_pusht_observed(
+        policy,
+        env_config,
+        seed,
+        sample_seed,
+        opts,
+        &mut |_, _, _| true,
+    )
 }
 
 /// [`rollout_pusht`] with a runtime monitor in the loop: at every inference step, right after sampling
-/// and before any of the chunk is executed, `observe(env_step, samples)` sees the extra batch of `B`
-/// sampled chunks (`[B, h, A]`, raw units; empty when `B = 0`). Returning `false` stops the episode
+/// and before any of the chunk is executed, `observe(env_step, samples, env)` sees the extra batch of
+/// `B` sampled chunks (`[B, h, A]`, raw units; empty when `B = 0`) and the environment (to render the
+/// frame a VLM monitor is shown). Returning `false` stops the episode
 /// there, before the chunk runs (e.g. to hand over to a human after an alarm); that step is not
 /// recorded.
 ///
@@ -167,7 +173,7 @@ pub fn rollout_pusht_observed(
     seed: u64,
     sample_seed: u64,
     opts: &RolloutOptions,
-    observe: &mut dyn FnMut(usize, &[f32]) -> bool,
+    observe: &mut dyn FnMut(usize, &[f32], &PushTEnv) -> bool,
 ) -> Result<PushTRollout, PolicyError> {
     let pc = policy.config();
     if pc.obs_key != "observation.keypoints" || pc.obs_dim != 20 || pc.action_dim != 2 {
@@ -231,7 +237,7 @@ pub fn rollout_pusht_observed(
         let batch = policy.sample_with(&window, 1 + opts.samples, sampler, &mut rng)?;
         let chunk = batch.sample(0).to_vec();
         let samples = batch.as_slice()[h * a..].to_vec();
-        if !observe(out.env_steps, &samples) {
+        if !observe(out.env_steps, &samples, &env) {
             break;
         }
         let state = obs.state.map(|v| v as f32);
