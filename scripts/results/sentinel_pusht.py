@@ -157,33 +157,66 @@ def main() -> int:
         for b, m in abl:
             lines.append(f"| {b} | {m['score']} | {cell(m['balanced_accuracy'])} | {cell(m['tpr'], 2)} | "
                          f"{cell(m['tnr'], 2)} | {cell(m['auroc'])} |")
-    abl_k = []
-    e_k = {}
-    for k in (8, 4, 2):
-        path = os.path.join(OUT, "ablation-k", f"k{k}.json")
-        if os.path.exists(path):
-            with open(path) as f:
-                e = json.load(f)
-            e_k[k] = e
-            for m in e["summary_over_pools"]:
-                abl_k.append((k, m))
-    if abl_k:
+    for name, values, title, note in [
+        ("k", (8, 4, 2), "execution horizon k (h = 16, B = 64",
+         "Each k is its own recording (the policy executes k actions per inference step, so the closed loop "
+         "changes), calibrated on its own 50 successes. Commands: `bash scripts/sentinel/record_ablation_k.sh "
+         "&& bash scripts/sentinel/evaluate_ablation_k.sh`."),
+        ("h", (8, 12, 16), "prediction horizon h (k = 4, B = 64",
+         "h = 8 and h = 12 are their own policies, trained with the shipped policy's recipe "
+         "(`bash scripts/sentinel/train_ablation_h.sh`: same demonstrations, steps, seed and learning rate); "
+         "h = 16 is the shipped policy's k = 4 recording. Consecutive chunks overlap in h - k = 4, 8 and 12 "
+         "actions. Each is calibrated on its own 50 successes. Commands: `bash scripts/sentinel/train_ablation_h.sh "
+         "&& bash scripts/sentinel/record_ablation_h.sh && bash scripts/sentinel/evaluate_ablation_h.sh`."),
+    ]:
+        rows = []
+        reports = {}
+        for value in values:
+            path = os.path.join(OUT, f"ablation-{name}", f"{name}{value}.json")
+            if os.path.exists(path):
+                with open(path) as f:
+                    e = json.load(f)
+                reports[value] = e
+                for m in e["summary_over_pools"]:
+                    rows.append((value, m))
+        if not rows:
+            continue
         lines += [
             "",
-            "## Ablation: execution horizon k (B = 64, one rollout seed: seeds 100000.., in distribution + OOD)",
+            f"## Ablation: {title}, one rollout seed: seeds 100000.., in distribution + OOD)",
             "",
-            "Each k is its own recording (the policy executes k actions per inference step, so the closed loop "
-            "changes), calibrated on its own 50 successes. Commands: `bash scripts/sentinel/record_ablation_k.sh "
-            "&& bash scripts/sentinel/evaluate_ablation_k.sh`.",
+            note,
             "",
-            "| k | score | balanced accuracy | TPR | TNR | AUROC | detection (inference step) | detection (env step) |",
+            f"| {name} | score | balanced accuracy | TPR | TNR | AUROC | detection (inference step) | detection (env step) |",
             "|---|---|---|---|---|---|---|---|",
         ]
-        for k, m in abl_k:
+        for value, m in rows:
             v = lambda key, d: "-" if m[key]["mean"] is None else f"{m[key]['mean']:.{d}f}"
-            lines.append(f"| {k} | {m['score']} | {v('balanced_accuracy', 3)} | {v('tpr', 2)} | {v('tnr', 2)} | "
+            lines.append(f"| {value} | {m['score']} | {v('balanced_accuracy', 3)} | {v('tpr', 2)} | {v('tnr', 2)} | "
                          f"{v('auroc', 3)} | {v('detection_time_mean', 1)} | "
-                         f"{cell(m.get('detection_time_env_mean') or env_detection(e_k[k], m['score']), 0)} |")
+                         f"{cell(m.get('detection_time_env_mean') or env_detection(reports[value], m['score']), 0)} |")
+    tp_path = os.path.join(OUT, "task-progress.json")
+    if os.path.exists(tp_path):
+        with open(tp_path) as f:
+            tp = json.load(f)
+        lines += [
+            "",
+            "## Task-progression failures: the `goal-shift` split (issue 5)",
+            "",
+            "The goal moves 80-140 px and turns by U(pi/2, 3pi/2); the frames show it, the policy's keypoint "
+            "observation does not, so the policy confidently pushes the block to the usual goal and fails. The "
+            "detectors calibrated above (B = 128) are tested on 3 seeds x 50 `goal-shift` episodes; "
+            "TNR is not defined on a split without successes. Commands: `bash scripts/sentinel/record_pusht.sh "
+            "&& bash scripts/sentinel/evaluate_task_progress.sh`. The VLM rows need a reachable VLM "
+            "(`--vlm openai|anthropic ...`); none is reachable from the machines these results come from, so "
+            "there are none.",
+            "",
+            "| score | TPR (mean ± std over seeds) | detection (inference step) | detection (env step) |",
+            "|---|---|---|---|",
+        ]
+        for m in tp["summary_over_pools"]:
+            lines.append(f"| {m['score']} | {cell(m['tpr'], 2)} | {cell(m['detection_time_mean'], 1)} | "
+                         f"{cell(m.get('detection_time_env_mean') or env_detection(tp, m['score']), 0)} |")
     hz = sorted(int(f[len("horizon-"):-len(".json")]) for f in os.listdir(OUT)
                 if f.startswith("horizon-") and f.endswith(".json"))
     for t in hz:
