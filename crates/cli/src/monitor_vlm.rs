@@ -491,3 +491,72 @@ impl EpisodeMonitor {
         }))
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use clap::Parser as _;
+
+    use super::*;
+
+    #[derive(clap::Parser)]
+    struct Cli {
+        #[command(flatten)]
+        vlm: VlmArgs,
+    }
+
+    fn vlm(args: &[&str]) -> anyhow::Result<Option<Vlm>> {
+        Vlm::from_args(&Cli::try_parse_from(std::iter::once("t").chain(args.iter().copied()))?.vlm)
+    }
+
+    #[test]
+    fn a_config_file_sets_backend_and_monitor_and_flags_override_it() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("vlm.toml");
+        std::fs::write(
+            &path,
+            "[backend]\nbackend = \"anthropic\"\nmodel = \"claude-x\"\nmax_requests = 7\n\n\
+             [monitor]\ntemplates = [\"video-qa\", \"image-qa\", \"video-qa\"]\nframe_stride = 2\n\n\
+             [monitor.schedule]\nevery_inference_steps = 5\nat_fractions = []\nat_end = false\n",
+        )
+        .unwrap();
+        let p = path.to_str().unwrap();
+        let v = vlm(&["--vlm-config", p]).unwrap().unwrap();
+        assert_eq!(v.backend.backend, VlmBackend::Anthropic);
+        assert_eq!(
+            (v.backend.model.as_str(), v.backend.max_requests),
+            ("claude-x", Some(7))
+        );
+        assert_eq!(v.monitor.templates.len(), 3);
+        assert_eq!(v.monitor.frame_stride, 2);
+        assert_eq!(v.monitor.schedule.every_inference_steps, Some(5));
+        assert!(
+            v.row_name().starts_with("vlm:")
+                && v.row_name().ends_with("video-qa+image-qa+video-qa")
+        );
+        let v = vlm(&[
+            "--vlm-config",
+            p,
+            "--vlm-model",
+            "claude-y",
+            "--vlm-every",
+            "3",
+        ])
+        .unwrap()
+        .unwrap();
+        assert_eq!(v.backend.model, "claude-y");
+        assert_eq!(v.monitor.schedule.every_inference_steps, Some(3));
+        assert!(vlm(&[]).unwrap().is_none());
+        std::fs::write(&path, "[backend]\nbackend = \"anthropic\"\nmodle = \"x\"\n").unwrap();
+        let err = format!("{:#}", vlm(&["--vlm-config", p]).err().unwrap());
+        assert!(err.contains("vlm.toml") && err.contains("modle"), "{err}");
+        let err = format!("{:#}", vlm(&["--vlm", "gemini"]).err().unwrap());
+        assert!(err.contains("gemini") && err.contains("openai"), "{err}");
+        let err = format!(
+            "{:#}",
+            vlm(&["--vlm", "openai", "--vlm-templates", "video"])
+                .err()
+                .unwrap()
+        );
+        assert!(err.contains("video-qa-goal-images"), "{err}");
+    }
+}
