@@ -24,7 +24,7 @@ pub struct VlmArgs {
     /// VIGIL_VLM_API_KEY, else OPENAI_API_KEY / ANTHROPIC_API_KEY; it is never logged or recorded.
     #[arg(long)]
     pub vlm: Option<String>,
-    /// Base URL up to the API version (default: the vendor's, e.g. https://api.openai.com/v1).
+    /// Base URL up to the API version (default: the vendor's, e.g. `https://api.openai.com/v1`).
     #[arg(long)]
     pub vlm_base_url: Option<String>,
     /// Model name (default: gpt-4o / the backend's default).
