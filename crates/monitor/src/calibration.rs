@@ -111,6 +111,21 @@ pub(crate) fn check_scores(what: &'static str, scores: &[f64]) -> Result<()> {
     Ok(())
 }
 
+/// Reads a JSON file into `T`.
+///
+/// # Errors
+/// [`MonitorError::Io`] or [`MonitorError::Json`] naming the file.
+pub(crate) fn read_json<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T> {
+    let text = std::fs::read_to_string(path).map_err(|source| MonitorError::Io {
+        path: path.to_owned(),
+        source,
+    })?;
+    serde_json::from_str(&text).map_err(|source| MonitorError::Json {
+        path: path.to_owned(),
+        source,
+    })
+}
+
 /// A calibrated threshold with its provenance, saved as JSON.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -223,14 +238,7 @@ impl Calibration {
     /// the stored threshold differs from the one the scores, delta and rule give.
     pub fn load(path: impl AsRef<Path>) -> Result<Self> {
         let path = path.as_ref();
-        let text = std::fs::read_to_string(path).map_err(|source| MonitorError::Io {
-            path: path.to_owned(),
-            source,
-        })?;
-        let cal: Self = serde_json::from_str(&text).map_err(|source| MonitorError::Json {
-            path: path.to_owned(),
-            source,
-        })?;
+        let cal: Self = read_json(path)?;
         cal.check(path)?;
         Ok(cal)
     }

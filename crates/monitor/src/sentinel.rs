@@ -332,14 +332,7 @@ impl JointCalibration {
     /// [`MonitorError::Io`], [`MonitorError::Json`], or [`MonitorError::InvalidCalibrationFile`] naming
     /// the field that is inconsistent.
     pub fn load(path: &std::path::Path) -> Result<Self> {
-        let text = std::fs::read_to_string(path).map_err(|source| MonitorError::Io {
-            path: path.to_owned(),
-            source,
-        })?;
-        let cal: Self = serde_json::from_str(&text).map_err(|source| MonitorError::Json {
-            path: path.to_owned(),
-            source,
-        })?;
+        let cal: Self = crate::calibration::read_json(path)?;
         let again = Self::new(
             cal.stac.clone(),
             cal.vlm_flagged.clone(),
