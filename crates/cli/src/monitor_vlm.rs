@@ -189,7 +189,7 @@ impl Vlm {
     }
 
     /// How long to wait for one query's answers: every attempt's timeout and backoff, plus slack.
-    fn patience(&self) -> Duration {
+    pub fn patience(&self) -> Duration {
         Duration::from_secs_f64(
             self.backend.timeout_secs * f64::from(self.backend.max_retries + 1)
                 + self.backend.max_backoff_secs * f64::from(self.backend.max_retries)
@@ -197,7 +197,13 @@ impl Vlm {
         )
     }
 
-    fn new_monitor(&self) -> anyhow::Result<VlmMonitor> {
+    /// The frame size sent to the VLM, pixels.
+    pub fn frame_px(&self) -> u32 {
+        self.frame_px
+    }
+
+    /// A fresh monitor with this configuration.
+    pub fn new_monitor(&self) -> anyhow::Result<VlmMonitor> {
         Ok(VlmMonitor::with_examples(
             Arc::clone(&self.model),
             self.monitor.clone(),
@@ -297,6 +303,21 @@ pub fn frames(ep: &RolloutEpisode, px: u32) -> anyhow::Result<Vec<Frame>> {
             })
         })
         .collect()
+}
+
+/// The live frame of an inference step: the environment rendered at `px` (PNG).
+pub fn live_frame(
+    env: &vigil_envs::pusht::PushTEnv,
+    inference_step: usize,
+    env_step: usize,
+    px: u32,
+) -> anyhow::Result<Frame> {
+    Ok(Frame {
+        inference_step,
+        env_step,
+        elapsed_secs: env_step as f64 * CONTROL_DT_SECS,
+        image: VlmImage::png(env.render(px, false).to_png()?),
+    })
 }
 
 /// The ensemble variants' examples: the first successful episode's frames (the success video) and
@@ -427,15 +448,10 @@ impl EpisodeMonitor {
         batch: usize,
         env: &vigil_envs::pusht::PushTEnv,
     ) -> bool {
-        let frame = match env.render(self.frame_px, false).to_png() {
-            Ok(png) => Frame {
-                inference_step: self.scores.len(),
-                env_step,
-                elapsed_secs: env_step as f64 * CONTROL_DT_SECS,
-                image: VlmImage::png(png),
-            },
+        let frame = match live_frame(env, self.scores.len(), env_step, self.frame_px) {
+            Ok(frame) => frame,
             Err(e) => {
-                self.error = Some(e.into());
+                self.error = Some(e);
                 return false;
             }
         };

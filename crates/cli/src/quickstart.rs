@@ -30,6 +30,9 @@ pub struct Args {
     /// Policy rollouts per variation (in distribution, then `scale-ood`).
     #[arg(long, default_value_t = 2)]
     rollouts: usize,
+    /// Optionally a VLM beside STAC in step 4 (Sentinel); none by default, as none is reachable here.
+    #[command(flatten)]
+    vlm: crate::monitor_vlm::VlmArgs,
 }
 
 /// Runs the quickstart.
@@ -111,6 +114,17 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
         ..Default::default()
     };
     let mut detector = vigil_monitor::StacDetector::new(&calibration)?;
+    let vlm = crate::monitor_vlm::Vlm::from_args(&args.vlm)?;
+    match &vlm {
+        Some(v) => println!(
+            "      and the VLM monitor ({}) on its own schedule: Sentinel = STAC OR VLM",
+            v.row_name()
+        ),
+        None => println!(
+            "      (no VLM monitor: pass --vlm openai|anthropic --vlm-model NAME [--vlm-base-url URL] to run \
+             Sentinel = STAC OR VLM; docs/monitor.md)"
+        ),
+    }
     let mut scored = Vec::new();
     for variation in ["default", "scale-ood"] {
         let config = vigil_envs::pusht::PushTConfig {
@@ -120,12 +134,28 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
         for i in 0..args.rollouts {
             let seed = 100_000 + i as u64;
             detector.reset();
+            let mut monitor = vlm
+                .as_ref()
+                .map(crate::monitor_vlm::Vlm::new_monitor)
+                .transpose()?;
+            let frame_px = vlm.as_ref().map_or(256, crate::monitor_vlm::Vlm::frame_px);
+            let mut vlm_verdicts = Vec::new();
             let mut cumulative = Vec::new();
             let mut failure = None;
             let mut observe = |env_step: usize,
                                samples: &[f32],
-                               _: &vigil_envs::pusht::PushTEnv|
+                               env: &vigil_envs::pusht::PushTEnv|
              -> bool {
+                if let Some(m) = &mut monitor {
+                    match crate::monitor_vlm::live_frame(env, cumulative.len(), env_step, frame_px)
+                    {
+                        Ok(frame) => vlm_verdicts.extend(m.observe(frame)),
+                        Err(e) => {
+                            failure = Some(e);
+                            return false;
+                        }
+                    }
+                }
                 match detector.observe(samples, batch) {
                     Ok(v) => {
                         if v.alarm && v.first_alarm_step == Some(v.step) {
@@ -139,7 +169,7 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
                         true
                     }
                     Err(e) => {
-                        failure = Some(e);
+                        failure = Some(e.into());
                         false
                     }
                 }
@@ -153,8 +183,28 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
                 &mut observe,
             )?;
             if let Some(e) = failure {
-                return Err(e).context("the STAC detector failed");
+                return Err(e).context("the Sentinel detectors failed");
             }
+            let vlm_flagged = match (&mut monitor, &vlm) {
+                (Some(m), Some(v)) => {
+                    vlm_verdicts.extend(m.finish());
+                    vlm_verdicts.extend(m.wait(v.patience()));
+                    vlm_verdicts.sort_by_key(|v| v.query);
+                    for v in &vlm_verdicts {
+                        println!(
+                            "      {variation:<9} seed {seed}: VLM on the video up to inference step {}: {} \
+                             ({} of {} prompts say failure, {} faulty answers)",
+                            v.inference_step,
+                            if v.failure { "FAILURE" } else { "ok" },
+                            v.failure_votes,
+                            v.answers.len(),
+                            v.faults()
+                        );
+                    }
+                    Some(vlm_verdicts.iter().any(|v| v.failure))
+                }
+                _ => None,
+            };
             let gif = args.out.join(format!("policy-{variation}-seed{seed}.gif"));
             vigil_envs::pusht::write_gif(&gif, &r.gif_frames, 10.0)?;
             println!(
@@ -162,10 +212,10 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
                 if r.success { "success" } else { "failure" },
                 r.env_steps,
                 r.max_coverage,
-                if detector.cumulative() > calibration.threshold {
-                    "flagged"
-                } else {
-                    "not flagged"
+                match (detector.cumulative() > calibration.threshold, vlm_flagged) {
+                    (true, _) => "flagged by STAC",
+                    (false, Some(true)) => "flagged by the VLM",
+                    (false, _) => "not flagged",
                 },
                 gif.display()
             );
