@@ -22,7 +22,8 @@ fn variations_lists_every_variation() {
             "scale-id",
             "scale-ood",
             "mass-shift",
-            "friction-shift"
+            "friction-shift",
+            "goal-shift"
         ]
     );
 }
