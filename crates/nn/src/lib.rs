@@ -16,6 +16,7 @@ pub mod ops;
 pub mod optim;
 pub mod params;
 pub mod scheduler;
+mod scratch;
 pub mod unet;
 
 /// Errors of this crate.

@@ -15,7 +15,9 @@ const PAR_CHUNK: usize = 1 << 13;
 const GEMM_PAR_MIN: usize = 1 << 18;
 
 /// `c = a · b + beta c`, with `a` `[m, k]` (or its transpose stored `[k, m]` when `ta`) and `b`
-/// `[k, n]` (or stored `[n, k]` when `tb`); `c` is `[m, n]`; `beta` is 0 or 1.
+/// `[k, n]` (or stored `[n, k]` when `tb`); `c` is `[m, n]`; `beta` is 0 or 1. With `beta` 0 the
+/// previous contents of `c` are never read (`gemm` is told not to read its destination), so `c` need
+/// not be zeroed first.
 ///
 /// Runs on the `gemm` crate (AVX-512 / AVX2 kernels selected at run time), on the rayon pool for
 /// large products. `gemm` takes raw pointers; this is the only `unsafe` in vigil, allowed because
@@ -146,14 +148,36 @@ pub fn unfold(
     t_dst: usize,
     taps: Taps,
 ) -> Vec<f32> {
+    let mut col = vec![0f32; batch * t_dst * taps.k * channels];
+    unfold_into(src, batch, t_src, channels, t_dst, taps, &mut col);
+    col
+}
+
+/// [`unfold`] into `col` (`[B * t_dst, k * C]`), whose previous contents are ignored: every value,
+/// the zero padding included, is written.
+///
+/// # Panics
+/// If `col` is not `B * t_dst * k * C` long.
+pub fn unfold_into(
+    src: &[f32],
+    batch: usize,
+    t_src: usize,
+    channels: usize,
+    t_dst: usize,
+    taps: Taps,
+    col: &mut [f32],
+) {
     let width = taps.k * channels;
-    let mut col = vec![0f32; batch * t_dst * width];
+    assert_eq!(col.len(), batch * t_dst * width, "unfold_into column size");
     let work = |(row_index, row): (usize, &mut [f32])| {
         let (b, o) = (row_index / t_dst, row_index % t_dst);
         for j in 0..taps.k {
+            let seg = &mut row[j * channels..(j + 1) * channels];
             if let Some(i) = taps.source(o, j, t_src) {
                 let from = (b * t_src + i) * channels;
-                row[j * channels..(j + 1) * channels].copy_from_slice(&src[from..from + channels]);
+                seg.copy_from_slice(&src[from..from + channels]);
+            } else {
+                seg.fill(0.0);
             }
         }
     };
@@ -162,7 +186,6 @@ pub fn unfold(
     } else {
         col.chunks_mut(width).enumerate().for_each(work);
     }
-    col
 }
 
 /// col2im, the adjoint of [`unfold`]: scatters `col` `[B * t_dst, k * C]` into `dst` `[B, t_src, C]`
@@ -231,6 +254,16 @@ pub fn mish_grad_scalar(x: f32) -> f32 {
 /// `out = mish(x)`.
 pub fn mish(x: &[f32]) -> Vec<f32> {
     let mut out = vec![0f32; x.len()];
+    mish_into(x, &mut out);
+    out
+}
+
+/// [`mish`] into `out` (as long as `x`; its previous contents are ignored).
+///
+/// # Panics
+/// If `out` and `x` differ in length.
+pub fn mish_into(x: &[f32], out: &mut [f32]) {
+    assert_eq!(out.len(), x.len(), "mish_into output size");
     if x.len() >= PAR_MIN {
         out.par_chunks_mut(PAR_CHUNK)
             .zip(x.par_chunks(PAR_CHUNK))
@@ -244,7 +277,6 @@ pub fn mish(x: &[f32]) -> Vec<f32> {
             *o = mish_scalar(*i);
         }
     }
-    out
 }
 
 /// In place: `grad *= mish'(x)`.
@@ -287,55 +319,129 @@ pub fn group_norm(
     eps: f32,
     keep: bool,
 ) -> (Vec<f32>, Option<GroupNormCache>) {
+    let mut y = vec![0f32; x.len()];
+    let shape = NormShape {
+        batch,
+        t,
+        c,
+        groups,
+    };
+    if !keep {
+        group_norm_into(x, shape, gamma, beta, eps, &mut y, None);
+        return (y, None);
+    }
+    let mut cache = GroupNormCache {
+        xhat: vec![0f32; x.len()],
+        rstd: vec![0f32; batch * groups],
+    };
+    group_norm_into(x, shape, gamma, beta, eps, &mut y, Some(&mut cache));
+    (y, Some(cache))
+}
+
+/// The shape of a [`group_norm_into`]: `[batch, t, c]` channels-last in `groups` groups.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct NormShape {
+    /// Samples.
+    pub batch: usize,
+    /// Positions per sample.
+    pub t: usize,
+    /// Channels.
+    pub c: usize,
+    /// Groups (dividing `c`).
+    pub groups: usize,
+}
+
+/// [`group_norm`] into `y` (as long as `x`; its previous contents are ignored), filling `cache`
+/// (whose `xhat` must be as long as `x` and `rstd` `batch * groups` long) when given.
+///
+/// # Panics
+/// If a buffer has the wrong length.
+pub fn group_norm_into(
+    x: &[f32],
+    shape: NormShape,
+    gamma: &[f32],
+    beta: &[f32],
+    eps: f32,
+    y: &mut [f32],
+    cache: Option<&mut GroupNormCache>,
+) {
+    let NormShape {
+        batch,
+        t,
+        c,
+        groups,
+    } = shape;
+    assert!(
+        x.len() == batch * t * c && y.len() == x.len(),
+        "group_norm_into buffer size"
+    );
     let cg = c / groups;
     let count = (t * cg) as f64;
     let per_batch = t * c;
-    let mut y = vec![0f32; x.len()];
-    let mut xhat = vec![0f32; x.len()];
-    let mut rstd = vec![0f32; batch * groups];
-    #[allow(clippy::type_complexity)]
-    let work = |(b, ((yb, hb), rb)): (usize, ((&mut [f32], &mut [f32]), &mut [f32]))| {
-        let xb = &x[b * per_batch..(b + 1) * per_batch];
-        for g in 0..groups {
-            let (mut s, mut s2) = (0f64, 0f64);
-            for ti in 0..t {
-                for &v in &xb[ti * c + g * cg..ti * c + (g + 1) * cg] {
-                    s += f64::from(v);
-                    s2 += f64::from(v) * f64::from(v);
+    // One sample: statistics per group, then the normalised values (kept in `hb` when given) and
+    // the affine output.
+    let sample =
+        |b: usize, yb: &mut [f32], mut hb: Option<&mut [f32]>, mut rb: Option<&mut [f32]>| {
+            let xb = &x[b * per_batch..(b + 1) * per_batch];
+            for g in 0..groups {
+                let (mut s, mut s2) = (0f64, 0f64);
+                for ti in 0..t {
+                    for &v in &xb[ti * c + g * cg..ti * c + (g + 1) * cg] {
+                        s += f64::from(v);
+                        s2 += f64::from(v) * f64::from(v);
+                    }
+                }
+                let mean = s / count;
+                let var = (s2 / count - mean * mean).max(0.0);
+                let r = (1.0 / (var + f64::from(eps)).sqrt()) as f32;
+                let mean = mean as f32;
+                if let Some(rb) = rb.as_deref_mut() {
+                    rb[g] = r;
+                }
+                for ti in 0..t {
+                    let base = ti * c + g * cg;
+                    for ch in 0..cg {
+                        let h = (xb[base + ch] - mean) * r;
+                        if let Some(hb) = hb.as_deref_mut() {
+                            hb[base + ch] = h;
+                        }
+                        yb[base + ch] = h * gamma[g * cg + ch] + beta[g * cg + ch];
+                    }
                 }
             }
-            let mean = s / count;
-            let var = (s2 / count - mean * mean).max(0.0);
-            let r = (1.0 / (var + f64::from(eps)).sqrt()) as f32;
-            let mean = mean as f32;
-            rb[g] = r;
-            for ti in 0..t {
-                let base = ti * c + g * cg;
-                for ch in 0..cg {
-                    let h = (xb[base + ch] - mean) * r;
-                    hb[base + ch] = h;
-                    yb[base + ch] = h * gamma[g * cg + ch] + beta[g * cg + ch];
-                }
-            }
+        };
+    let parallel = x.len() >= PAR_MIN;
+    if let Some(cache) = cache {
+        let GroupNormCache { xhat, rstd } = cache;
+        assert!(
+            xhat.len() == x.len() && rstd.len() == batch * groups,
+            "group_norm_into cache size"
+        );
+        #[allow(clippy::type_complexity)]
+        let work = |(b, ((yb, hb), rb)): (usize, ((&mut [f32], &mut [f32]), &mut [f32]))| {
+            sample(b, yb, Some(hb), Some(rb));
+        };
+        if parallel {
+            y.par_chunks_mut(per_batch)
+                .zip(xhat.par_chunks_mut(per_batch))
+                .zip(rstd.par_chunks_mut(groups))
+                .enumerate()
+                .for_each(work);
+        } else {
+            y.chunks_mut(per_batch)
+                .zip(xhat.chunks_mut(per_batch))
+                .zip(rstd.chunks_mut(groups))
+                .enumerate()
+                .for_each(work);
         }
-    };
-    if x.len() >= PAR_MIN {
-        y.par_chunks_mut(per_batch)
-            .zip(xhat.par_chunks_mut(per_batch))
-            .zip(rstd.par_chunks_mut(groups))
-            .enumerate()
-            .for_each(work);
     } else {
-        y.chunks_mut(per_batch)
-            .zip(xhat.chunks_mut(per_batch))
-            .zip(rstd.chunks_mut(groups))
-            .enumerate()
-            .for_each(work);
+        let work = |(b, yb): (usize, &mut [f32])| sample(b, yb, None, None);
+        if parallel {
+            y.par_chunks_mut(per_batch).enumerate().for_each(work);
+        } else {
+            y.chunks_mut(per_batch).enumerate().for_each(work);
+        }
     }
-    if !keep {
-        return (y, None);
-    }
-    (y, Some(GroupNormCache { xhat, rstd }))
 }
 
 /// GroupNorm backward: returns `dx` and accumulates `dgamma`, `dbeta`.
@@ -403,13 +509,25 @@ pub fn add_assign(a: &mut [f32], b: &[f32]) {
 
 /// Concatenates `[rows, ca]` and `[rows, cb]` along columns.
 pub fn concat_cols(a: &[f32], ca: usize, b: &[f32], cb: usize) -> Vec<f32> {
-    let rows = a.len() / ca;
-    let mut out = Vec::with_capacity(rows * (ca + cb));
-    for r in 0..rows {
-        out.extend_from_slice(&a[r * ca..(r + 1) * ca]);
-        out.extend_from_slice(&b[r * cb..(r + 1) * cb]);
-    }
+    let mut out = vec![0f32; a.len() + b.len()];
+    concat_cols_into(a, ca, b, cb, &mut out);
     out
+}
+
+/// [`concat_cols`] into `out` (`[rows, ca + cb]`; its previous contents are ignored).
+///
+/// # Panics
+/// If `out` is not as long as `a` and `b` together.
+pub fn concat_cols_into(a: &[f32], ca: usize, b: &[f32], cb: usize, out: &mut [f32]) {
+    assert_eq!(out.len(), a.len() + b.len(), "concat_cols_into output size");
+    for ((o, ra), rb) in out
+        .chunks_exact_mut(ca + cb)
+        .zip(a.chunks_exact(ca))
+        .zip(b.chunks_exact(cb))
+    {
+        o[..ca].copy_from_slice(ra);
+        o[ca..].copy_from_slice(rb);
+    }
 }
 
 /// Splits `[rows, ca + cb]` into its first `ca` and last `cb` columns.

@@ -19,8 +19,9 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::ops::{self, GroupNormCache, Taps};
+use crate::ops::{self, GroupNormCache, NormShape, Taps};
 use crate::params::{Init, Layout, ParamSet};
+use crate::scratch::{Scratch, ScratchPool};
 
 /// Shape of a [`ConditionalUnet1D`].
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
@@ -157,7 +158,7 @@ impl Conv {
         }
     }
 
-    /// `x` `[B, t, cin]` -> (`[B, t_out, cout]`, t_out, im2col of x when kept).
+    /// `x` `[B, t, cin]` -> (`[B, t_out, cout]`, t_out, im2col of x when kept); buffers from `s`.
     fn forward(
         &self,
         p: &ParamSet,
@@ -165,15 +166,19 @@ impl Conv {
         batch: usize,
         t: usize,
         keep: bool,
+        s: &mut Scratch,
     ) -> (Vec<f32>, usize, Option<Vec<f32>>) {
         let t_out = self.taps.conv_out(t);
         let rows = batch * t_out;
-        let mut y = vec![0f32; rows * self.cout];
+        // Fully written by the product (beta = 0), so not zero-filled.
+        let mut y = s.take(rows * self.cout);
         let width = self.taps.k * self.cin;
         let col = if self.taps.k == 1 && self.taps.stride == 1 && self.taps.pad == 0 {
             None
         } else {
-            Some(ops::unfold(x, batch, t, self.cin, t_out, self.taps))
+            let mut col = s.take(rows * width);
+            ops::unfold_into(x, batch, t, self.cin, t_out, self.taps, &mut col);
+            Some(col)
         };
         let a = col.as_deref().unwrap_or(x);
         ops::matmul(
@@ -191,6 +196,9 @@ impl Conv {
         let saved = if keep {
             Some(col.unwrap_or_else(|| x.to_vec()))
         } else {
+            if let Some(col) = col {
+                s.give(col);
+            }
             None
         };
         (y, t_out, saved)
@@ -282,10 +290,17 @@ impl ConvT {
         }
     }
 
-    fn forward(&self, p: &ParamSet, x: &[f32], batch: usize, t: usize) -> (Vec<f32>, usize) {
+    fn forward(
+        &self,
+        p: &ParamSet,
+        x: &[f32],
+        batch: usize,
+        t: usize,
+        s: &mut Scratch,
+    ) -> (Vec<f32>, usize) {
         let t_out = self.taps.conv_transpose_out(t);
         let width = self.taps.k * self.cout;
-        let mut ycol = vec![0f32; batch * t * width];
+        let mut ycol = s.take(batch * t * width);
         ops::matmul(
             x,
             false,
@@ -297,9 +312,11 @@ impl ConvT {
             width,
             0.0,
         );
-        let mut y = vec![0f32; batch * t_out * self.cout];
+        // fold accumulates, so its destination starts at zero.
+        let mut y = s.take_zeroed(batch * t_out * self.cout);
         // Rows of ycol are input positions; fold scatters them to output positions i*s - p + j.
         ops::fold_into(&ycol, batch, t_out, self.cout, t, self.taps, &mut y);
+        s.give(ycol);
         ops::add_bias(&mut y, p.get(self.b));
         (y, t_out)
     }
@@ -367,8 +384,8 @@ impl Lin {
         Self { w, b, fin, fout }
     }
 
-    fn forward(&self, p: &ParamSet, x: &[f32], rows: usize) -> Vec<f32> {
-        let mut y = vec![0f32; rows * self.fout];
+    fn forward(&self, p: &ParamSet, x: &[f32], rows: usize, s: &mut Scratch) -> Vec<f32> {
+        let mut y = s.take(rows * self.fout);
         ops::matmul(
             x,
             false,
@@ -473,26 +490,43 @@ impl ConvBlock {
         batch: usize,
         t: usize,
         keep: bool,
+        s: &mut Scratch,
     ) -> (Vec<f32>, Option<ConvBlockCache>) {
-        let (h, _, col) = self.conv.forward(p, x, batch, t, keep);
+        let (h, _, col) = self.conv.forward(p, x, batch, t, keep, s);
         let c = self.conv.cout;
-        let (n, gn) = ops::group_norm(
-            &h,
+        let shape = NormShape {
             batch,
             t,
             c,
-            self.groups,
+            groups: self.groups,
+        };
+        let mut n = s.take(h.len());
+        let mut gn = keep.then(|| GroupNormCache {
+            xhat: vec![0f32; h.len()],
+            rstd: vec![0f32; batch * self.groups],
+        });
+        ops::group_norm_into(
+            &h,
+            shape,
             p.get(self.gamma),
             p.get(self.beta),
             GN_EPS,
-            keep,
+            &mut n,
+            gn.as_mut(),
         );
-        let y = ops::mish(&n);
-        let cache = keep.then(|| ConvBlockCache {
-            col: col.unwrap_or_default(),
-            gn: gn.unwrap_or_default(),
-            pre: n,
-        });
+        s.give(h);
+        let mut y = s.take(n.len());
+        ops::mish_into(&n, &mut y);
+        let cache = if keep {
+            Some(ConvBlockCache {
+                col: col.unwrap_or_default(),
+                gn: gn.unwrap_or_default(),
+                pre: n,
+            })
+        } else {
+            s.give(n);
+            None
+        };
         (y, cache)
     }
 
@@ -594,6 +628,7 @@ impl ResBlock {
         }
     }
 
+    #[allow(clippy::too_many_arguments)]
     fn forward(
         &self,
         p: &ParamSet,
@@ -602,11 +637,17 @@ impl ResBlock {
         batch: usize,
         t: usize,
         keep: bool,
+        s: &mut Scratch,
     ) -> (Vec<f32>, Option<ResBlockCache>) {
         let c = self.cout;
-        let (a0, b0) = self.block0.forward(p, x, batch, t, keep);
-        let embed = self.film.forward(p, cond, batch);
-        let mut f = a0.clone();
+        let (a0, b0) = self.block0.forward(p, x, batch, t, keep, s);
+        let embed = self.film.forward(p, cond, batch, s);
+        // Training keeps block 0's output for the backward pass; inference modulates it in place.
+        let (mut f, a0) = if keep {
+            (s.copy_of(&a0), Some(a0))
+        } else {
+            (a0, None)
+        };
         for b in 0..batch {
             let e = &embed[b * self.film.fout..(b + 1) * self.film.fout];
             for ti in 0..t {
@@ -622,21 +663,28 @@ impl ResBlock {
                 }
             }
         }
-        let (mut out, b1) = self.block1.forward(p, &f, batch, t, keep);
+        let (mut out, b1) = self.block1.forward(p, &f, batch, t, keep, s);
+        s.give(f);
         match &self.residual {
             Some(conv) => {
-                let (r, _, _) = conv.forward(p, x, batch, t, false);
+                let (r, _, _) = conv.forward(p, x, batch, t, false, s);
                 ops::add_assign(&mut out, &r);
+                s.give(r);
             }
             None => ops::add_assign(&mut out, x),
         }
-        let cache = keep.then(|| ResBlockCache {
-            x: x.to_vec(),
-            b0: b0.expect("kept"),
-            a0,
-            embed,
-            b1: b1.expect("kept"),
-        });
+        let cache = if let Some(a0) = a0 {
+            Some(ResBlockCache {
+                x: x.to_vec(),
+                b0: b0.expect("kept"),
+                a0,
+                embed,
+                b1: b1.expect("kept"),
+            })
+        } else {
+            s.give(embed);
+            None
+        };
         (out, cache)
     }
 
@@ -723,6 +771,8 @@ pub struct ConditionalUnet1D {
     up: Vec<UpLevel>,
     final_block: ConvBlock,
     final_conv: Conv,
+    /// Activation buffers [`Self::forward`] reuses between calls (one scratch per concurrent call).
+    scratch: ScratchPool,
 }
 
 /// Everything the backward pass needs from a training forward pass.
@@ -845,6 +895,7 @@ impl ConditionalUnet1D {
                 up,
                 final_block,
                 final_conv,
+                scratch: ScratchPool::default(),
             },
             p,
         ))
@@ -926,6 +977,11 @@ impl ConditionalUnet1D {
     /// Predicts the noise of `sample` (`[B, T, A]`) at diffusion steps `timesteps` (`[B]`) given
     /// `global_cond` (`[B, C]`). Returns `[B, T, A]`.
     ///
+    /// The activation buffers are kept in the network and reused by the next call (one set per
+    /// concurrent caller), so that repeated calls with the same batch and horizon, as in sampling,
+    /// allocate nothing large; a change of shape drops the old buffers. Results do not depend on
+    /// what the buffers held.
+    ///
     /// # Errors
     /// A message naming the mismatched input.
     pub fn forward(
@@ -938,7 +994,21 @@ impl ConditionalUnet1D {
         horizon: usize,
     ) -> Result<Vec<f32>, String> {
         self.check_shapes(batch, horizon, sample, timesteps, global_cond)?;
-        Ok(self.run(p, sample, timesteps, global_cond, batch, horizon, None))
+        let mut scratch = self.scratch.lend();
+        scratch.begin();
+        let y = self.run(
+            p,
+            sample,
+            timesteps,
+            global_cond,
+            batch,
+            horizon,
+            None,
+            &mut scratch,
+        );
+        scratch.end();
+        self.scratch.restore(scratch);
+        Ok(y)
     }
 
     /// [`Self::forward`], keeping what [`Self::backward`] needs.
@@ -956,6 +1026,7 @@ impl ConditionalUnet1D {
     ) -> Result<(Vec<f32>, Tape), String> {
         self.check_shapes(batch, horizon, sample, timesteps, global_cond)?;
         let mut tape = None;
+        // A scratch of this call only: most buffers move into the tape.
         let y = self.run(
             p,
             sample,
@@ -964,10 +1035,13 @@ impl ConditionalUnet1D {
             batch,
             horizon,
             Some(&mut tape),
+            &mut Scratch::default(),
         );
         Ok((y, tape.expect("tape filled")))
     }
 
+    /// The forward pass; buffers come from and dead ones go back to `s`. With a tape, what the
+    /// backward pass needs moves into it.
     #[allow(clippy::too_many_arguments)]
     fn run(
         &self,
@@ -978,11 +1052,13 @@ impl ConditionalUnet1D {
         batch: usize,
         horizon: usize,
         tape: Option<&mut Option<Tape>>,
+        s: &mut Scratch,
     ) -> Vec<f32> {
         let keep = tape.is_some();
         let dsed = self.config.diffusion_step_embed_dim;
         let half = dsed / 2;
-        let mut emb = vec![0f32; batch * dsed];
+        // Every value is written (sin and cos halves).
+        let mut emb = s.take(batch * dsed);
         for (b, &ts) in timesteps.iter().enumerate() {
             for (i, &f) in self.step_freqs.iter().enumerate() {
                 let v = ts * f;
@@ -990,38 +1066,55 @@ impl ConditionalUnet1D {
                 emb[b * dsed + half + i] = v.cos();
             }
         }
-        let step_hidden_pre = self.step0.forward(p, &emb, batch);
-        let step_hidden = ops::mish(&step_hidden_pre);
-        let step_out = self.step1.forward(p, &step_hidden, batch);
-        let cond_pre = ops::concat_cols(&step_out, dsed, global_cond, self.config.global_cond_dim);
-        let cond = ops::mish(&cond_pre);
+        let step_hidden_pre = self.step0.forward(p, &emb, batch, s);
+        let mut step_hidden = s.take(step_hidden_pre.len());
+        ops::mish_into(&step_hidden_pre, &mut step_hidden);
+        let step_out = self.step1.forward(p, &step_hidden, batch, s);
+        let mut cond_pre = s.take(step_out.len() + global_cond.len());
+        ops::concat_cols_into(
+            &step_out,
+            dsed,
+            global_cond,
+            self.config.global_cond_dim,
+            &mut cond_pre,
+        );
+        s.give(step_out);
+        let mut cond = s.take(cond_pre.len());
+        ops::mish_into(&cond_pre, &mut cond);
 
-        let mut x = sample.to_vec();
+        let mut x = s.copy_of(sample);
         let mut t = horizon;
         let mut skips = Vec::with_capacity(self.down.len());
         let mut down_caches = Vec::new();
         for level in &self.down {
-            let (h, c0) = level.res0.forward(p, &x, &cond, batch, t, keep);
-            let (h, c1) = level.res1.forward(p, &h, &cond, batch, t, keep);
-            skips.push((h.clone(), level.res1.cout));
-            let (next, t_next) = match &level.down {
-                Some(d) => {
-                    let (y, t2, _) = d.forward(p, &h, batch, t, false);
-                    (y, t2)
+            let (h0, c0) = level.res0.forward(p, &x, &cond, batch, t, keep, s);
+            let (h, c1) = level.res1.forward(p, &h0, &cond, batch, t, keep, s);
+            s.give(h0);
+            let cs = level.res1.cout;
+            // The skip is `h` itself unless `h` is also needed as the next input or for the tape.
+            let (next, t_next, saved) = if let Some(d) = &level.down {
+                let (y, t2, _) = d.forward(p, &h, batch, t, false, s);
+                if keep {
+                    skips.push((s.copy_of(&h), cs));
+                    (y, t2, Some(h))
+                } else {
+                    skips.push((h, cs));
+                    (y, t2, None)
                 }
-                None => (h.clone(), t),
+            } else {
+                skips.push((s.copy_of(&h), cs));
+                (h, t, None)
             };
             if keep {
-                let saved = level.down.map(|_| h);
                 down_caches.push((c0.expect("kept"), c1.expect("kept"), saved, t));
             }
-            x = next;
+            s.give(std::mem::replace(&mut x, next));
             t = t_next;
         }
         let mut mid_caches = Vec::new();
         for block in &self.mid {
-            let (h, c) = block.forward(p, &x, &cond, batch, t, keep);
-            x = h;
+            let (h, c) = block.forward(p, &x, &cond, batch, t, keep, s);
+            s.give(std::mem::replace(&mut x, h));
             if let Some(c) = c {
                 mid_caches.push(c);
             }
@@ -1030,18 +1123,30 @@ impl ConditionalUnet1D {
         for level in &self.up {
             let (skip, cs) = skips.pop().expect("one skip per level");
             let cx = x.len() / (batch * t);
-            let xin = ops::concat_cols(&x, cx, &skip, cs);
-            let (h, c0) = level.res0.forward(p, &xin, &cond, batch, t, keep);
-            let (h, c1) = level.res1.forward(p, &h, &cond, batch, t, keep);
-            let (y, t2) = level.up.forward(p, &h, batch, t);
+            let mut xin = s.take(x.len() + skip.len());
+            ops::concat_cols_into(&x, cx, &skip, cs, &mut xin);
+            s.give(skip);
+            let (h0, c0) = level.res0.forward(p, &xin, &cond, batch, t, keep, s);
+            s.give(xin);
+            let (h, c1) = level.res1.forward(p, &h0, &cond, batch, t, keep, s);
+            s.give(h0);
+            let (y, t2) = level.up.forward(p, &h, batch, t, s);
             if keep {
                 up_caches.push((c0.expect("kept"), c1.expect("kept"), h, t));
+            } else {
+                s.give(h);
             }
-            x = y;
+            s.give(std::mem::replace(&mut x, y));
             t = t2;
         }
-        let (h, fb) = self.final_block.forward(p, &x, batch, t, keep);
-        let (y, _, _) = self.final_conv.forward(p, &h, batch, t, false);
+        // The first level's skip is never consumed (as in the reference, the decoder has one level
+        // fewer than the encoder).
+        for (skip, _) in skips {
+            s.give(skip);
+        }
+        let (h, fb) = self.final_block.forward(p, &x, batch, t, keep, s);
+        s.give(x);
+        let (y, _, _) = self.final_conv.forward(p, &h, batch, t, false, s);
         if let Some(slot) = tape {
             *slot = Some(Tape {
                 batch,
@@ -1057,6 +1162,10 @@ impl ConditionalUnet1D {
                 final_block: fb.expect("kept"),
                 final_in: h,
             });
+        } else {
+            for v in [emb, step_hidden_pre, step_hidden, cond_pre, cond, h] {
+                s.give(v);
+            }
         }
         y
     }
@@ -1273,6 +1382,67 @@ mod tests {
             }
         }
         assert!(checked > 100);
+    }
+
+    #[test]
+    fn inference_forward_reuses_buffers_and_is_bit_identical() {
+        let cfg = tiny();
+        let (net, mut p) = ConditionalUnet1D::new(&cfg).unwrap();
+        p.init(5);
+        let horizon = 8;
+        // What a network that never ran computes, for each batch size.
+        let fresh = |batch: usize| {
+            let (x, ts, c) = inputs(batch, horizon, &cfg);
+            let y = net
+                .clone()
+                .forward(&p, &x, &ts, &c, batch, horizon)
+                .unwrap();
+            let (y_train, _) = net.forward_train(&p, &x, &ts, &c, batch, horizon).unwrap();
+            assert_eq!(y, y_train, "inference and training forwards agree");
+            (x, ts, c, y)
+        };
+        let (x3, ts3, c3, y3) = fresh(3);
+        let (x2, ts2, c2, y2) = fresh(2);
+        let bits = |v: &[f32]| v.iter().map(|f| f.to_bits()).collect::<Vec<_>>();
+        let run3 = || net.forward(&p, &x3, &ts3, &c3, 3, horizon).unwrap();
+        assert_eq!(bits(&run3()), bits(&y3), "first call");
+        let (bytes, allocated) = net.scratch.pooled()[0];
+        assert!(bytes > 0, "buffers kept after a call");
+        assert_eq!(bits(&run3()), bits(&y3), "second call, on reused buffers");
+        assert_eq!(
+            net.scratch.pooled(),
+            vec![(bytes, allocated + 1)],
+            "the second call allocates only its output"
+        );
+        let y = net.forward(&p, &x2, &ts2, &c2, 2, horizon).unwrap();
+        assert_eq!(bits(&y), bits(&y2), "another batch size");
+        assert_eq!(bits(&run3()), bits(&y3), "back to the first batch size");
+        assert_eq!(bits(&run3()), bits(&y3), "and again");
+        assert_eq!(net.scratch.pooled().len(), 1);
+        assert_eq!(net.scratch.pooled()[0].0, bytes, "old sizes dropped");
+    }
+
+    #[test]
+    fn concurrent_inference_forwards_agree() {
+        use rayon::prelude::*;
+        let cfg = tiny();
+        let (net, mut p) = ConditionalUnet1D::new(&cfg).unwrap();
+        p.init(6);
+        let horizon = 8;
+        let expected: Vec<Vec<f32>> = (1..=4)
+            .map(|batch| {
+                let (x, ts, c) = inputs(batch, horizon, &cfg);
+                net.clone()
+                    .forward(&p, &x, &ts, &c, batch, horizon)
+                    .unwrap()
+            })
+            .collect();
+        (0..64usize).into_par_iter().for_each(|i| {
+            let batch = i % 4 + 1;
+            let (x, ts, c) = inputs(batch, horizon, &cfg);
+            let y = net.forward(&p, &x, &ts, &c, batch, horizon).unwrap();
+            assert_eq!(y, expected[batch - 1], "call {i}");
+        });
     }
 
     #[test]
