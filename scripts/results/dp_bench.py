@@ -14,12 +14,45 @@ import subprocess
 import sys
 
 
+def median(values):
+    v = sorted(values)
+    n = len(v)
+    return v[n // 2] if n % 2 else 0.5 * (v[n // 2 - 1] + v[n // 2])
+
+
+def spread(r, key):
+    lo_hi = r.get("speedup_range", {}).get(key)
+    return "" if not lo_hi else f" ({lo_hi[0]:.2f}-{lo_hi[1]:.2f})"
+
+
+def combine(runs):
+    """One report from several runs of `vigil bench dp`: medians over the runs of every time, throughput
+    and per-run speedup, with the speedups' range in `speedup_range`."""
+    r = json.loads(json.dumps(runs[0]))
+    r["runs"] = len(runs)
+    for side in ("vigil", "torch"):
+        for name, v in r[side]["sampling"].items():
+            for key in ("median_s", "chunks_per_s", "gflops"):
+                v[key] = median([x[side]["sampling"][name][key] for x in runs])
+        for key in ("median_step_s", "samples_per_s"):
+            r[side]["train"][key] = median([x[side]["train"][key] for x in runs])
+    r["speedup_range"] = {}
+    for key in r["speedup_vs_torch"]:
+        values = [x["speedup_vs_torch"][key] for x in runs]
+        r["speedup_vs_torch"][key] = median(values)
+        r["speedup_range"][key] = [min(values), max(values)]
+    return r
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--vigil", default="target/release/vigil")
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--configs", default="32,64,128;64,128,256")
     ap.add_argument("--out", default="results/dp-bench.md")
+    ap.add_argument("--pairs", type=int, default=1,
+                    help="run `vigil bench dp` (vigil then torch, back to back) this many times per config and "
+                         "report the median of the per-run speedups with their range (the machine is noisy)")
     ap.add_argument("--from-json", action="append", default=[],
                     help="render saved `vigil bench dp --json` outputs instead of measuring")
     args = ap.parse_args()
@@ -36,13 +69,16 @@ def main() -> int:
             reports.append(json.loads(f.read().strip().splitlines()[-1]))
     for dims in ([] if args.from_json else args.configs.split(";")):
         cmd = [args.vigil, "bench", "dp", "--down-dims", dims, "--repeats", str(args.repeats), "--json"]
-        print(" ".join(cmd), file=sys.stderr)
-        out = subprocess.run(cmd, check=True, capture_output=True, text=True).stdout
-        r = json.loads(out.strip().splitlines()[-1])
-        if r.get("torch") is None:
-            print("no PyTorch baseline: run `bash scripts/bench/setup_torch.sh` first", file=sys.stderr)
-            return 1
-        reports.append(r)
+        runs = []
+        for i in range(args.pairs):
+            print(" ".join(cmd), f"({i + 1}/{args.pairs})", file=sys.stderr)
+            out = subprocess.run(cmd, check=True, capture_output=True, text=True).stdout
+            r = json.loads(out.strip().splitlines()[-1])
+            if r.get("torch") is None:
+                print("no PyTorch baseline: run `bash scripts/bench/setup_torch.sh` first", file=sys.stderr)
+                return 1
+            runs.append(r)
+        reports.append(combine(runs))
     with open(args.out.replace(".md", ".json"), "w") as f:
         json.dump({"date": date, "machine": cpu, "reports": reports}, f, indent=2)
     t0 = reports[0]
@@ -50,10 +86,13 @@ def main() -> int:
         "# Diffusion-policy throughput: vigil vs PyTorch (CPU)",
         "",
         f"Regenerate: `bash scripts/bench/setup_torch.sh && cargo build --release -p vigil && "
-        f"python3 scripts/results/dp_bench.py` (runs `vigil bench dp --down-dims D --repeats {args.repeats}`).",
+        f"python3 scripts/results/dp_bench.py --pairs {args.pairs} --configs '{args.configs}'` (runs `vigil bench dp "
+        f"--down-dims D --repeats {args.repeats}` {args.pairs} times per config: vigil, then PyTorch, in each run).",
         "",
         f"- date {date}; {cpu}, {t0['config']['threads']} threads for both; torch {t0['torch']['torch_version']} "
-        f"(`torch.set_num_threads({t0['torch']['threads']})`); medians of {args.repeats} timings after a warm-up",
+        f"(`torch.set_num_threads({t0['torch']['threads']})`); medians of {args.repeats} timings after a warm-up"
+        + (f"; then medians over {t0['runs']} runs, the speedup's range over the runs in brackets"
+           if t0.get("runs", 1) > 1 else ""),
         "- the same ConditionalUnet1D (kernel 5, GroupNorm 8, step embedding 128, FiLM scale+bias), observation "
         "window 2 x 20, chunk 16 x 2, DDPM 100 steps / DDIM-K, the same batch; GFLOP/s counts 2 x the "
         "multiply-accumulates of the convolutions and linear layers",
@@ -69,11 +108,12 @@ def main() -> int:
             t = r["torch"]["sampling"][name]
             lines.append(f"| {dims} | {r['params'] / 1e6:.2f} M | sample B = {b}, {name} | {v['median_s']:.3f} s "
                          f"({v['chunks_per_s']:.0f} chunks/s) | {t['median_s']:.3f} s ({t['chunks_per_s']:.0f}/s) | "
-                         f"{v['gflops']:.1f} | {t['gflops']:.1f} | {r['speedup_vs_torch']['sampling_' + name]:.2f}x |")
+                         f"{v['gflops']:.1f} | {t['gflops']:.1f} | {r['speedup_vs_torch']['sampling_' + name]:.2f}x"
+                         f"{spread(r, 'sampling_' + name)} |")
         v, t = r["vigil"]["train"], r["torch"]["train"]
         lines.append(f"| {dims} | {r['params'] / 1e6:.2f} M | train step, batch {v['batch']} | {v['median_step_s'] * 1e3:.1f} ms "
                      f"({v['samples_per_s']:.0f} samples/s) | {t['median_step_s'] * 1e3:.1f} ms ({t['samples_per_s']:.0f}/s) "
-                     f"| | | {r['speedup_vs_torch']['train_step']:.2f}x |")
+                     f"| | | {r['speedup_vs_torch']['train_step']:.2f}x{spread(r, 'train_step')} |")
     lines += [
         "",
         "## Where the time goes (vigil, `perf record` of B = 256 sampling and training, one thread)",

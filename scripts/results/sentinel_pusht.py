@@ -181,11 +181,21 @@ def main() -> int:
                     rows.append((value, m))
         if not rows:
             continue
+        rates = []
+        for value, e in reports.items():
+            for split in ("id-100000", "ood-100000"):
+                r = next((r for r in e["results"] if r["split"] == split), None)
+                if r is not None:
+                    m = r["metrics"]
+                    rates.append(f"{name} = {value} {split.split('-')[0]} "
+                                 f"{1 - (m['tp'] + m['fn']) / m['n_episodes']:.0%}")
         lines += [
             "",
             f"## Ablation: {title}, one rollout seed: seeds 100000.., in distribution + OOD)",
             "",
             note,
+            "",
+            "Policy success in the test splits (the detectors' task differs with it): " + ", ".join(rates) + ".",
             "",
             f"| {name} | score | balanced accuracy | TPR | TNR | AUROC | detection (inference step) | detection (env step) |",
             "|---|---|---|---|---|---|---|---|",
