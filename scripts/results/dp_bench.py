@@ -66,7 +66,11 @@ def main() -> int:
     reports = []
     for path in args.from_json:
         with open(path) as f:
-            reports.append(json.loads(f.read().strip().splitlines()[-1]))
+            text = f.read().strip()
+        saved = json.loads(text) if text.startswith("{\n") else json.loads(text.splitlines()[-1])
+        # A results/dp-bench.json written by this script holds several reports; a `vigil bench dp --json`
+        # output is one.
+        reports.extend(saved["reports"] if "reports" in saved else [saved])
     for dims in ([] if args.from_json else args.configs.split(";")):
         cmd = [args.vigil, "bench", "dp", "--down-dims", dims, "--repeats", str(args.repeats), "--json"]
         runs = []
@@ -79,8 +83,9 @@ def main() -> int:
                 return 1
             runs.append(r)
         reports.append(combine(runs))
-    with open(args.out.replace(".md", ".json"), "w") as f:
-        json.dump({"date": date, "machine": cpu, "reports": reports}, f, indent=2)
+    if not args.from_json:
+        with open(args.out.replace(".md", ".json"), "w") as f:
+            json.dump({"date": date, "machine": cpu, "reports": reports}, f, indent=2)
     t0 = reports[0]
     lines = [
         "# Diffusion-policy throughput: vigil vs PyTorch (CPU)",
@@ -116,14 +121,15 @@ def main() -> int:
                      f"| | | {r['speedup_vs_torch']['train_step']:.2f}x{spread(r, 'train_step')} |")
     lines += [
         "",
-        "## Where the time goes (vigil, `perf record` of B = 256 sampling and training, one thread)",
-        "- matrix products (`gemm` crate, its AVX2/FMA kernel `fma::f32::x2x6` was selected) ~50 %;",
-        "- zero-filling fresh buffers (`memset`) ~7 %, GroupNorm ~5.5 % (+4 % backward), `expf` of Mish ~4 %,",
-        "  rayon scheduling ~7 %, im2col / col2im copies ~2 %.",
-        "- The target (>= 1.0x PyTorch's sampling throughput) is met for DDIM-10 and DDIM-16 and missed for",
-        "  DDPM-100 (0.91x); the moonshot (2x, > 40 % of peak) is not: both run at ~55 GFLOP/s. Reusing",
-        "  buffers across denoising steps, fusing GroupNorm + FiLM + Mish into one pass and a vectorised exp",
-        "  are the next steps.",
+        "## Where the time goes (vigil, `perf record` of B = 256 DDPM sampling)",
+        "- matrix products (`gemm` crate, its AVX2/FMA kernel `fma::f32::x2x6` was selected) ~45 %;",
+        "- GroupNorm ~9 % (f64 statistics), `expf` of Mish ~6.5 %, rayon scheduling ~8 %, copies (`memmove`)",
+        "  ~4.5 %, zero-filling (`memset`) 1.4 %. The inference forward reuses its buffers across denoising",
+        "  steps (`vigil_nn` `ScratchPool`, bit-identical outputs): before that, `memset` took 7.3 % and DDPM-100",
+        "  ran at 0.91x PyTorch (2026-12-14).",
+        "- The target (>= 1.0x PyTorch's sampling throughput) is met for DDPM-100, DDIM-16 and DDIM-10; the",
+        "  moonshot (2x, > 40 % of the cores' peak) is not: both run at 60-80 GFLOP/s. Fusing GroupNorm + FiLM +",
+        "  Mish into one pass and a vectorised exp are the next steps (they change the floating-point results).",
         "- Measure on a quiet machine: with a second process competing for the two cores, the rayon / gemm",
         "  threads of both implementations lose 2-3x (their workers spin and yield).",
         "",
