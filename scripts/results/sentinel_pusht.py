@@ -162,6 +162,10 @@ def main() -> int:
          "Each k is its own recording (the policy executes k actions per inference step, so the closed loop "
          "changes), calibrated on its own 50 successes. Commands: `bash scripts/sentinel/record_ablation_k.sh "
          "&& bash scripts/sentinel/evaluate_ablation_k.sh`."),
+        ("b", (32, 64, 128, 256), "batch size B on a B = 256 recording (h = 16, k = 8",
+         "The shipped policy recorded with 256 sampled chunks per step (`bash scripts/sentinel/record_ablation_b.sh`); "
+         "each B uses the first B chunks of every step, calibration included "
+         "(`bash scripts/sentinel/evaluate_ablation_b.sh`)."),
         ("h", (8, 12, 16), "prediction horizon h (k = 4, B = 64",
          "h = 8 and h = 12 are their own policies, trained with the shipped policy's recipe "
          "(`bash scripts/sentinel/train_ablation_h.sh`: same demonstrations, steps, seed and learning rate); "
