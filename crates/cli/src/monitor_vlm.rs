@@ -412,6 +412,7 @@ impl LiveSentinel {
             verdicts: Vec::new(),
             error: None,
             printed: false,
+            last_env_step: 0,
         })
     }
 
@@ -436,6 +437,7 @@ pub struct EpisodeMonitor {
     verdicts: Vec<VlmVerdict>,
     error: Option<anyhow::Error>,
     printed: bool,
+    last_env_step: usize,
 }
 
 impl EpisodeMonitor {
@@ -448,6 +450,7 @@ impl EpisodeMonitor {
         batch: usize,
         env: &vigil_envs::pusht::PushTEnv,
     ) -> bool {
+        self.last_env_step = env_step;
         let frame = match live_frame(env, self.scores.len(), env_step, self.frame_px) {
             Ok(frame) => frame,
             Err(e) => {
@@ -493,7 +496,8 @@ impl EpisodeMonitor {
         }
         self.verdicts.extend(self.sentinel.finish());
         self.verdicts.extend(self.sentinel.wait(self.patience));
-        self.report_alarm(0);
+        // A verdict that arrives after the episode: reported at its last inference step.
+        self.report_alarm(self.last_env_step);
         self.verdicts.sort_by_key(|v| v.query);
         let cumulative = self.sentinel.stac().cumulative();
         Ok(serde_json::json!({

@@ -138,11 +138,8 @@ impl Sentinel {
                 detector: Detector::Stac,
                 inference_step: self.step,
             });
-        } else if vlm.iter().any(|v| v.failure) {
-            self.alarm = Some(Alarm {
-                detector: Detector::Vlm,
-                inference_step: self.step,
-            });
+        } else {
+            self.note_vlm(vlm);
         }
     }
 
