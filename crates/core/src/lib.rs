@@ -12,6 +12,7 @@
 //!   vigil draws PushT resets exactly as gym-pusht does for the same seed.
 //! - [`DiffusionScoring`] is what the model-based baseline failure detectors (DDPM loss,
 //!   reconstruction, observation embedding) need from a diffusion policy.
+//! - [`stats`] holds the one median, mean ± std and timing [`stats::Summary`] every report uses.
 //! - [`Error`] is the one error enum of this crate; every variant carries the offending values.
 //!
 //! ```
@@ -34,6 +35,7 @@ mod error;
 pub mod fs;
 pub mod rng;
 pub mod scoring;
+pub mod stats;
 
 pub use chunk::{ActionChunk, ChunkBatch};
 pub use env::{Env, Step};
