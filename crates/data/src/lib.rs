@@ -15,6 +15,7 @@
 //! * [`Dataset`] opens a finished dataset (vigil's or one written by `LeRobot`/pyarrow): [`Info`] (`meta/info.json`),
 //!   [`EpisodeMeta`] lines, [`TaskMeta`] lines and [`EpisodeStats`]; [`Dataset::read_episode`] gives an
 //!   [`Episode`] whose columns are typed ([`Episode::f32_column`], [`Episode::image_column`], ...).
+//! * [`columns`] names every column vigil writes (one constant each).
 //! * [`validate`] checks everything and returns a [`ValidationReport`] listing each problem as a
 //!   [`DataError`], the crate's one error type.
 //!
@@ -62,6 +63,7 @@
 
 mod arrow_io;
 mod buffer;
+pub mod columns;
 mod error;
 mod fsutil;
 mod reader;
