@@ -32,7 +32,40 @@ pub enum Error {
         /// Why the environment cannot step.
         reason: &'static str,
     },
+    /// A baseline measured in the same run (a Python reference script) failed.
+    #[error("baseline `{command}`: {reason}")]
+    Baseline {
+        /// The command line.
+        command: String,
+        /// What went wrong.
+        reason: String,
+    },
 }
 
 /// `Result` with [`Error`].
 pub type Result<T, E = Error> = std::result::Result<T, E>;
+
+/// Displays an error followed by each of its causes (`error: cause: cause`), each once: vigil's errors
+/// name their own context and pass the underlying error as [`std::error::Error::source`], never both.
+/// Use it where an error is shown to a person without `anyhow`'s `{:#}` (e.g. a validation report).
+///
+/// ```
+/// let io = std::io::Error::new(std::io::ErrorKind::NotFound, "no such file");
+/// let err = vigil_core::Error::Baseline { command: "python x.py".into(), reason: "failed".into() };
+/// assert_eq!(vigil_core::ErrorChain(&err).to_string(), "baseline `python x.py`: failed");
+/// assert_eq!(vigil_core::ErrorChain(&io).to_string(), "no such file");
+/// ```
+#[derive(Debug, Clone, Copy)]
+pub struct ErrorChain<'a>(pub &'a (dyn std::error::Error + 'static));
+
+impl std::fmt::Display for ErrorChain<'_> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{}", self.0)?;
+        let mut cause = self.0.source();
+        while let Some(c) = cause {
+            write!(f, ": {c}")?;
+            cause = c.source();
+        }
+        Ok(())
+    }
+}

@@ -12,6 +12,7 @@
 //!   vigil draws PushT resets exactly as gym-pusht does for the same seed.
 //! - [`DiffusionScoring`] is what the model-based baseline failure detectors (DDPM loss,
 //!   reconstruction, observation embedding) need from a diffusion policy.
+//! - [`external::python_json`] runs a reference implementation's script in the same run (benchmarks).
 //! - [`stats`] holds the one median, mean ± std and timing [`stats::Summary`] every report uses.
 //! - [`Error`] is the one error enum of this crate; every variant carries the offending values.
 //!
@@ -32,6 +33,7 @@ mod chunk;
 mod env;
 mod episode;
 mod error;
+pub mod external;
 pub mod fs;
 pub mod rng;
 pub mod scoring;
@@ -40,5 +42,5 @@ pub mod stats;
 pub use chunk::{ActionChunk, ChunkBatch};
 pub use env::{Env, Step};
 pub use episode::{Episode, EpisodeOutcome};
-pub use error::{Error, Result};
+pub use error::{Error, ErrorChain, Result};
 pub use scoring::{BoxError, DiffusionScoring};

@@ -15,7 +15,7 @@ pub type Result<T, E = DataError> = std::result::Result<T, E>;
 #[non_exhaustive]
 pub enum DataError {
     /// An I/O operation on `path` failed.
-    #[error("{}: {source}", path.display())]
+    #[error("{}", path.display())]
     Io {
         /// The file or directory.
         path: PathBuf,
@@ -45,7 +45,7 @@ pub enum DataError {
     },
 
     /// A JSON or JSON-lines file could not be parsed.
-    #[error("{}: line {line}: invalid JSON: {source}", path.display())]
+    #[error("{}: line {line}: invalid JSON", path.display())]
     Json {
         /// The file.
         path: PathBuf,
@@ -57,7 +57,7 @@ pub enum DataError {
     },
 
     /// A data file is not a readable parquet file (truncated, or not parquet at all).
-    #[error("{}: not a readable parquet file ({size} bytes): {source}", path.display())]
+    #[error("{}: not a readable parquet file ({size} bytes)", path.display())]
     Parquet {
         /// The file.
         path: PathBuf,
@@ -69,7 +69,7 @@ pub enum DataError {
     },
 
     /// Writing a parquet file failed.
-    #[error("{}: could not write parquet: {source}", path.display())]
+    #[error("{}: could not write parquet", path.display())]
     ParquetWrite {
         /// The file being written.
         path: PathBuf,
@@ -79,7 +79,7 @@ pub enum DataError {
     },
 
     /// Building an arrow array failed.
-    #[error("{}: column `{column}`: {source}", path.display())]
+    #[error("{}: column `{column}`", path.display())]
     Arrow {
         /// The file the column belongs to.
         path: PathBuf,

@@ -66,7 +66,7 @@ impl fmt::Display for ValidationReport {
             self.problems.len()
         )?;
         for problem in &self.problems {
-            writeln!(f, "  {problem}")?;
+            writeln!(f, "  {}", vigil_core::ErrorChain(problem))?;
         }
         Ok(())
     }

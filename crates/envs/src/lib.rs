@@ -68,7 +68,7 @@ pub enum EnvError {
         reason: &'static str,
     },
     /// Writing a file (GIF, PNG) failed.
-    #[error("writing {path}: {source}")]
+    #[error("writing {}", path.display())]
     Io {
         /// The file.
         path: std::path::PathBuf,
@@ -111,6 +111,9 @@ pub enum EnvError {
         /// The encoder's message.
         reason: String,
     },
+    /// A core error (e.g. a benchmark's baseline script failed).
+    #[error(transparent)]
+    Core(#[from] vigil_core::Error),
 }
 
 /// `Result` with [`EnvError`].

@@ -8,7 +8,7 @@ use std::path::PathBuf;
 #[non_exhaustive]
 pub enum ModelError {
     /// A file could not be read, written or renamed.
-    #[error("{path}: {source}")]
+    #[error("{path}")]
     Io {
         /// The file or directory.
         path: PathBuf,
@@ -55,7 +55,7 @@ pub enum ModelError {
         reason: String,
     },
     /// A tensor operation failed inside candle.
-    #[error("candle: {0}")]
+    #[error("candle")]
     Candle(#[from] candle_core::Error),
     /// The tokenizer failed to build, encode or decode.
     #[error("tokenizer: {0}")]

@@ -138,6 +138,96 @@ pub fn bench_stac(
     })
 }
 
+/// One row of `vigil bench stac`: a statistic's cost against NumPy's and against the policy's sampling.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ComparisonRow {
+    /// The statistic's label ([`Statistic::label`]).
+    pub statistic: String,
+    /// vigil's median milliseconds per call.
+    pub vigil_ms: f64,
+    /// NumPy/SciPy's median milliseconds per call (when measured).
+    pub numpy_ms: Option<f64>,
+    /// NumPy's time over vigil's.
+    pub numpy_over_vigil: Option<f64>,
+    /// vigil's time over the policy's sampling time at the same step.
+    pub fraction_of_sampling: f64,
+}
+
+/// The NumPy reference's timings (`scripts/monitor/stac_reference.py --bench`), when measured: its
+/// versions (`numpy`) and one median per statistic label.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct NumpyTimings {
+    /// What the script says of itself (e.g. numpy and scipy versions).
+    pub about: Option<serde_json::Value>,
+    /// `(statistic label, median nanoseconds)`.
+    pub median_ns: Vec<(String, f64)>,
+}
+
+impl NumpyTimings {
+    /// Runs the NumPy reference with `python` (numpy and scipy installed) on batches of `batch` chunks.
+    ///
+    /// # Errors
+    /// [`crate::MonitorError::Core`] naming the command when the script fails.
+    pub fn measure(python: &std::path::Path, batch: usize) -> Result<Self> {
+        let v = vigil_core::external::python_json(
+            python,
+            std::path::Path::new("scripts/monitor/stac_reference.py"),
+            &["--bench".to_owned(), "--batch".to_owned(), batch.to_string()],
+        )?;
+        let median_ns = v["timings"]
+            .as_array()
+            .into_iter()
+            .flatten()
+            .filter_map(|t| Some((t["statistic"].as_str()?.to_owned(), t["median_ns"].as_f64()?)))
+            .collect();
+        Ok(Self {
+            about: v.get("numpy").cloned(),
+            median_ns,
+        })
+    }
+
+    fn get(&self, label: &str) -> Option<f64> {
+        self.median_ns.iter().find(|(l, _)| l == label).map(|(_, v)| *v)
+    }
+}
+
+/// Rows of `vigil bench stac`: each statistic of `report` against NumPy's time (when measured) and
+/// against `sampling_secs`, the policy's time to sample the `1 + B` chunks of one inference step.
+pub fn compare(report: &BenchReport, sampling_secs: f64, numpy: &NumpyTimings) -> Vec<ComparisonRow> {
+    report
+        .timings
+        .iter()
+        .map(|t| {
+            let np = numpy.get(&t.statistic);
+            ComparisonRow {
+                statistic: t.statistic.clone(),
+                vigil_ms: t.median_ns / 1e6,
+                numpy_ms: np.map(|v| v / 1e6),
+                numpy_over_vigil: np.map(|v| v / t.median_ns),
+                fraction_of_sampling: t.median_ns / 1e9 / sampling_secs,
+            }
+        })
+        .collect()
+}
+
+/// The rows as the markdown table `vigil bench stac` prints.
+pub fn comparison_table(rows: &[ComparisonRow]) -> String {
+    let mut s = String::from(
+        "| statistic | vigil (ms) | NumPy (ms) | NumPy / vigil | vigil / sampling |\n| --- | --- | --- | --- | --- |\n",
+    );
+    for r in rows {
+        let numpy = r.numpy_ms.map_or("-".into(), |v| format!("{v:.3}"));
+        let ratio = r.numpy_over_vigil.map_or("-".into(), |v| format!("{v:.1}x"));
+        s.push_str(&format!(
+            "| {} | {:.3} | {numpy} | {ratio} | {:.2} % |\n",
+            r.statistic,
+            r.vigil_ms,
+            100.0 * r.fraction_of_sampling
+        ));
+    }
+    s
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -153,5 +243,25 @@ mod tests {
         }
         assert_eq!(r.timings[0].statistic, "stac-mmd/median");
         assert!(bench_stac(4, 4, 4, 2, 1, 7).is_err());
+    }
+
+    #[test]
+    fn comparison_rows_divide_by_numpy_and_sampling() {
+        let report = bench_stac(8, 16, 8, 2, 2, 0).unwrap();
+        let label = report.timings[0].statistic.clone();
+        let ns = report.timings[0].median_ns;
+        let numpy = NumpyTimings {
+            about: None,
+            median_ns: vec![(label.clone(), 4.0 * ns)],
+        };
+        let rows = compare(&report, 1.0, &numpy);
+        assert_eq!(rows.len(), report.timings.len());
+        assert_eq!(rows[0].statistic, label);
+        assert!((rows[0].numpy_over_vigil.unwrap() - 4.0).abs() < 1e-12);
+        assert!((rows[0].fraction_of_sampling - ns / 1e9).abs() < 1e-18);
+        assert_eq!(rows[1].numpy_ms, None);
+        let table = comparison_table(&rows);
+        assert_eq!(table.lines().count(), 2 + rows.len());
+        assert!(table.contains("4.0x") && table.contains("| - |"), "{table}");
     }
 }

@@ -86,7 +86,7 @@ pub enum MonitorError {
         negatives: usize,
     },
     /// Reading or writing a file failed.
-    #[error("{}: {source}", path.display())]
+    #[error("{}", path.display())]
     Io {
         /// The file.
         path: PathBuf,
@@ -94,7 +94,7 @@ pub enum MonitorError {
         source: std::io::Error,
     },
     /// A JSON file does not parse into the expected structure (serde names the field, line and column).
-    #[error("{}: {source}", path.display())]
+    #[error("{}", path.display())]
     Json {
         /// The file.
         path: PathBuf,
@@ -102,7 +102,7 @@ pub enum MonitorError {
         source: serde_json::Error,
     },
     /// A line of a JSON-lines file does not parse.
-    #[error("{}:{line}: {source}", path.display())]
+    #[error("{}:{line}", path.display())]
     JsonLine {
         /// The file.
         path: PathBuf,
@@ -138,7 +138,7 @@ pub enum MonitorError {
         reason: String,
     },
     /// A calibration's embedded config does not parse as the config the caller asked for.
-    #[error("calibration config is not a {expected}: {source}")]
+    #[error("calibration config is not a {expected}")]
     ConfigMismatch {
         /// The expected config type, e.g. "StacConfig".
         expected: &'static str,
@@ -146,7 +146,7 @@ pub enum MonitorError {
         source: serde_json::Error,
     },
     /// A rollout dataset cannot be read.
-    #[error("rollout dataset {}: {source}", path.display())]
+    #[error("reading the rollout dataset {}", path.display())]
     Data {
         /// The dataset directory.
         path: PathBuf,
@@ -178,7 +178,7 @@ pub enum MonitorError {
         score: String,
     },
     /// The policy failed while scoring.
-    #[error("score {score}, episode {episode}, step {step}: {source}")]
+    #[error("score {score}, episode {episode}, step {step}")]
     Model {
         /// The score function.
         score: String,
@@ -189,6 +189,9 @@ pub enum MonitorError {
         /// The policy's error.
         source: vigil_core::BoxError,
     },
+    /// A core error (e.g. a benchmark's baseline script failed).
+    #[error(transparent)]
+    Core(#[from] vigil_core::Error),
 }
 
 /// `Result` with [`MonitorError`].

@@ -12,7 +12,7 @@ fn main() -> anyhow::Result<()> {
     let b: usize = std::env::args().nth(2).unwrap_or("256".into()).parse()?;
     let mut cfg = UnetConfig::new(2, 40);
     cfg.down_dims = dims;
-    let (net, mut p) = ConditionalUnet1D::new(&cfg).map_err(anyhow::Error::msg)?;
+    let (net, mut p) = ConditionalUnet1D::new(&cfg)?;
     p.init(0);
     let x: Vec<f32> = (0..b * 32)
         .map(|i| ((i * 31 % 17) as f32) / 8.0 - 1.0)
@@ -23,14 +23,12 @@ fn main() -> anyhow::Result<()> {
         .collect();
     let gflop = net.flops_per_sample(16) * b as f64 / 1e9;
     for _ in 0..2 {
-        net.forward(&p, &x, &t, &c, b, 16)
-            .map_err(anyhow::Error::msg)?;
+        net.forward(&p, &x, &t, &c, b, 16)?;
     }
     let n = 10;
     let start = Instant::now();
     for _ in 0..n {
-        net.forward(&p, &x, &t, &c, b, 16)
-            .map_err(anyhow::Error::msg)?;
+        net.forward(&p, &x, &t, &c, b, 16)?;
     }
     let dt = start.elapsed().as_secs_f64() / n as f64;
     println!(
@@ -45,8 +43,7 @@ fn main() -> anyhow::Result<()> {
     let start = Instant::now();
     for _ in 0..n {
         let (y, tape) = net
-            .forward_train(&p, &x, &t, &c, b, 16)
-            .map_err(anyhow::Error::msg)?;
+            .forward_train(&p, &x, &t, &c, b, 16)?;
         net.backward(&p, &mut grads, tape, &y);
     }
     let dt = start.elapsed().as_secs_f64() / n as f64;

@@ -21,9 +21,10 @@ pub mod unet;
 
 /// Errors of this crate.
 #[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
 pub enum NnError {
     /// Reading or writing a file failed.
-    #[error("{path}: {source}")]
+    #[error("{path}")]
     Io {
         /// The file.
         path: PathBuf,
@@ -58,8 +59,40 @@ pub enum NnError {
         actual: Vec<usize>,
     },
     /// A configuration value is invalid.
-    #[error("invalid config: {0}")]
-    Config(String),
+    #[error("invalid config: {field} = {value}: {reason}")]
+    InvalidConfig {
+        /// The config field (e.g. `kernel_size`).
+        field: &'static str,
+        /// Its value.
+        value: String,
+        /// What is wrong with it.
+        reason: String,
+    },
+    /// An input buffer of a forward or backward pass has the wrong length for the batch.
+    #[error("{what} has {actual} values, expected {expected} ({layout})")]
+    InputLength {
+        /// Which input (`sample`, `timesteps`, `global_cond`).
+        what: &'static str,
+        /// Its length.
+        actual: usize,
+        /// The length the batch needs.
+        expected: usize,
+        /// How the expected length is made (e.g. `B*T*A = 4*16*2`).
+        layout: String,
+    },
+}
+
+/// The result type of this crate.
+pub type Result<T, E = NnError> = std::result::Result<T, E>;
+
+impl NnError {
+    pub(crate) fn config(field: &'static str, value: impl std::fmt::Display, reason: impl Into<String>) -> Self {
+        Self::InvalidConfig {
+            field,
+            value: value.to_string(),
+            reason: reason.into(),
+        }
+    }
 }
 
 /// Writes `bytes` to `path` atomically ([`vigil_core::fs::write_atomic`]: temporary file, sync, rename).

@@ -19,6 +19,7 @@
 
 use serde::{Deserialize, Serialize};
 
+use crate::NnError;
 use crate::ops::{self, GroupNormCache, NormShape, Taps};
 use crate::params::{Init, Layout, ParamSet};
 use crate::scratch::{Scratch, ScratchPool};
@@ -84,30 +85,39 @@ impl UnetConfig {
     ///
     /// # Errors
     /// A message naming the field and value.
-    pub fn check(&self) -> Result<(), String> {
-        if self.input_dim == 0 || self.global_cond_dim == 0 {
-            return Err(format!(
-                "input_dim ({}) and global_cond_dim ({}) must be positive",
-                self.input_dim, self.global_cond_dim
+    pub fn check(&self) -> Result<(), NnError> {
+        if self.input_dim == 0 {
+            return Err(NnError::config("input_dim", self.input_dim, "must be positive"));
+        }
+        if self.global_cond_dim == 0 {
+            return Err(NnError::config(
+                "global_cond_dim",
+                self.global_cond_dim,
+                "must be positive",
             ));
         }
         if self.down_dims.is_empty() {
-            return Err("down_dims must not be empty".into());
+            return Err(NnError::config("down_dims", "[]", "must not be empty"));
         }
         if self.kernel_size.is_multiple_of(2) {
-            return Err(format!("kernel_size must be odd, got {}", self.kernel_size));
+            return Err(NnError::config("kernel_size", self.kernel_size, "must be odd"));
         }
         if self.diffusion_step_embed_dim < 4 || !self.diffusion_step_embed_dim.is_multiple_of(2) {
-            return Err(format!(
-                "diffusion_step_embed_dim must be even and >= 4, got {}",
-                self.diffusion_step_embed_dim
+            return Err(NnError::config(
+                "diffusion_step_embed_dim",
+                self.diffusion_step_embed_dim,
+                "must be even and >= 4",
             ));
         }
+        if self.n_groups == 0 {
+            return Err(NnError::config("n_groups", self.n_groups, "must be positive"));
+        }
         for &d in &self.down_dims {
-            if self.n_groups == 0 || d % self.n_groups != 0 {
-                return Err(format!(
-                    "every down_dims entry must be a multiple of n_groups ({}), got {d}",
-                    self.n_groups
+            if d % self.n_groups != 0 {
+                return Err(NnError::config(
+                    "down_dims",
+                    format!("{:?}", self.down_dims),
+                    format!("every entry must be a multiple of n_groups ({}); {d} is not", self.n_groups),
                 ));
             }
         }
@@ -797,7 +807,7 @@ impl ConditionalUnet1D {
     ///
     /// # Errors
     /// The config's problem, naming the field and value.
-    pub fn new(config: &UnetConfig) -> Result<(Self, ParamSet), String> {
+    pub fn new(config: &UnetConfig) -> Result<(Self, ParamSet), NnError> {
         config.check()?;
         let mut p = ParamSet::new();
         let dsed = config.diffusion_step_embed_dim;
@@ -944,32 +954,35 @@ impl ConditionalUnet1D {
         sample: &[f32],
         timesteps: &[f32],
         global_cond: &[f32],
-    ) -> Result<(), String> {
+    ) -> Result<(), NnError> {
         let a = self.config.input_dim;
         let m = self.config.horizon_multiple();
         if horizon == 0 || !horizon.is_multiple_of(m) {
-            return Err(format!(
-                "horizon {horizon} must be a positive multiple of {m}"
+            return Err(NnError::config(
+                "horizon",
+                horizon,
+                format!("must be a positive multiple of {m} (2^(levels - 1))"),
             ));
         }
-        if sample.len() != batch * horizon * a {
-            return Err(format!(
-                "sample has {} values, expected B*T*A = {batch}*{horizon}*{a}",
-                sample.len()
-            ));
-        }
-        if timesteps.len() != batch {
-            return Err(format!(
-                "timesteps has {} values, expected B = {batch}",
-                timesteps.len()
-            ));
-        }
-        if global_cond.len() != batch * self.config.global_cond_dim {
-            return Err(format!(
-                "global_cond has {} values, expected B*C = {batch}*{}",
+        let lengths = [
+            ("sample", sample.len(), batch * horizon * a, format!("B*T*A = {batch}*{horizon}*{a}")),
+            ("timesteps", timesteps.len(), batch, format!("B = {batch}")),
+            (
+                "global_cond",
                 global_cond.len(),
-                self.config.global_cond_dim
-            ));
+                batch * self.config.global_cond_dim,
+                format!("B*C = {batch}*{}", self.config.global_cond_dim),
+            ),
+        ];
+        for (what, actual, expected, layout) in lengths {
+            if actual != expected {
+                return Err(NnError::InputLength {
+                    what,
+                    actual,
+                    expected,
+                    layout,
+                });
+            }
         }
         Ok(())
     }
@@ -992,7 +1005,7 @@ impl ConditionalUnet1D {
         global_cond: &[f32],
         batch: usize,
         horizon: usize,
-    ) -> Result<Vec<f32>, String> {
+    ) -> Result<Vec<f32>, NnError> {
         self.check_shapes(batch, horizon, sample, timesteps, global_cond)?;
         let mut scratch = self.scratch.lend();
         scratch.begin();
@@ -1023,7 +1036,7 @@ impl ConditionalUnet1D {
         global_cond: &[f32],
         batch: usize,
         horizon: usize,
-    ) -> Result<(Vec<f32>, Tape), String> {
+    ) -> Result<(Vec<f32>, Tape), NnError> {
         self.check_shapes(batch, horizon, sample, timesteps, global_cond)?;
         let mut tape = None;
         // A scratch of this call only: most buffers move into the tape.
@@ -1450,18 +1463,24 @@ mod tests {
         let cfg = tiny();
         let (net, p) = ConditionalUnet1D::new(&cfg).unwrap();
         let (x, ts, c) = inputs(2, 8, &cfg);
+        let err = net.forward(&p, &x, &ts, &c, 2, 7).unwrap_err();
         assert!(
-            net.forward(&p, &x, &ts, &c, 2, 7)
-                .unwrap_err()
-                .contains("horizon 7")
+            matches!(err, NnError::InvalidConfig { field: "horizon", ref value, .. } if value == "7"),
+            "{err}"
         );
+        let err = net.forward(&p, &x[1..], &ts, &c, 2, 8).unwrap_err();
         assert!(
-            net.forward(&p, &x[1..], &ts, &c, 2, 8)
-                .unwrap_err()
-                .contains("sample")
+            matches!(err, NnError::InputLength { what: "sample", actual, expected, .. } if actual + 1 == expected),
+            "{err}"
         );
+        assert!(err.to_string().contains("B*T*A = 2*8*"), "{err}");
         let mut bad = cfg.clone();
         bad.down_dims = vec![4, 5];
-        assert!(ConditionalUnet1D::new(&bad).unwrap_err().contains('5'));
+        let err = ConditionalUnet1D::new(&bad).unwrap_err();
+        assert!(
+            matches!(err, NnError::InvalidConfig { field: "down_dims", .. }),
+            "{err}"
+        );
+        assert!(err.to_string().contains("5 is not"), "{err}");
     }
 }

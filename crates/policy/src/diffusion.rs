@@ -112,7 +112,7 @@ impl DiffusionPolicyConfig {
         {
             return bad("normaliser dimensions do not match obs_dim / action_dim".into());
         }
-        self.unet.check().map_err(PolicyError::Config)
+        Ok(self.unet.check()?)
     }
 }
 
@@ -132,7 +132,7 @@ impl DiffusionPolicy {
     /// [`PolicyError::Config`] if the config is inconsistent or `params` does not fit it.
     pub fn new(config: DiffusionPolicyConfig, params: ParamSet) -> Result<Self, PolicyError> {
         config.check()?;
-        let (net, fresh) = ConditionalUnet1D::new(&config.unet).map_err(PolicyError::Config)?;
+        let (net, fresh) = ConditionalUnet1D::new(&config.unet)?;
         if fresh.len() != params.len() || fresh.num_scalars() != params.num_scalars() {
             return Err(PolicyError::Config(format!(
                 "weights have {} tensors / {} values, the config's network {} / {}",
@@ -170,7 +170,7 @@ impl DiffusionPolicy {
             path: config_path,
             message: e.to_string(),
         })?;
-        let (_, mut params) = ConditionalUnet1D::new(&config.unet).map_err(PolicyError::Config)?;
+        let (_, mut params) = ConditionalUnet1D::new(&config.unet)?;
         let weights = dir.join(WEIGHTS_FILE);
         let (tensors, _) = read_safetensors(&weights)?;
         params.load_from(&tensors, "", &weights)?;
@@ -285,8 +285,7 @@ impl DiffusionPolicy {
             let ts = vec![t as f32; batch];
             let eps = self
                 .net
-                .forward(&self.params, x, &ts, &global, batch, h)
-                .map_err(PolicyError::Config)?;
+                .forward(&self.params, x, &ts, &global, batch, h)?;
             let c = self.schedule.step_coefficients(sampler, t);
             if stochastic && c.sigma > 0.0 {
                 for z in &mut noise {
@@ -338,8 +337,7 @@ impl DiffusionPolicy {
         let global: Vec<f32> = cond.iter().copied().cycle().take(n * cond.len()).collect();
         let pred = self
             .net
-            .forward(&self.params, &noisy, &ts, &global, n, h)
-            .map_err(PolicyError::Config)?;
+            .forward(&self.params, &noisy, &ts, &global, n, h)?;
         let mut losses = vec![0f32; batch];
         for (i, (p, e)) in pred.chunks(per).zip(eps.chunks(per)).enumerate() {
             let mse: f32 =

@@ -6,20 +6,23 @@
 //!   observation embedding). Its time convention (which predicted actions are executed) is in the
 //!   module docs.
 //! - [`train::train`] (config [`train::TrainConfig`]): resumable training on a demonstration dataset.
+//! - [`bench`]: the diffusion policy's sampling and training throughput against PyTorch (`vigil bench dp`).
 //! - [`rollout`]: the receding-horizon runner on PushT, recording the executed chunk, a batch of `B`
 //!   sampled chunks, the observation and frame at every inference step.
 
 use std::path::PathBuf;
 
+pub mod bench;
 pub mod diffusion;
 pub mod rollout;
 pub mod train;
 
 /// Errors of this crate.
 #[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
 pub enum PolicyError {
     /// Reading or writing a file failed.
-    #[error("{path}: {source}")]
+    #[error("{path}")]
     Io {
         /// The file.
         path: PathBuf,
@@ -87,3 +90,6 @@ pub enum PolicyError {
     #[error(transparent)]
     Env(#[from] vigil_envs::EnvError),
 }
+
+/// The result type of this crate.
+pub type Result<T, E = PolicyError> = std::result::Result<T, E>;

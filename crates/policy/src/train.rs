@@ -247,7 +247,7 @@ pub fn train(
             cfg.batch_size, cfg.steps
         )));
     }
-    let (net, mut fresh) = ConditionalUnet1D::new(&unet).map_err(PolicyError::Config)?;
+    let (net, mut fresh) = ConditionalUnet1D::new(&unet)?;
     std::fs::create_dir_all(out).map_err(|source| PolicyError::Io {
         path: out.to_path_buf(),
         source,
@@ -341,8 +341,7 @@ pub fn train(
             }
         }
         let (pred, tape) = net
-            .forward_train(&state.params, &noisy, &ts, &cond, b, h)
-            .map_err(PolicyError::Config)?;
+            .forward_train(&state.params, &noisy, &ts, &cond, b, h)?;
         let n = pred.len() as f32;
         let mut loss = 0f32;
         let dy: Vec<f32> = pred

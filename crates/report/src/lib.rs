@@ -15,6 +15,7 @@ use plotters::prelude::*;
 
 /// Errors of this crate.
 #[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
 pub enum ReportError {
     /// Drawing or writing the image failed.
     #[error("{path}: cannot draw the plot: {message}")]
@@ -31,6 +32,9 @@ pub enum ReportError {
         path: PathBuf,
     },
 }
+
+/// The result type of this crate.
+pub type Result<T, E = ReportError> = std::result::Result<T, E>;
 
 static FONT: Once = Once::new();
 
