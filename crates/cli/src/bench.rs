@@ -240,7 +240,9 @@ fn run_stac(args: &StacArgs) -> anyhow::Result<ExitCode> {
     let python = match args.python.as_deref() {
         Some("none") => None,
         Some(p) => Some(PathBuf::from(p)),
-        None => default_python.exists().then(|| default_python.to_path_buf()),
+        None => default_python
+            .exists()
+            .then(|| default_python.to_path_buf()),
     };
     let numpy = match &python {
         Some(py) => NumpyTimings::measure(py, args.batch)?,

@@ -29,7 +29,10 @@ fn assert_each_cause_once(args: &[&str], expect: &[&str]) {
     }
     assert!(line.matches("(os error").count() <= 1, "{line}");
     for a in args.iter().filter(|a| a.starts_with('/')) {
-        assert!(line.matches(a).count() <= 2, "vigil {args:?}: {a} named more than twice in {line:?}");
+        assert!(
+            line.matches(a).count() <= 2,
+            "vigil {args:?}: {a} named more than twice in {line:?}"
+        );
     }
 }
 
@@ -41,7 +44,14 @@ fn missing_inputs_name_the_path_once() {
     let out = tmp.path().join("out");
     let out = out.to_str().unwrap();
     assert_each_cause_once(
-        &["monitor", "eval", "--rollouts", missing, "--calibration", missing],
+        &[
+            "monitor",
+            "eval",
+            "--rollouts",
+            missing,
+            "--calibration",
+            missing,
+        ],
         &["missing", "No such file"],
     );
     assert_each_cause_once(
@@ -50,7 +60,16 @@ fn missing_inputs_name_the_path_once() {
     );
     assert_each_cause_once(&["dataset", "info", missing], &["missing", "No such file"]);
     assert_each_cause_once(
-        &["rollout", "pusht", "--policy", missing, "--episodes", "1", "--out", out],
+        &[
+            "rollout",
+            "pusht",
+            "--policy",
+            missing,
+            "--episodes",
+            "1",
+            "--out",
+            out,
+        ],
         &["missing", "No such file"],
     );
     assert_each_cause_once(
@@ -66,7 +85,14 @@ fn malformed_inputs_name_the_file_and_the_problem_once() {
     std::fs::create_dir_all(&policy).unwrap();
     write(&policy, "policy.json", "{ not json");
     assert_each_cause_once(
-        &["eval", "pusht", "--policy", policy.to_str().unwrap(), "--episodes", "1"],
+        &[
+            "eval",
+            "pusht",
+            "--policy",
+            policy.to_str().unwrap(),
+            "--episodes",
+            "1",
+        ],
         &["policy.json"],
     );
     let cal = write(tmp.path(), "cal.json", "[1, 2");
@@ -74,7 +100,14 @@ fn malformed_inputs_name_the_file_and_the_problem_once() {
     std::fs::create_dir_all(rollouts.join("meta")).unwrap();
     write(&rollouts.join("meta"), "info.json", "{}");
     assert_each_cause_once(
-        &["monitor", "eval", "--rollouts", rollouts.to_str().unwrap(), "--calibration", &cal],
+        &[
+            "monitor",
+            "eval",
+            "--rollouts",
+            rollouts.to_str().unwrap(),
+            "--calibration",
+            &cal,
+        ],
         &["rollouts"],
     );
 }

@@ -16,8 +16,17 @@ use crate::Error;
 /// # Errors
 /// [`Error::Baseline`] when the script does not exist, the interpreter cannot start or exits with a
 /// failure (the last line of its standard error is quoted), or no output line is a JSON object.
-pub fn python_json(python: &Path, script: &Path, args: &[String]) -> Result<serde_json::Value, Error> {
-    let command = format!("{} {} {}", python.display(), script.display(), args.join(" "));
+pub fn python_json(
+    python: &Path,
+    script: &Path,
+    args: &[String],
+) -> Result<serde_json::Value, Error> {
+    let command = format!(
+        "{} {} {}",
+        python.display(),
+        script.display(),
+        args.join(" ")
+    );
     let fail = |reason: String| Error::Baseline {
         command: command.trim_end().to_owned(),
         reason,
@@ -35,7 +44,11 @@ pub fn python_json(python: &Path, script: &Path, args: &[String]) -> Result<serd
         .map_err(|e| fail(format!("cannot start {}: {e}", python.display())))?;
     if !out.status.success() {
         let stderr = String::from_utf8_lossy(&out.stderr);
-        let last = stderr.lines().rev().find(|l| !l.trim().is_empty()).unwrap_or("");
+        let last = stderr
+            .lines()
+            .rev()
+            .find(|l| !l.trim().is_empty())
+            .unwrap_or("");
         return Err(fail(format!("exited with {}: {last}", out.status)));
     }
     let text = String::from_utf8_lossy(&out.stdout);
@@ -43,7 +56,12 @@ pub fn python_json(python: &Path, script: &Path, args: &[String]) -> Result<serd
         .rev()
         .filter(|l| l.trim_start().starts_with('{'))
         .find_map(|l| serde_json::from_str(l).ok())
-        .ok_or_else(|| fail(format!("no JSON object in its output ({} bytes)", text.len())))
+        .ok_or_else(|| {
+            fail(format!(
+                "no JSON object in its output ({} bytes)",
+                text.len()
+            ))
+        })
 }
 
 #[cfg(test)]
@@ -58,7 +76,11 @@ mod tests {
     fn the_last_json_line_is_the_result() {
         let dir = tempfile::tempdir().unwrap();
         let script = dir.path().join("s.sh");
-        std::fs::write(&script, "echo warming up\necho '{\"a\": 1}'\necho '{\"a\": 2}'\necho done\n").unwrap();
+        std::fs::write(
+            &script,
+            "echo warming up\necho '{\"a\": 1}'\necho '{\"a\": 2}'\necho done\n",
+        )
+        .unwrap();
         let v = python_json(sh(), &script, &[]).unwrap();
         assert_eq!(v["a"], 2);
     }
@@ -67,8 +89,13 @@ mod tests {
     fn failures_name_the_command_and_the_reason() {
         let dir = tempfile::tempdir().unwrap();
         let missing = dir.path().join("missing.py");
-        let err = python_json(sh(), &missing, &["--x".into()]).unwrap_err().to_string();
-        assert!(err.contains("missing.py") && err.contains("not found"), "{err}");
+        let err = python_json(sh(), &missing, &["--x".into()])
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("missing.py") && err.contains("not found"),
+            "{err}"
+        );
 
         let script = dir.path().join("fail.sh");
         std::fs::write(&script, "echo oops >&2\nexit 3\n").unwrap();

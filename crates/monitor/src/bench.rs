@@ -1,6 +1,7 @@
 //! Timing of the STAC scorer on seeded random data, for the CLI to print next to the policy's sampling
 //! time. (No criterion benchmark: this runs in any build, e.g. `vigil bench`.)
 
+use std::fmt::Write as _;
 use std::time::Instant;
 
 use rand::Rng as _;
@@ -172,13 +173,22 @@ impl NumpyTimings {
         let v = vigil_core::external::python_json(
             python,
             std::path::Path::new("scripts/monitor/stac_reference.py"),
-            &["--bench".to_owned(), "--batch".to_owned(), batch.to_string()],
+            &[
+                "--bench".to_owned(),
+                "--batch".to_owned(),
+                batch.to_string(),
+            ],
         )?;
         let median_ns = v["timings"]
             .as_array()
             .into_iter()
             .flatten()
-            .filter_map(|t| Some((t["statistic"].as_str()?.to_owned(), t["median_ns"].as_f64()?)))
+            .filter_map(|t| {
+                Some((
+                    t["statistic"].as_str()?.to_owned(),
+                    t["median_ns"].as_f64()?,
+                ))
+            })
             .collect();
         Ok(Self {
             about: v.get("numpy").cloned(),
@@ -187,13 +197,20 @@ impl NumpyTimings {
     }
 
     fn get(&self, label: &str) -> Option<f64> {
-        self.median_ns.iter().find(|(l, _)| l == label).map(|(_, v)| *v)
+        self.median_ns
+            .iter()
+            .find(|(l, _)| l == label)
+            .map(|(_, v)| *v)
     }
 }
 
 /// Rows of `vigil bench stac`: each statistic of `report` against NumPy's time (when measured) and
 /// against `sampling_secs`, the policy's time to sample the `1 + B` chunks of one inference step.
-pub fn compare(report: &BenchReport, sampling_secs: f64, numpy: &NumpyTimings) -> Vec<ComparisonRow> {
+pub fn compare(
+    report: &BenchReport,
+    sampling_secs: f64,
+    numpy: &NumpyTimings,
+) -> Vec<ComparisonRow> {
     report
         .timings
         .iter()
@@ -217,13 +234,16 @@ pub fn comparison_table(rows: &[ComparisonRow]) -> String {
     );
     for r in rows {
         let numpy = r.numpy_ms.map_or("-".into(), |v| format!("{v:.3}"));
-        let ratio = r.numpy_over_vigil.map_or("-".into(), |v| format!("{v:.1}x"));
-        s.push_str(&format!(
-            "| {} | {:.3} | {numpy} | {ratio} | {:.2} % |\n",
+        let ratio = r
+            .numpy_over_vigil
+            .map_or("-".into(), |v| format!("{v:.1}x"));
+        let _ = writeln!(
+            s,
+            "| {} | {:.3} | {numpy} | {ratio} | {:.2} % |",
             r.statistic,
             r.vigil_ms,
             100.0 * r.fraction_of_sampling
-        ));
+        );
     }
     s
 }

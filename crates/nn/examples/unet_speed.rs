@@ -42,8 +42,7 @@ fn main() -> anyhow::Result<()> {
     let mut grads = p.zeros_like();
     let start = Instant::now();
     for _ in 0..n {
-        let (y, tape) = net
-            .forward_train(&p, &x, &t, &c, b, 16)?;
+        let (y, tape) = net.forward_train(&p, &x, &t, &c, b, 16)?;
         net.backward(&p, &mut grads, tape, &y);
     }
     let dt = start.elapsed().as_secs_f64() / n as f64;

@@ -86,7 +86,11 @@ pub enum NnError {
 pub type Result<T, E = NnError> = std::result::Result<T, E>;
 
 impl NnError {
-    pub(crate) fn config(field: &'static str, value: impl std::fmt::Display, reason: impl Into<String>) -> Self {
+    pub(crate) fn config(
+        field: &'static str,
+        value: impl std::fmt::Display,
+        reason: impl Into<String>,
+    ) -> Self {
         Self::InvalidConfig {
             field,
             value: value.to_string(),

@@ -87,7 +87,11 @@ impl UnetConfig {
     /// A message naming the field and value.
     pub fn check(&self) -> Result<(), NnError> {
         if self.input_dim == 0 {
-            return Err(NnError::config("input_dim", self.input_dim, "must be positive"));
+            return Err(NnError::config(
+                "input_dim",
+                self.input_dim,
+                "must be positive",
+            ));
         }
         if self.global_cond_dim == 0 {
             return Err(NnError::config(
@@ -100,7 +104,11 @@ impl UnetConfig {
             return Err(NnError::config("down_dims", "[]", "must not be empty"));
         }
         if self.kernel_size.is_multiple_of(2) {
-            return Err(NnError::config("kernel_size", self.kernel_size, "must be odd"));
+            return Err(NnError::config(
+                "kernel_size",
+                self.kernel_size,
+                "must be odd",
+            ));
         }
         if self.diffusion_step_embed_dim < 4 || !self.diffusion_step_embed_dim.is_multiple_of(2) {
             return Err(NnError::config(
@@ -110,14 +118,21 @@ impl UnetConfig {
             ));
         }
         if self.n_groups == 0 {
-            return Err(NnError::config("n_groups", self.n_groups, "must be positive"));
+            return Err(NnError::config(
+                "n_groups",
+                self.n_groups,
+                "must be positive",
+            ));
         }
         for &d in &self.down_dims {
             if d % self.n_groups != 0 {
                 return Err(NnError::config(
                     "down_dims",
                     format!("{:?}", self.down_dims),
-                    format!("every entry must be a multiple of n_groups ({}); {d} is not", self.n_groups),
+                    format!(
+                        "every entry must be a multiple of n_groups ({}); {d} is not",
+                        self.n_groups
+                    ),
                 ));
             }
         }
@@ -965,7 +980,12 @@ impl ConditionalUnet1D {
             ));
         }
         let lengths = [
-            ("sample", sample.len(), batch * horizon * a, format!("B*T*A = {batch}*{horizon}*{a}")),
+            (
+                "sample",
+                sample.len(),
+                batch * horizon * a,
+                format!("B*T*A = {batch}*{horizon}*{a}"),
+            ),
             ("timesteps", timesteps.len(), batch, format!("B = {batch}")),
             (
                 "global_cond",
@@ -1478,7 +1498,13 @@ mod tests {
         bad.down_dims = vec![4, 5];
         let err = ConditionalUnet1D::new(&bad).unwrap_err();
         assert!(
-            matches!(err, NnError::InvalidConfig { field: "down_dims", .. }),
+            matches!(
+                err,
+                NnError::InvalidConfig {
+                    field: "down_dims",
+                    ..
+                }
+            ),
             "{err}"
         );
         assert!(err.to_string().contains("5 is not"), "{err}");

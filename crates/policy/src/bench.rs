@@ -385,14 +385,25 @@ mod tests {
         assert_eq!(r.vigil.sampling.len(), 2);
         assert_eq!(r.vigil.sampling["ddim-2"].evals, 2);
         assert_eq!(r.vigil.sampling["ddim-3"].evals, 3);
-        assert!(r.vigil.sampling.values().all(|t| t.median_s > 0.0 && t.gflops > 0.0));
+        assert!(
+            r.vigil
+                .sampling
+                .values()
+                .all(|t| t.median_s > 0.0 && t.gflops > 0.0)
+        );
         let train = r.vigil.train.as_ref().unwrap();
         assert_eq!(train.batch, 2);
         assert!(train.median_step_s > 0.0);
         assert!(r.torch.is_none() && r.speedup_vs_torch.is_empty());
         let text = r.to_string();
         assert!(text.contains("ddim-2") && text.contains("train"), "{text}");
-        assert!(bench_dp(&tiny(&["ddim-2"], 0)).unwrap().vigil.train.is_none());
+        assert!(
+            bench_dp(&tiny(&["ddim-2"], 0))
+                .unwrap()
+                .vigil
+                .train
+                .is_none()
+        );
     }
 
     #[test]

@@ -283,9 +283,7 @@ impl DiffusionPolicy {
         let mut noise = vec![0f32; x.len()];
         for t in self.schedule.timesteps_from(sampler, start) {
             let ts = vec![t as f32; batch];
-            let eps = self
-                .net
-                .forward(&self.params, x, &ts, &global, batch, h)?;
+            let eps = self.net.forward(&self.params, x, &ts, &global, batch, h)?;
             let c = self.schedule.step_coefficients(sampler, t);
             if stochastic && c.sigma > 0.0 {
                 for z in &mut noise {
@@ -335,9 +333,7 @@ impl DiffusionPolicy {
             }
         }
         let global: Vec<f32> = cond.iter().copied().cycle().take(n * cond.len()).collect();
-        let pred = self
-            .net
-            .forward(&self.params, &noisy, &ts, &global, n, h)?;
+        let pred = self.net.forward(&self.params, &noisy, &ts, &global, n, h)?;
         let mut losses = vec![0f32; batch];
         for (i, (p, e)) in pred.chunks(per).zip(eps.chunks(per)).enumerate() {
             let mse: f32 =

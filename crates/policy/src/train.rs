@@ -340,8 +340,7 @@ pub fn train(
                 noisy.push(sa as f32 * v + sb as f32 * e);
             }
         }
-        let (pred, tape) = net
-            .forward_train(&state.params, &noisy, &ts, &cond, b, h)?;
+        let (pred, tape) = net.forward_train(&state.params, &noisy, &ts, &cond, b, h)?;
         let n = pred.len() as f32;
         let mut loss = 0f32;
         let dy: Vec<f32> = pred

@@ -287,10 +287,18 @@ mod tests {
             seed: 1,
             threads: 2,
         };
-        let r = bench(&PushTConfig::default(), &opts, &GymBaseline::Skip("skipped".into())).unwrap();
+        let r = bench(
+            &PushTConfig::default(),
+            &opts,
+            &GymBaseline::Skip("skipped".into()),
+        )
+        .unwrap();
         assert_eq!((r.steps_per_timing, r.repeats, r.threads), (200, 2, 2));
         let s = r.vigil_single_thread_steps_per_sec;
-        assert!(s.min > 0.0 && s.min <= s.median && s.median <= s.max, "{s:?}");
+        assert!(
+            s.min > 0.0 && s.min <= s.median && s.median <= s.max,
+            "{s:?}"
+        );
         assert!(r.vigil_parallel_steps_per_sec.median > 0.0);
         assert_eq!(r.gym_pusht_single_thread_steps_per_sec, None);
         assert_eq!(r.ratio_single_thread_vs_gym, None);
@@ -306,8 +314,13 @@ mod tests {
             threads: 1,
         };
         let gym = GymBaseline::Python("/nonexistent/python".into());
-        let err = bench(&PushTConfig::default(), &opts, &gym).unwrap_err().to_string();
-        assert!(err.contains("bench_gym_pusht.py") || err.contains("/nonexistent/python"), "{err}");
+        let err = bench(&PushTConfig::default(), &opts, &gym)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("bench_gym_pusht.py") || err.contains("/nonexistent/python"),
+            "{err}"
+        );
     }
 
     #[test]

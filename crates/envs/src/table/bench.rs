@@ -220,7 +220,8 @@ pub fn bench(opts: &BenchOptions) -> Result<BenchReport> {
         success_rate: first.successes as f64 / n,
         mean_physics_steps: first.physics_steps as f64 / n,
         simulated_share: first.simulated as f64 / n,
-        mean_physics_steps_per_simulated: first.physics_steps as f64 / first.simulated.max(1) as f64,
+        mean_physics_steps_per_simulated: first.physics_steps as f64
+            / first.simulated.max(1) as f64,
         single_thread_simulated_executions_per_sec: Summary::of(&simulated_per_sec),
     })
 }
