@@ -9,7 +9,7 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Instant;
 
-use crate::collect::{CollectArgs, EpisodeArgs, collect, replay_episode_gif};
+use crate::collect::{CollectArgs, EpisodeArgs, collect};
 use anyhow::{Context as _, bail};
 
 /// `vigil quickstart` options.
@@ -78,7 +78,7 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
 
     println!("[3/5] replaying episode 0 from the dataset (seed + recorded actions) into a GIF");
     let gif = args.out.join("pusht-episode-000000.gif");
-    let replay = replay_episode_gif(&demos, 0, &gif)?;
+    let replay = vigil_policy::collect::replay_episode_gif(&demos, 0, &gif, 256)?;
     println!(
         "      {} ({} steps; the replay reproduces the recorded states to {:.1e} px)",
         gif.display(),

@@ -6,6 +6,12 @@
 //!   info). The episode length comes from the environment's config, not from a constant.
 //! - [`ActionChunk`] is a `[h, A]` block of actions predicted at one policy inference step, and
 //!   [`ChunkBatch`] a `[B, h, A]` batch of sampled chunks (what STAC compares across steps).
+//! - [`ChunkPolicy`] is a policy that samples `[n, h, A]` chunks from an observation window
+//!   `[n_obs, obs_dim]` with a caller-given RNG and says which indices of a chunk are executed; the
+//!   diffusion policy implements it, and `vigil_policy::runner` rolls any of them out on any [`Env`].
+//! - [`observer`] holds the hooks of such a rollout ([`RolloutObserver`]: after the reset, after
+//!   sampling and before execution, after each step, at the end) that monitors, recorders and GIF
+//!   writers implement.
 //! - [`Episode`] records one rollout: its seed, per-step observations, actions, rewards and outcome.
 //! - [`rng`] holds the seeded random-number helpers: [`rng::seeded`] for vigil's own streams and
 //!   [`rng::NumpyGenerator`], a bit-exact re-implementation of `numpy.random.Generator(PCG64(seed))`, so that
@@ -33,6 +39,8 @@ mod env;
 mod episode;
 mod error;
 pub mod fs;
+pub mod observer;
+mod policy;
 pub mod rng;
 pub mod scoring;
 pub mod stats;
@@ -41,4 +49,6 @@ pub use chunk::{ActionChunk, ChunkBatch};
 pub use env::{Env, Step};
 pub use episode::{Episode, EpisodeOutcome};
 pub use error::{Error, Result};
+pub use observer::{Flow, RolloutObserver};
+pub use policy::ChunkPolicy;
 pub use scoring::{BoxError, DiffusionScoring};

@@ -10,11 +10,13 @@
 //! inference steps are `n_action_steps` apart, so the chunk of step `t + k` overlaps the chunk of step
 //! `t` at `prev[k..h]` = `curr[0..h-k]` (what STAC compares).
 
+use std::ops::Range;
 use std::path::{Path, PathBuf};
 
+use rand::RngCore;
 use rand_distr::StandardNormal;
 use serde::{Deserialize, Serialize};
-use vigil_core::ChunkBatch;
+use vigil_core::{ChunkBatch, ChunkPolicy};
 use vigil_nn::normalizer::RangeNormalizer;
 use vigil_nn::params::{ParamSet, read_safetensors, write_safetensors};
 use vigil_nn::scheduler::{NoiseSchedule, Sampler, ScheduleConfig};
@@ -250,6 +252,7 @@ impl DiffusionPolicy {
         sampler: Sampler,
         rng: &mut impl rand::Rng,
     ) -> Result<ChunkBatch, PolicyError> {
+        let _span = tracing::debug_span!("diffusion_sample", batch, sampler = ?sampler).entered();
         let cond = self.embed_observation(obs_window)?;
         let (h, a) = (self.config.horizon, self.config.action_dim);
         let mut x: Vec<f32> = (0..batch * h * a)
@@ -400,6 +403,98 @@ impl DiffusionPolicy {
             });
         }
         Ok(())
+    }
+}
+
+/// The diffusion policy as a [`ChunkPolicy`], sampling with its configured sampler.
+impl ChunkPolicy for DiffusionPolicy {
+    type Error = PolicyError;
+
+    fn horizon(&self) -> usize {
+        self.config.horizon
+    }
+
+    fn action_dim(&self) -> usize {
+        self.config.action_dim
+    }
+
+    fn obs_dim(&self) -> usize {
+        self.config.obs_dim
+    }
+
+    fn n_obs_steps(&self) -> usize {
+        self.config.n_obs_steps
+    }
+
+    fn executed_range(&self) -> Range<usize> {
+        self.config.executed_range()
+    }
+
+    fn sample_chunks(
+        &self,
+        obs_window: &[f32],
+        n: usize,
+        mut rng: &mut dyn RngCore,
+    ) -> Result<ChunkBatch, PolicyError> {
+        self.sample_with(obs_window, n, self.config.sampler, &mut rng)
+    }
+}
+
+impl DiffusionPolicy {
+    /// This policy as a [`ChunkPolicy`] that samples with `sampler` instead of its configured one.
+    pub fn with_sampler(&self, sampler: Sampler) -> WithSampler<'_> {
+        WithSampler {
+            policy: self,
+            sampler,
+        }
+    }
+}
+
+/// A [`DiffusionPolicy`] with a sampler override ([`DiffusionPolicy::with_sampler`]).
+#[derive(Debug, Clone, Copy)]
+pub struct WithSampler<'a> {
+    policy: &'a DiffusionPolicy,
+    sampler: Sampler,
+}
+
+impl WithSampler<'_> {
+    /// The sampler used.
+    pub fn sampler(&self) -> Sampler {
+        self.sampler
+    }
+}
+
+impl ChunkPolicy for WithSampler<'_> {
+    type Error = PolicyError;
+
+    fn horizon(&self) -> usize {
+        self.policy.config.horizon
+    }
+
+    fn action_dim(&self) -> usize {
+        self.policy.config.action_dim
+    }
+
+    fn obs_dim(&self) -> usize {
+        self.policy.config.obs_dim
+    }
+
+    fn n_obs_steps(&self) -> usize {
+        self.policy.config.n_obs_steps
+    }
+
+    fn executed_range(&self) -> Range<usize> {
+        self.policy.config.executed_range()
+    }
+
+    fn sample_chunks(
+        &self,
+        obs_window: &[f32],
+        n: usize,
+        mut rng: &mut dyn RngCore,
+    ) -> Result<ChunkBatch, PolicyError> {
+        self.policy
+            .sample_with(obs_window, n, self.sampler, &mut rng)
     }
 }
 

@@ -6,17 +6,54 @@
 //!   observation embedding). Its time convention (which predicted actions are executed) is in the
 //!   module docs.
 //! - [`train::train`] (config [`train::TrainConfig`]): resumable training on a demonstration dataset.
-//! - [`rollout`]: the receding-horizon runner on PushT, recording the executed chunk, a batch of `B`
-//!   sampled chunks, the observation and frame at every inference step.
+//!   [`train::write_loss_plot`] draws its `loss.csv`.
+//! - [`runner::run_receding_horizon`]: the receding-horizon runner over any [`vigil_core::Env`] and
+//!   any [`vigil_core::ChunkPolicy`] (the diffusion policy implements it; [`diffusion::WithSampler`]
+//!   overrides its sampler), with an [`runner::EnvAdapter`] for observation features and actions and a
+//!   [`vigil_core::RolloutObserver`] (monitor, recorder, GIF writer) in the loop.
+//! - [`rollout`]: PushT rollouts on that runner ([`rollout::rollout_pusht`],
+//!   [`rollout::rollout_pusht_with`] an observer), recorded by [`rollout::PushTRecorder`] into a
+//!   [`rollout::PushTRollout`]: the executed chunk, a batch of `B` sampled chunks, the observation and
+//!   frame at every inference step; [`rollout::rollout_buffer`] turns it into a dataset episode.
+//! - [`episodes::run_episodes`]: many seeded PushT rollouts in parallel, each with the observer an
+//!   [`episodes::ObserverFactory`] gives it (Sentinel live, in the CLI), and their
+//!   [`episodes::EvalSummary`].
+//! - [`collect`]: resumable parallel collection of scripted-expert demonstrations
+//!   ([`collect::collect`]), the expert's evaluation, replaying a recorded episode into a GIF.
+//! - [`schema`]: the PushT dataset schemas (demonstrations, rollouts) with the column names of
+//!   [`vigil_data::columns`].
+//! - [`modes`]: the policy's multimodality at a mirror-symmetric state, open and closed loop.
+//! - [`PolicyError`] is the one error enum of this crate.
+//!
+//! ```
+//! use vigil_policy::rollout::RolloutOptions;
+//!
+//! // The success label comes from the options.
+//! assert_eq!(
+//!     RolloutOptions::default().success_criterion(),
+//!     "coverage >= 0.9 within 300 steps"
+//! );
+//! ```
 
 use std::path::PathBuf;
 
+use vigil_core::BoxError;
+
+pub mod collect;
 pub mod diffusion;
+pub mod episodes;
+pub mod modes;
 pub mod rollout;
+pub mod runner;
+pub mod schema;
 pub mod train;
+
+/// `Result` with [`PolicyError`].
+pub type Result<T, E = PolicyError> = std::result::Result<T, E>;
 
 /// Errors of this crate.
 #[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
 pub enum PolicyError {
     /// Reading or writing a file failed.
     #[error("{path}: {source}")]
@@ -86,4 +123,65 @@ pub enum PolicyError {
     /// An environment error.
     #[error(transparent)]
     Env(#[from] vigil_envs::EnvError),
+    /// A plot could not be drawn or written.
+    #[error(transparent)]
+    Report(#[from] vigil_report::ReportError),
+    /// The chunk policy failed to sample at an inference step.
+    #[error("sampling the policy at env step {env_step}")]
+    Sample {
+        /// The environment step of the query.
+        env_step: usize,
+        /// The policy's error.
+        #[source]
+        source: BoxError,
+    },
+    /// The environment rejected a step of the runner.
+    #[error("env step {env_step}")]
+    EnvStep {
+        /// Environment steps taken before the failed one.
+        env_step: usize,
+        /// The environment's error.
+        #[source]
+        source: BoxError,
+    },
+    /// An observer (or its factory) failed, e.g. a runtime monitor.
+    #[error(transparent)]
+    Observer(BoxError),
+    /// One episode of a run failed.
+    #[error("episode {index} (seed {seed})")]
+    Episode {
+        /// The episode's index in the run.
+        index: usize,
+        /// Its reset seed.
+        seed: u64,
+        /// What failed.
+        #[source]
+        source: Box<PolicyError>,
+    },
+    /// The worker threads could not start.
+    #[error("starting worker threads")]
+    ThreadPool(#[source] rayon::ThreadPoolBuildError),
+    /// The output directory holds a staged collection and neither resume nor overwrite was asked for.
+    #[error(
+        "{staging} holds an unfinished collection: pass --resume to continue it or --overwrite to start over"
+    )]
+    CollectionUnfinished {
+        /// The staging directory.
+        staging: PathBuf,
+    },
+    /// A resumed collection was started with other settings.
+    #[error(
+        "{path}: the staged collection was started with {key} = {before}, this run has {key} = {now}; \
+         resume with the same options or pass --overwrite"
+    )]
+    CollectionMismatch {
+        /// The staged run file (`meta/vigil_run.json`).
+        path: PathBuf,
+        /// The differing setting.
+        key: &'static str,
+        /// Its value in the staged run (JSON).
+        before: String,
+        /// Its value in this run (JSON).
+        now: String,
+    },
 }

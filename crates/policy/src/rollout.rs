@@ -23,18 +23,25 @@
 //! `final_coverage`, `env_steps`, `sample_seed`, `execution_horizon` (`k`: consecutive chunks
 //! overlap in `h - k` actions, `prev[k..h]` against `curr[0..h-k]`).
 
+use std::path::{Path, PathBuf};
+
 use serde::{Deserialize, Serialize};
 use serde_json::json;
-use vigil_core::Env as _;
-use vigil_data::{ColumnData, DType, DatasetSpec, EpisodeBuffer, FeatureSpec};
-use vigil_envs::pusht::{PushTConfig, PushTEnv, RgbImage};
+use vigil_core::observer::{Executed, OnQuery, Query};
+use vigil_core::{ChunkPolicy, Env as _, Flow, RolloutObserver};
+use vigil_data::{ColumnData, EpisodeBuffer, columns};
+use vigil_envs::pusht::{PushTConfig, PushTEnv, PushTObs, RgbImage};
 use vigil_nn::scheduler::Sampler;
 
 use crate::PolicyError;
 use crate::diffusion::DiffusionPolicy;
+use crate::runner::{self, EnvAdapter, RunnerOptions};
+pub use crate::schema::{PUSHT_TASK, rollout_spec};
 
-/// The task string of PushT rollouts.
-pub const PUSHT_TASK: &str = "Push the T-shaped block onto the T-shaped target.";
+/// Observation dimension of the PushT runner: the keypoints (`observation.keypoints`, `[20]`).
+pub const PUSHT_OBS_DIM: usize = 20;
+/// Action dimension of the PushT runner: the agent's target `[x, y]`.
+pub const PUSHT_ACTION_DIM: usize = 2;
 
 /// Success criterion of vigil's PushT evaluations: coverage reaches 0.90 within the step limit.
 pub const EVAL_SUCCESS_COVERAGE: f64 = 0.90;
@@ -74,10 +81,30 @@ impl Default for RolloutOptions {
             frames: false,
             gif_size: 0,
             success_coverage: EVAL_SUCCESS_COVERAGE,
-            max_steps: 300,
+            max_steps: PushTConfig::default().max_episode_steps,
             execution_horizon: None,
             initial_state: None,
         }
+    }
+}
+
+impl RolloutOptions {
+    /// The runner's share of the options.
+    pub fn runner_options(&self) -> RunnerOptions {
+        RunnerOptions {
+            samples: self.samples,
+            max_steps: self.max_steps,
+            execution_horizon: self.execution_horizon,
+        }
+    }
+
+    /// The success criterion in words, from the options: "coverage >= 0.9 within 300 steps" for the
+    /// defaults.
+    pub fn success_criterion(&self) -> String {
+        format!(
+            "coverage >= {} within {} steps",
+            self.success_coverage, self.max_steps
+        )
     }
 }
 
@@ -134,6 +161,9 @@ pub struct PushTRollout {
     pub block_poses: Vec<[f64; 3]>,
     /// Rendered frames of every environment step (when `gif_size > 0`), the first before any action.
     pub gif_frames: Vec<RgbImage>,
+    /// The environment's control frequency ([`vigil_core::Env::control_hz`]): the frame rate of
+    /// [`Self::gif_frames`].
+    pub control_hz: f64,
 }
 
 /// Runs one episode of `policy` on PushT from reset seed `seed`, sampling with noise seeded by
@@ -148,14 +178,7 @@ pub fn rollout_pusht(
     sample_seed: u64,
     opts: &RolloutOptions,
 ) -> Result<PushTRollout, PolicyError> {
-    rollout_pusht_observed(
-        policy,
-        env_config,
-        seed,
-        sample_seed,
-        opts,
-        &mut |_, _, _| true,
-    )
+    rollout_pusht_with(policy, env_config, seed, sample_seed, opts, &mut ())
 }
 
 /// [`rollout_pusht`] with a runtime monitor in the loop: at every inference step, right after sampling
@@ -163,7 +186,7 @@ pub fn rollout_pusht(
 /// `B` sampled chunks (`[B, h, A]`, raw units; empty when `B = 0`) and the environment (to render the
 /// frame a VLM monitor is shown). Returning `false` stops the episode
 /// there, before the chunk runs (e.g. to hand over to a human after an alarm); that step is not
-/// recorded.
+/// recorded. [`rollout_pusht_with`] takes any [`RolloutObserver`] instead.
 ///
 /// # Errors
 /// Environment or policy errors.
@@ -175,11 +198,64 @@ pub fn rollout_pusht_observed(
     opts: &RolloutOptions,
     observe: &mut dyn FnMut(usize, &[f32], &PushTEnv) -> bool,
 ) -> Result<PushTRollout, PolicyError> {
+    let mut observer =
+        OnQuery(|q: &Query<'_, PushTEnv>| Flow::continue_if(observe(q.env_step, q.samples, q.env)));
+    rollout_pusht_with(policy, env_config, seed, sample_seed, opts, &mut observer)
+}
+
+/// [`rollout_pusht`] with an observer in the loop (a monitor, a GIF writer, ...). It sees every hook
+/// before the recorder of the returned [`PushTRollout`]: a query it stops is not recorded.
+///
+/// # Errors
+/// [`PolicyError::Config`] when the policy does not take PushT's keypoints (20) and 2-D actions, or
+/// for a bad execution horizon; environment and policy errors.
+pub fn rollout_pusht_with<O: RolloutObserver<PushTEnv> + ?Sized>(
+    policy: &DiffusionPolicy,
+    env_config: &PushTConfig,
+    seed: u64,
+    sample_seed: u64,
+    opts: &RolloutOptions,
+    observer: &mut O,
+) -> Result<PushTRollout, PolicyError> {
     let pc = policy.config();
-    if pc.obs_key != "observation.keypoints" || pc.obs_dim != 20 || pc.action_dim != 2 {
+    if pc.obs_key != columns::OBSERVATION_KEYPOINTS {
         return Err(PolicyError::Config(format!(
-            "the PushT runner feeds observation.keypoints (20) and takes 2-D actions; the policy wants {} ({}) -> {}",
-            pc.obs_key, pc.obs_dim, pc.action_dim
+            "the PushT runner feeds {} ({PUSHT_OBS_DIM}) and takes {PUSHT_ACTION_DIM}-D actions; the policy wants {} ({}) -> {}",
+            columns::OBSERVATION_KEYPOINTS,
+            pc.obs_key,
+            pc.obs_dim,
+            pc.action_dim
+        )));
+    }
+    let sampler = opts.sampler.unwrap_or(pc.sampler);
+    let chunk_policy = policy.with_sampler(sampler);
+    rollout_pusht_chunks(&chunk_policy, env_config, seed, sample_seed, opts, observer)
+}
+
+/// A rollout of any [`ChunkPolicy`] over PushT's keypoints (`[20]`) and 2-D actions, recorded as
+/// [`rollout_pusht`] records it ([`RolloutOptions::sampler`] is the diffusion policy's and is ignored).
+///
+/// # Errors
+/// [`PolicyError::Config`] for other dimensions or a bad execution horizon; environment and policy
+/// errors.
+pub fn rollout_pusht_chunks<P, O>(
+    policy: &P,
+    env_config: &PushTConfig,
+    seed: u64,
+    sample_seed: u64,
+    opts: &RolloutOptions,
+    observer: &mut O,
+) -> Result<PushTRollout, PolicyError>
+where
+    P: ChunkPolicy + ?Sized,
+    O: RolloutObserver<PushTEnv> + ?Sized,
+{
+    if policy.obs_dim() != PUSHT_OBS_DIM || policy.action_dim() != PUSHT_ACTION_DIM {
+        return Err(PolicyError::Config(format!(
+            "the PushT runner feeds {} ({PUSHT_OBS_DIM}) and takes {PUSHT_ACTION_DIM}-D actions; the policy wants {} -> {}",
+            columns::OBSERVATION_KEYPOINTS,
+            policy.obs_dim(),
+            policy.action_dim()
         )));
     }
     let mut config = env_config.clone();
@@ -188,141 +264,147 @@ pub fn rollout_pusht_observed(
     config.observe_image = opts.frames;
     let mut env = PushTEnv::try_new(config)?;
     let mut rng = vigil_core::rng::seeded(sample_seed);
-    let mut obs = match opts.initial_state {
+    let obs = match opts.initial_state {
         Some(state) => env.reset_to_state(state, false, seed)?,
         None => env.reset(seed),
     };
-    let keypoints = |o: &vigil_envs::pusht::PushTObs| -> Vec<f32> {
-        o.keypoints.iter().map(|v| *v as f32).collect()
-    };
-    let mut history: Vec<Vec<f32>> = vec![keypoints(&obs); pc.n_obs_steps];
-    let sampler = opts.sampler.unwrap_or(pc.sampler);
-    let (h, a) = (pc.horizon, pc.action_dim);
-    let mut range = pc.executed_range();
-    if let Some(k) = opts.execution_horizon {
-        if k == 0 || range.start + k > h {
-            return Err(PolicyError::Config(format!(
-                "execution horizon {k} must be in 1..={} (horizon {h}, first executed index {})",
-                h - range.start,
-                range.start
-            )));
-        }
-        range = range.start..range.start + k;
-    }
-    let block_pose = |env: &PushTEnv| {
-        let p = env.sim_state().block;
-        [p.x, p.y, p.angle_rad]
-    };
-    let mut out = PushTRollout {
-        seed,
-        sample_seed,
-        variation: env_config.variation.name().to_string(),
-        env_steps: 0,
-        execution_horizon: range.len(),
-        success: false,
-        max_coverage: env.coverage(),
-        final_coverage: env.coverage(),
-        steps: Vec::new(),
-        actions: Vec::new(),
-        block_poses: vec![block_pose(&env)],
-        gif_frames: Vec::new(),
-    };
-    if opts.gif_size > 0 {
-        out.gif_frames.push(env.render(opts.gif_size, false));
-    }
-    let mut done = out.max_coverage >= opts.success_coverage;
-    out.success = done;
-    while !done && out.env_steps < opts.max_steps {
-        let window: Vec<f32> = history.concat();
-        let batch = policy.sample_with(&window, 1 + opts.samples, sampler, &mut rng)?;
-        let chunk = batch.sample(0).to_vec();
-        let samples = batch.as_slice()[h * a..].to_vec();
-        if !observe(out.env_steps, &samples, &env) {
-            break;
-        }
-        let state = obs.state.map(|v| v as f32);
-        let frame = obs.image.take();
-        let env_step = out.env_steps;
-        let mut executed = 0;
-        let (mut reward, mut success_now) = (0.0, false);
-        for i in range.clone() {
-            let action = [f64::from(chunk[i * a]), f64::from(chunk[i * a + 1])];
-            let step = env.step(&action)?;
-            out.actions.push([chunk[i * a], chunk[i * a + 1]]);
-            let [x, y, angle] = block_pose(&env);
-            let last = out.block_poses.last().map_or(angle, |p| p[2]);
-            // The step's rotation is far below half a turn.
-            let unwrapped = vigil_envs::pusht::geometry::unwrap_angle(last, angle);
-            out.block_poses.push([x, y, unwrapped]);
-            out.env_steps += 1;
-            executed += 1;
-            reward = step.reward;
-            out.final_coverage = step.info.coverage;
-            out.max_coverage = out.max_coverage.max(step.info.coverage);
-            if opts.gif_size > 0 {
-                out.gif_frames.push(env.render(opts.gif_size, true));
-            }
-            history.remove(0);
-            history.push(keypoints(&step.obs));
-            obs = step.obs;
-            if step.info.coverage >= opts.success_coverage {
-                success_now = true;
-                done = true;
-                break;
-            }
-            if step.truncated || out.env_steps >= opts.max_steps {
-                done = true;
-                break;
-            }
-        }
-        out.success |= success_now;
-        out.steps.push(InferenceStep {
-            env_step,
-            obs_window: window,
-            state,
-            chunk,
-            samples,
-            frame,
-            executed,
-            reward,
-            coverage: out.final_coverage,
-            success: success_now,
-        });
-    }
-    Ok(out)
+    let range = runner::executed_range(policy, opts.execution_horizon)?;
+    let mut recorder = PushTRecorder::new(seed, sample_seed, env_config, range.len(), opts);
+    runner::run_receding_horizon(
+        &mut env,
+        obs,
+        policy,
+        &PushTAdapter,
+        &opts.runner_options(),
+        &mut rng,
+        &mut (observer, &mut recorder),
+    )?;
+    Ok(recorder.into_rollout())
 }
 
-/// The dataset spec of recorded rollouts (see the module docs).
-pub fn rollout_spec(policy: &DiffusionPolicy, opts: &RolloutOptions) -> DatasetSpec {
-    let pc = policy.config();
-    let mut spec = DatasetSpec::new(10, "pusht")
-        .with_feature(
-            "observation.window",
-            FeatureSpec::new(DType::Float32, [pc.n_obs_steps, pc.obs_dim]),
-        )
-        .with_feature("observation.state", FeatureSpec::new(DType::Float32, [5]))
-        .with_feature(
-            "action.chunk",
-            FeatureSpec::new(DType::Float32, [pc.horizon, pc.action_dim]),
-        )
-        .with_feature("env_step", FeatureSpec::new(DType::Int64, [1]))
-        .with_feature("executed_steps", FeatureSpec::new(DType::Int64, [1]))
-        .with_feature("next.reward", FeatureSpec::new(DType::Float32, [1]))
-        .with_feature("next.coverage", FeatureSpec::new(DType::Float32, [1]))
-        .with_feature("next.success", FeatureSpec::new(DType::Bool, [1]));
-    if opts.samples > 0 {
-        spec = spec.with_feature(
-            "action.samples",
-            FeatureSpec::new(DType::Float32, [opts.samples, pc.horizon, pc.action_dim]),
-        );
+/// PushT's observation features (the keypoints, `[20]`) and actions (`[x, y]`) for the runner.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct PushTAdapter;
+
+impl EnvAdapter<PushTEnv> for PushTAdapter {
+    type Action = [f64; 2];
+
+    fn features(&self, obs: &PushTObs) -> Vec<f32> {
+        obs.keypoints.iter().map(|v| *v as f32).collect()
     }
-    if opts.frames {
-        spec = spec.with_feature(
-            "observation.image",
-            FeatureSpec::new(DType::Image, [96, 96, 3]),
-        );
+
+    fn action(&self, action: &[f32]) -> [f64; 2] {
+        [f64::from(action[0]), f64::from(action[1])]
     }
-    spec
+}
+
+/// The observer that records a PushT rollout into a [`PushTRollout`] (inference steps, executed
+/// actions, block poses, GIF frames) and ends the episode once coverage reaches
+/// [`RolloutOptions::success_coverage`] (also before the first query, when the reset already covers it).
+#[derive(Debug, Clone)]
+pub struct PushTRecorder {
+    rollout: PushTRollout,
+    success_coverage: f64,
+    gif_size: u32,
+}
+
+impl PushTRecorder {
+    /// A recorder of the episode of `seed` / `sample_seed` executing `execution_horizon` actions per
+    /// inference step.
+    pub fn new(
+        seed: u64,
+        sample_seed: u64,
+        env_config: &PushTConfig,
+        execution_horizon: usize,
+        opts: &RolloutOptions,
+    ) -> Self {
+        Self {
+            rollout: PushTRollout {
+                seed,
+                sample_seed,
+                variation: env_config.variation.name().to_string(),
+                env_steps: 0,
+                execution_horizon,
+                success: false,
+                max_coverage: 0.0,
+                final_coverage: 0.0,
+                steps: Vec::new(),
+                actions: Vec::new(),
+                block_poses: Vec::new(),
+                gif_frames: Vec::new(),
+                control_hz: 0.0,
+            },
+            success_coverage: opts.success_coverage,
+            gif_size: opts.gif_size,
+        }
+    }
+
+    /// The recorded rollout.
+    pub fn into_rollout(self) -> PushTRollout {
+        self.rollout
+    }
+}
+
+fn block_pose(env: &PushTEnv) -> [f64; 3] {
+    let p = env.sim_state().block;
+    [p.x, p.y, p.angle_rad]
+}
+
+impl RolloutObserver<PushTEnv> for PushTRecorder {
+    fn begin(&mut self, env: &PushTEnv, _obs: &PushTObs) -> Flow {
+        let r = &mut self.rollout;
+        r.max_coverage = env.coverage();
+        r.final_coverage = env.coverage();
+        r.block_poses.push(block_pose(env));
+        r.control_hz = env.control_hz();
+        if self.gif_size > 0 {
+            r.gif_frames.push(env.render(self.gif_size, false));
+        }
+        r.success = r.max_coverage >= self.success_coverage;
+        Flow::continue_if(!r.success)
+    }
+
+    fn before_execute(&mut self, q: &Query<'_, PushTEnv>) -> Flow {
+        self.rollout.steps.push(InferenceStep {
+            env_step: q.env_step,
+            obs_window: q.obs_window.to_vec(),
+            state: q.obs.state.map(|v| v as f32),
+            chunk: q.chunk.to_vec(),
+            samples: q.samples.to_vec(),
+            frame: q.obs.image.clone(),
+            executed: 0,
+            reward: 0.0,
+            coverage: self.rollout.final_coverage,
+            success: false,
+        });
+        Flow::Continue
+    }
+
+    fn after_step(&mut self, x: &Executed<'_, PushTEnv>) -> Flow {
+        let r = &mut self.rollout;
+        r.actions.push([x.action[0], x.action[1]]);
+        let [bx, by, angle] = block_pose(x.env);
+        let last = r.block_poses.last().map_or(angle, |p| p[2]);
+        // The step's rotation is far below half a turn.
+        let unwrapped = vigil_envs::pusht::geometry::unwrap_angle(last, angle);
+        r.block_poses.push([bx, by, unwrapped]);
+        r.env_steps = x.env_steps;
+        let coverage = x.step.info.coverage;
+        r.final_coverage = coverage;
+        r.max_coverage = r.max_coverage.max(coverage);
+        if self.gif_size > 0 {
+            r.gif_frames.push(x.env.render(self.gif_size, true));
+        }
+        let reached = coverage >= self.success_coverage;
+        r.success |= reached;
+        if let Some(step) = r.steps.last_mut() {
+            step.executed += 1;
+            step.reward = x.step.reward;
+            step.coverage = coverage;
+            step.success = reached;
+        }
+        Flow::continue_if(!reached)
+    }
 }
 
 /// The episode buffer of a rollout (see the module docs).
@@ -336,58 +418,58 @@ pub fn rollout_buffer(
     let mut b = EpisodeBuffer::new(PUSHT_TASK);
     b.success = Some(r.success);
     b.set(
-        "observation.window",
+        columns::OBSERVATION_WINDOW,
         r.steps
             .iter()
             .flat_map(|s| s.obs_window.iter().copied())
             .collect::<Vec<f32>>(),
     );
     b.set(
-        "observation.state",
+        columns::OBSERVATION_STATE,
         r.steps.iter().flat_map(|s| s.state).collect::<Vec<f32>>(),
     );
     b.set(
-        "action.chunk",
+        columns::ACTION_CHUNK,
         r.steps
             .iter()
             .flat_map(|s| s.chunk.iter().copied())
             .collect::<Vec<f32>>(),
     );
     b.set(
-        "env_step",
+        columns::ENV_STEP,
         r.steps
             .iter()
             .map(|s| s.env_step as i64)
             .collect::<Vec<i64>>(),
     );
     b.set(
-        "executed_steps",
+        columns::EXECUTED_STEPS,
         r.steps
             .iter()
             .map(|s| s.executed as i64)
             .collect::<Vec<i64>>(),
     );
     b.set(
-        "next.reward",
+        columns::NEXT_REWARD,
         r.steps
             .iter()
             .map(|s| s.reward as f32)
             .collect::<Vec<f32>>(),
     );
     b.set(
-        "next.coverage",
+        columns::NEXT_COVERAGE,
         r.steps
             .iter()
             .map(|s| s.coverage as f32)
             .collect::<Vec<f32>>(),
     );
     b.set(
-        "next.success",
+        columns::NEXT_SUCCESS,
         r.steps.iter().map(|s| s.success).collect::<Vec<bool>>(),
     );
     if opts.samples > 0 {
         b.set(
-            "action.samples",
+            columns::ACTION_SAMPLES,
             r.steps
                 .iter()
                 .flat_map(|s| s.samples.iter().copied())
@@ -403,7 +485,7 @@ pub fn rollout_buffer(
             };
             pngs.push(png);
         }
-        b.set("observation.image", ColumnData::Image(pngs));
+        b.set(columns::OBSERVATION_IMAGE, ColumnData::Image(pngs));
     }
     b.extra.insert("seed".into(), r.seed.into());
     b.extra.insert("sample_seed".into(), r.sample_seed.into());
@@ -418,4 +500,21 @@ pub fn rollout_buffer(
     b.extra
         .insert("success_coverage".into(), json!(opts.success_coverage));
     Ok(b)
+}
+
+/// Writes the GIF of a rollout recorded with `gif_size > 0` into `dir` (created if needed) as
+/// `seed<seed>_<success|failure>.gif`, at the environment's control rate; returns its path.
+///
+/// # Errors
+/// [`PolicyError::Io`] when `dir` cannot be created; encoding and write errors (a rollout without
+/// frames has none to write).
+pub fn write_rollout_gif(dir: &Path, r: &PushTRollout) -> Result<PathBuf, PolicyError> {
+    let outcome = if r.success { "success" } else { "failure" };
+    let path = dir.join(format!("seed{}_{outcome}.gif", r.seed));
+    std::fs::create_dir_all(dir).map_err(|source| PolicyError::Io {
+        path: dir.to_path_buf(),
+        source,
+    })?;
+    vigil_envs::pusht::write_gif(&path, &r.gif_frames, r.control_hz)?;
+    Ok(path)
 }

@@ -491,3 +491,91 @@ fn load_state(path: &Path, template: &ParamSet, cfg: &TrainConfig) -> Result<Sta
     ema.weights = ema_w;
     Ok(State { params, opt, ema })
 }
+
+/// Plots a training run's `loss.csv` (step, loss, lr) as a log-scale curve into `png`: the per-step
+/// loss and its `window`-step moving mean (at most 2,000 points each).
+///
+/// # Errors
+/// [`PolicyError::Io`] when the CSV cannot be read, [`PolicyError::Report`] when the plot cannot be
+/// drawn or written.
+pub fn write_loss_plot(csv: &Path, png: &Path, window: usize) -> Result<(), PolicyError> {
+    let text = std::fs::read_to_string(csv).map_err(|source| PolicyError::Io {
+        path: csv.to_path_buf(),
+        source,
+    })?;
+    let rows = parse_loss_csv(&text);
+    let smooth = moving_mean(&rows, window.max(1));
+    let stride = (rows.len() / 2000).max(1);
+    let plot = vigil_report::LinePlot {
+        title: "diffusion policy training loss (epsilon MSE)".into(),
+        x_label: "step".into(),
+        y_label: "loss".into(),
+        log_y: true,
+        series: vec![
+            vigil_report::Series {
+                label: "minibatch".into(),
+                points: rows.iter().step_by(stride).copied().collect(),
+                band: Vec::new(),
+            },
+            vigil_report::Series {
+                label: format!("{window}-step mean"),
+                points: smooth.iter().step_by(stride).copied().collect(),
+                band: Vec::new(),
+            },
+        ],
+    };
+    plot.write_png(png, 900, 500)?;
+    Ok(())
+}
+
+/// `(step, loss)` of every parseable row of a `loss.csv` (after its header).
+fn parse_loss_csv(text: &str) -> Vec<(f64, f64)> {
+    text.lines()
+        .skip(1)
+        .filter_map(|l| {
+            let mut it = l.split(',');
+            Some((it.next()?.parse().ok()?, it.next()?.parse().ok()?))
+        })
+        .collect()
+}
+
+/// The trailing `window`-row mean of the losses (fewer rows at the start).
+fn moving_mean(rows: &[(f64, f64)], window: usize) -> Vec<(f64, f64)> {
+    let mut smooth = Vec::with_capacity(rows.len());
+    let mut sum = 0.0;
+    for (i, (x, y)) in rows.iter().enumerate() {
+        sum += y;
+        if i >= window {
+            sum -= rows[i - window].1;
+        }
+        smooth.push((*x, sum / (i + 1).min(window) as f64));
+    }
+    smooth
+}
+
+#[cfg(test)]
+mod loss_plot_tests {
+    use super::*;
+
+    #[test]
+    fn the_loss_csv_is_parsed_and_smoothed() {
+        let rows = parse_loss_csv("step,loss,lr\n1,4.0,0.1\n2,2.0,0.1\nbad\n3,0.0,0.1\n");
+        assert_eq!(rows, [(1.0, 4.0), (2.0, 2.0), (3.0, 0.0)]);
+        assert_eq!(moving_mean(&rows, 2), [(1.0, 4.0), (2.0, 3.0), (3.0, 1.0)]);
+    }
+
+    #[test]
+    fn the_plot_is_written_and_a_missing_csv_is_named() {
+        let dir = tempfile::tempdir().unwrap();
+        let csv = dir.path().join("loss.csv");
+        let text: String = std::iter::once("step,loss,lr\n".to_owned())
+            .chain((1..=50).map(|s| format!("{s},{},0.001\n", 1.0 / f64::from(s))))
+            .collect();
+        std::fs::write(&csv, text).unwrap();
+        let png = dir.path().join("loss.png");
+        write_loss_plot(&csv, &png, 10).unwrap();
+        assert!(std::fs::metadata(&png).unwrap().len() > 0);
+        let err = write_loss_plot(&dir.path().join("none.csv"), &png, 10).unwrap_err();
+        assert!(err.to_string().contains("none.csv"), "{err}");
+    }
+}

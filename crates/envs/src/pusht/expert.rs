@@ -609,6 +609,12 @@ impl PushTExpert {
 
     /// Plans one primitive and queues its actions.
     fn plan(&mut self, env: &PushTEnv) {
+        let _span = tracing::debug_span!(
+            "expert_plan",
+            env_step = env.elapsed_steps(),
+            quality = self.config.quality.name()
+        )
+        .entered();
         let ctx = PlanContext::new(env, &self.config);
         let budget = env
             .max_episode_steps()
