@@ -311,6 +311,10 @@ mod tests {
         }
     }
 
+    fn finish_via<O: RolloutObserver<Line>>(mut o: O, env: &Line, end: &RolloutEnd) {
+        o.finish(env, end);
+    }
+
     #[test]
     fn a_pair_stops_a_query_before_the_second_sees_it() {
         let (env, obs) = (Line, 0.0);
@@ -340,7 +344,7 @@ mod tests {
             inference_steps: 1,
             reason: StopReason::Observer,
         };
-        (&mut pair).finish(&env, &end);
+        finish_via(&mut pair, &env, &end);
         assert_eq!(pair.1.finished, Some(end));
     }
 

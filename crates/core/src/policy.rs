@@ -133,19 +133,18 @@ mod tests {
 
     #[test]
     fn a_reference_is_a_chunk_policy_and_sampling_follows_the_rng() {
-        fn shape_of(p: impl ChunkPolicy, rng: &mut dyn RngCore) -> [usize; 3] {
-            p.sample_chunks(&[1.0, 3.0], 4, rng).unwrap().shape()
+        fn sample_via<P: ChunkPolicy>(p: P, seed: u64) -> ChunkBatch {
+            p.sample_chunks(&[1.0, 3.0], 2, &mut crate::rng::seeded(seed))
+                .unwrap()
         }
-        let mut rng = crate::rng::seeded(3);
-        assert_eq!(shape_of(&MeanPolicy, &mut rng), [4, 3, 1]);
-        let a = MeanPolicy
-            .sample_chunks(&[1.0, 3.0], 2, &mut crate::rng::seeded(5))
-            .unwrap();
-        let b = (&MeanPolicy)
-            .sample_chunks(&[1.0, 3.0], 2, &mut crate::rng::seeded(5))
-            .unwrap();
-        assert_eq!(a, b, "same stream, same chunks");
+        fn range_via<P: ChunkPolicy>(p: P) -> Range<usize> {
+            p.executed_range()
+        }
+        let a = sample_via(MeanPolicy, 5);
+        assert_eq!(a.shape(), [2, 3, 1]);
+        assert_eq!(a, sample_via(&MeanPolicy, 5), "same stream, same chunks");
+        assert_ne!(a, sample_via(&MeanPolicy, 6));
         assert!(a.as_slice().iter().all(|v| (2.0..3.0).contains(v)));
-        assert_eq!((&MeanPolicy).executed_range(), 1..3);
+        assert_eq!(range_via(&MeanPolicy), 1..3);
     }
 }
