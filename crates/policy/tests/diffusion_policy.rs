@@ -289,7 +289,8 @@ fn rollouts_execute_pred_1_to_9_and_record_the_documented_columns() {
     }
 
     let dir = tmp.path().join("rollouts");
-    let mut w = DatasetWriter::create(&dir, rollout_spec(&policy, &PushTConfig::default(), &opts)).unwrap();
+    let mut w =
+        DatasetWriter::create(&dir, rollout_spec(&policy, &PushTConfig::default(), &opts)).unwrap();
     w.add_episode(&rollout_buffer(&r, &opts).unwrap()).unwrap();
     w.finish().unwrap();
     let report = vigil_data::validate(&dir).unwrap();
