@@ -371,3 +371,171 @@ fn collect_and_expert_run_the_same_episodes() {
         .collect();
     assert_eq!(report["failed_seeds"], serde_json::json!(failed));
 }
+
+/// Issue 13: `rollout`, `collect`, `eval` and `expert` write what the binary before the move wrote
+/// (`crates/policy/tests/fixtures`, commands in its README), byte for byte. Skipped, only in
+/// `meta/vigil_run.json`: the command line and the version; in the `--json` outputs: `seconds`.
+#[test]
+fn issue_13_outputs_are_byte_identical_to_v0() {
+    use sha2::Digest as _;
+    #[cfg(target_arch = "x86_64")]
+    let recorded_cpu_class = std::arch::is_x86_feature_detected!("avx512f");
+    #[cfg(not(target_arch = "x86_64"))]
+    let recorded_cpu_class = false;
+    if !recorded_cpu_class {
+        eprintln!(
+            "skipped: the v0 fixtures were recorded on an x86-64 CPU with AVX-512 (gemm kernels)"
+        );
+        return;
+    }
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
+    let fixtures = root.join("crates/policy/tests/fixtures");
+    let tmp = tempfile::tempdir().unwrap();
+    let t = |name: &str| tmp.path().join(name).to_string_lossy().into_owned();
+    // From the repository root, so that `--policy models/pusht-dp` is recorded as in v0.
+    let run = |args: &[&str]| {
+        let o = std::process::Command::new(env!("CARGO_BIN_EXE_vigil"))
+            .args(args)
+            .current_dir(&root)
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{args:?}: {}", stderr(&o));
+        stdout(&o)
+    };
+    let dp = ["--policy", "models/pusht-dp"];
+    let rollout = ["rollout", "pusht", "--seed", "7", "--batch", "2"];
+    let (a, a_gifs) = (t("rollout-v0"), t("rollout-v0-gifs"));
+    run(&[
+        &rollout[..],
+        &dp,
+        &["--episodes", "3", "--out", &a, "--gif-dir", &a_gifs],
+    ]
+    .concat());
+    let (b, b_gifs) = (t("rollout-v0-frames"), t("rollout-v0-frames-gifs"));
+    let ood = [
+        "--variation",
+        "scale-ood",
+        "--execution-horizon",
+        "5",
+        "--sampler",
+        "ddim-5",
+    ];
+    let b_args = [
+        "--episodes",
+        "1",
+        "--frames",
+        "--threads",
+        "1",
+        "--out",
+        &b,
+        "--gif-dir",
+        &b_gifs,
+    ];
+    run(&[&rollout[..], &dp, &ood, &b_args].concat());
+    run(&[
+        "collect",
+        "pusht",
+        "--episodes",
+        "2",
+        "--seed",
+        "3",
+        "--out",
+        &t("collect-v0"),
+    ]);
+    let medium = ["--quality", "medium", "--images", "--out"];
+    run(&[
+        &["collect", "pusht", "--episodes", "1", "--seed", "5"][..],
+        &medium,
+        &[&t("collect-v0-images")],
+    ]
+    .concat());
+    let eval = ["eval", "pusht", "--seed", "7", "--json"];
+    let eval_out = run(&[&eval[..], &dp, &["--episodes", "3"]].concat());
+    let eval_ood = run(&[&eval[..], &dp, &["--episodes", "2"], &ood].concat());
+    let expert = run(&[
+        "expert",
+        "pusht",
+        "--episodes",
+        "3",
+        "--seed",
+        "3",
+        "--json",
+    ]);
+
+    let sha = |path: &std::path::Path| {
+        let d = sha2::Sha256::digest(std::fs::read(path).unwrap());
+        d.iter().map(|b| format!("{b:02x}")).collect::<String>()
+    };
+    let sums = std::fs::read_to_string(fixtures.join("v0.sha256")).unwrap();
+    for (expected, rel) in sums.lines().filter_map(|l| l.split_once("  ")) {
+        assert_eq!(
+            sha(&tmp.path().join(rel)),
+            expected,
+            "{rel} differs from v0"
+        );
+    }
+    for rel in [
+        "data/chunk-000/episode_000000.parquet",
+        "data/chunk-000/episode_000001.parquet",
+        "data/chunk-000/episode_000002.parquet",
+        "meta/episodes.jsonl",
+        "meta/episodes_stats.jsonl",
+        "meta/info.json",
+        "meta/tasks.jsonl",
+    ] {
+        let (now, v0) = (
+            tmp.path().join("rollout-v0").join(rel),
+            fixtures.join("rollout-v0").join(rel),
+        );
+        assert!(
+            std::fs::read(now).unwrap() == std::fs::read(v0).unwrap(),
+            "rollout-v0/{rel} differs from v0"
+        );
+    }
+    let without_command = |path: std::path::PathBuf| {
+        let mut v: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap();
+        let map = v.as_object_mut().unwrap();
+        assert!(map.remove("command").is_some() && map.remove("vigil_version").is_some());
+        v
+    };
+    for (name, v0) in [
+        (
+            "rollout-v0",
+            fixtures.join("rollout-v0/meta/vigil_run.json"),
+        ),
+        (
+            "rollout-v0-frames",
+            fixtures.join("runs/rollout-v0-frames.json"),
+        ),
+        ("collect-v0", fixtures.join("runs/collect-v0.json")),
+        (
+            "collect-v0-images",
+            fixtures.join("runs/collect-v0-images.json"),
+        ),
+    ] {
+        let now = tmp.path().join(name).join("meta/vigil_run.json");
+        assert_eq!(
+            without_command(now),
+            without_command(v0),
+            "{name}/meta/vigil_run.json"
+        );
+    }
+    // The JSON lines byte for byte (key order included), the wall-clock `seconds` set to 0.
+    let zero_seconds = |text: &str| {
+        let (head, tail) = text
+            .trim_end()
+            .split_once("\"seconds\":")
+            .expect("a seconds field");
+        let rest = tail.find([',', '}']).map_or("", |i| &tail[i..]);
+        format!("{head}\"seconds\":0{rest}")
+    };
+    for (now, name) in [
+        (eval_out, "eval"),
+        (eval_ood, "eval-ood"),
+        (expert, "expert"),
+    ] {
+        let v0 = std::fs::read_to_string(fixtures.join(format!("runs/{name}.json"))).unwrap();
+        assert_eq!(zero_seconds(&now), zero_seconds(&v0), "{name} --json");
+    }
+}
