@@ -464,7 +464,10 @@ fn issue_13_outputs_are_byte_identical_to_v0() {
 
     let sha = |path: &std::path::Path| {
         let d = sha2::Sha256::digest(std::fs::read(path).unwrap());
-        d.iter().map(|b| format!("{b:02x}")).collect::<String>()
+        d.iter().fold(String::new(), |mut s, b| {
+            let _ = std::fmt::Write::write_fmt(&mut s, format_args!("{b:02x}"));
+            s
+        })
     };
     let sums = std::fs::read_to_string(fixtures.join("v0.sha256")).unwrap();
     for (expected, rel) in sums.lines().filter_map(|l| l.split_once("  ")) {

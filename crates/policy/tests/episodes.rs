@@ -9,7 +9,9 @@ use vigil_core::{BoxError, Flow, RolloutObserver};
 use vigil_envs::pusht::{PushTConfig, PushTEnv, PushTObs};
 use vigil_policy::PolicyError;
 use vigil_policy::diffusion::DiffusionPolicy;
-use vigil_policy::episodes::{EpisodeSet, EvalSummary, FnObservers, Unobserved, run_episodes};
+use vigil_policy::episodes::{
+    EpisodeSet, EvalSummary, FnObservers, ObserverFactory, Unobserved, run_episodes,
+};
 use vigil_policy::modes::{ModesConfig, pusht_modes};
 use vigil_policy::rollout::{PushTRollout, RolloutOptions, rollout_pusht, rollout_pusht_with};
 
@@ -32,24 +34,40 @@ fn short_set(episodes: usize) -> EpisodeSet {
 }
 
 /// Counts queries per episode and stops episode `stop_episode` at its inference step 2.
-fn counting(
+struct Counting {
     stop_episode: usize,
-) -> FnObservers<
-    (usize, usize),
-    (u64, usize),
-    impl Fn(usize, u64) -> Result<(usize, usize), BoxError> + Sync,
-    impl Fn(&mut (usize, usize), &Query<'_, PushTEnv>) -> Flow + Clone + Sync,
-    impl Fn((usize, usize), usize, &PushTRollout) -> Result<(u64, usize), BoxError> + Sync,
-> {
-    FnObservers::new(
-        |index, _seed| Ok((index, 0)),
-        move |state: &mut (usize, usize), q: &Query<'_, PushTEnv>| {
-            assert_eq!(q.samples.len(), 16 * 2, "B = 1: [1, h, A]");
-            state.1 += 1;
-            Flow::continue_if(!(state.0 == stop_episode && q.inference_step == 2))
-        },
-        |state: (usize, usize), _index, r: &PushTRollout| Ok((r.seed, state.1)),
-    )
+}
+
+/// One episode of [`Counting`]: its index and the queries seen.
+struct Count {
+    index: usize,
+    stop_episode: usize,
+    queries: usize,
+}
+
+impl RolloutObserver<PushTEnv> for Count {
+    fn before_execute(&mut self, q: &Query<'_, PushTEnv>) -> Flow {
+        assert_eq!(q.samples.len(), 16 * 2, "B = 1: [1, h, A]");
+        self.queries += 1;
+        Flow::continue_if(!(self.index == self.stop_episode && q.inference_step == 2))
+    }
+}
+
+impl ObserverFactory for Counting {
+    type Observer = Count;
+    type Record = (u64, usize);
+
+    fn start(&self, index: usize, _seed: u64) -> Result<Count, BoxError> {
+        Ok(Count {
+            index,
+            stop_episode: self.stop_episode,
+            queries: 0,
+        })
+    }
+
+    fn finish(&self, o: Count, _index: usize, r: &PushTRollout) -> Result<(u64, usize), BoxError> {
+        Ok((r.seed, o.queries))
+    }
 }
 
 #[test]
@@ -61,7 +79,14 @@ fn episodes_are_seeded_whatever_the_threads_and_each_gets_its_observer() {
         assert_eq!(p.total, 3);
         done.fetch_max(p.done, Ordering::Relaxed);
     };
-    let one = run_episodes(&policy, &set, Some(1), &counting(1), &on_progress).unwrap();
+    let one = run_episodes(
+        &policy,
+        &set,
+        Some(1),
+        &Counting { stop_episode: 1 },
+        &on_progress,
+    )
+    .unwrap();
     assert_eq!(done.load(Ordering::Relaxed), 3);
     let two = run_episodes(&policy, &set, Some(2), &Unobserved, &|_| {}).unwrap();
     let seeds: Vec<u64> = one.iter().map(|(r, _)| r.seed).collect();

@@ -256,6 +256,15 @@ fn the_runner_drives_a_point_on_a_line_with_a_hand_written_chunk_policy() {
     assert_ne!(other.steps, log.steps);
 }
 
+/// Stops at the start.
+struct Refuse;
+
+impl RolloutObserver<Point> for Refuse {
+    fn begin(&mut self, _env: &Point, _obs: &f64) -> Flow {
+        Flow::Stop
+    }
+}
+
 #[test]
 fn observers_stop_before_a_chunk_runs_or_after_a_step() {
     let mut log = Log {
@@ -278,12 +287,6 @@ fn observers_stop_before_a_chunk_runs_or_after_a_step() {
     assert_eq!((end.env_steps, end.reason), (3, StopReason::Observer));
 
     // An observer that stops at the start: no query at all.
-    struct Refuse;
-    impl RolloutObserver<Point> for Refuse {
-        fn begin(&mut self, _env: &Point, _obs: &f64) -> Flow {
-            Flow::Stop
-        }
-    }
     let (mut env, obs) = point(8, 100, false);
     let mut rng = vigil_core::rng::seeded(0);
     let end = run_receding_horizon(
