@@ -132,7 +132,7 @@ pub fn run_collect(command: CollectCommand) -> anyhow::Result<ExitCode> {
     let started = Instant::now();
     let line = std::env::args().collect::<Vec<_>>().join(" ");
     let summaries = collect(&args, &line)?;
-    let n = summaries.len().max(1) as f64;
+    let mean = |v: Vec<f64>| vigil_core::stats::mean_std(&v).map_or(0.0, |(mean, _)| mean);
     let successes = summaries.iter().filter(|s| s.success).count();
     let failed: Vec<u64> = summaries
         .iter()
@@ -144,8 +144,8 @@ pub fn run_collect(command: CollectCommand) -> anyhow::Result<ExitCode> {
         args.out.display(),
         summaries.len(),
         successes,
-        summaries.iter().map(|s| s.steps as f64).sum::<f64>() / n,
-        summaries.iter().map(|s| s.max_coverage).sum::<f64>() / n,
+        mean(summaries.iter().map(|s| s.steps as f64).collect()),
+        mean(summaries.iter().map(|s| s.max_coverage).collect()),
         started.elapsed().as_secs_f64(),
     );
     if !failed.is_empty() {

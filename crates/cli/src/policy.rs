@@ -357,15 +357,13 @@ pub fn run_rollout(command: RolloutCommand) -> anyhow::Result<ExitCode> {
     };
     let set = episode_set(&args.run, &opts)?;
     let policy = load_policy(&args.run.policy)?;
-    let spec = vigil_policy::rollout::rollout_spec(&policy, &set.env, &opts);
-    let mut writer = vigil_data::DatasetWriter::create_with(
+    let mut writer = vigil_policy::rollout::create_rollout_dataset(
         &args.out,
-        spec,
-        vigil_data::WriteOptions {
-            overwrite: args.overwrite,
-        },
-    )
-    .with_context(|| format!("creating dataset {}", args.out.display()))?;
+        &policy,
+        &set.env,
+        &opts,
+        args.overwrite,
+    )?;
     let live = LiveSentinel::from_args(
         args.stac.as_deref(),
         args.joint.as_deref(),
@@ -384,19 +382,9 @@ pub fn run_rollout(command: RolloutCommand) -> anyhow::Result<ExitCode> {
     if let Some(live) = &live {
         write_sentinel_records(writer.staging_dir(), live, &records)?;
     }
-    for r in &rollouts {
-        let buffer = vigil_policy::rollout::rollout_buffer(r, &opts)?;
-        writer
-            .add_episode(&buffer)
-            .with_context(|| format!("writing the episode of seed {}", r.seed))?;
-        if let Some(dir) = &args.gif_dir {
-            vigil_policy::rollout::write_rollout_gif(dir, r)?;
-        }
-    }
+    vigil_policy::rollout::write_rollouts(&mut writer, &rollouts, &opts, args.gif_dir.as_deref())?;
     write_run_file(writer.staging_dir(), &args, &opts)?;
-    writer
-        .finish()
-        .with_context(|| format!("publishing {}", args.out.display()))?;
+    writer.finish()?;
     let s = EvalSummary::of(&rollouts, &set, start.elapsed().as_secs_f64());
     eprintln!(
         "wrote {}: {} episodes, success {:.1} % ({}), {} sampled chunks per inference step, {:.1} s",

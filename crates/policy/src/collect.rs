@@ -15,6 +15,7 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use serde_json::json;
 use vigil_core::Env as _;
+use vigil_core::stats::mean_std;
 use vigil_data::{ColumnData, DatasetWriter, EpisodeBuffer, columns};
 use vigil_envs::pusht::expert::{EpisodeResult, ExpertConfig, PushTExpert, run_episode};
 use vigil_envs::pusht::{PushTConfig, PushTEnv, Variation};
@@ -398,11 +399,12 @@ pub fn evaluate_expert(
     });
     let results: Vec<_> = results.into_iter().collect::<Result<_, _>>()?;
     let n = results.len().max(1) as f64;
+    let mean = |v: Vec<f64>| mean_std(&v).map_or(0.0, |(mean, _)| mean);
     Ok(ExpertReport {
         success_rate: results.iter().filter(|r| r.success).count() as f64 / n,
-        mean_coverage: results.iter().map(|r| r.max_coverage).sum::<f64>() / n,
-        mean_final_coverage: results.iter().map(|r| r.final_coverage).sum::<f64>() / n,
-        mean_steps: results.iter().map(|r| r.steps as f64).sum::<f64>() / n,
+        mean_coverage: mean(results.iter().map(|r| r.max_coverage).collect()),
+        mean_final_coverage: mean(results.iter().map(|r| r.final_coverage).collect()),
+        mean_steps: mean(results.iter().map(|r| r.steps as f64).collect()),
         episodes: results.len(),
         seed: run.seed,
         quality: run.expert.quality.name().to_owned(),

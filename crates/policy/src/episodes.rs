@@ -14,6 +14,7 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use vigil_core::observer::Query;
+use vigil_core::stats::mean_std;
 use vigil_core::{BoxError, Flow, RolloutObserver};
 use vigil_envs::pusht::{PushTConfig, PushTEnv};
 
@@ -269,15 +270,16 @@ impl EvalSummary {
     pub fn of(rollouts: &[PushTRollout], set: &EpisodeSet, seconds: f64) -> Self {
         let n = rollouts.len().max(1) as f64;
         let successes = rollouts.iter().filter(|r| r.success).count();
+        let mean = |v: Vec<f64>| mean_std(&v).map_or(0.0, |(mean, _)| mean);
         Self {
             success_rate: successes as f64 / n,
-            mean_max_coverage: rollouts.iter().map(|r| r.max_coverage).sum::<f64>() / n,
+            mean_max_coverage: mean(rollouts.iter().map(|r| r.max_coverage).collect()),
             episodes: rollouts.len(),
             successes,
             success_criterion: set.options.success_criterion(),
             variation: set.env.variation.name().to_owned(),
             first_seed: set.first_seed,
-            mean_env_steps: rollouts.iter().map(|r| r.env_steps as f64).sum::<f64>() / n,
+            mean_env_steps: mean(rollouts.iter().map(|r| r.env_steps as f64).collect()),
             failed_seeds: rollouts
                 .iter()
                 .filter(|r| !r.success)

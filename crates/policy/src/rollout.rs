@@ -29,7 +29,7 @@ use serde::{Deserialize, Serialize};
 use serde_json::json;
 use vigil_core::observer::{Executed, OnQuery, Query};
 use vigil_core::{ChunkPolicy, Env as _, Flow, RolloutObserver};
-use vigil_data::{ColumnData, EpisodeBuffer, columns};
+use vigil_data::{ColumnData, DatasetWriter, EpisodeBuffer, WriteOptions, columns};
 use vigil_envs::pusht::{PushTConfig, PushTEnv, PushTObs, RgbImage};
 use vigil_nn::scheduler::Sampler;
 
@@ -517,4 +517,50 @@ pub fn write_rollout_gif(dir: &Path, r: &PushTRollout) -> Result<PathBuf, Policy
     })?;
     vigil_envs::pusht::write_gif(&path, &r.gif_frames, r.control_hz)?;
     Ok(path)
+}
+
+/// Creates (atomically, in a staging directory) the dataset of recorded rollouts of `policy` on
+/// `env_config` at `out` ([`rollout_spec`]); add episodes with [`write_rollouts`].
+///
+/// # Errors
+/// Dataset errors (e.g. `out` exists and `overwrite` is not set), naming the path.
+pub fn create_rollout_dataset(
+    out: &Path,
+    policy: &DiffusionPolicy,
+    env_config: &PushTConfig,
+    opts: &RolloutOptions,
+    overwrite: bool,
+) -> Result<DatasetWriter, PolicyError> {
+    let spec = rollout_spec(policy, env_config, opts);
+    Ok(DatasetWriter::create_with(
+        out,
+        spec,
+        WriteOptions { overwrite },
+    )?)
+}
+
+/// Appends `rollouts` to `writer` as episodes ([`rollout_buffer`]), and writes each one's GIF into
+/// `gif_dir` when given ([`write_rollout_gif`]).
+///
+/// # Errors
+/// [`PolicyError::Episode`] naming the episode whose buffer, write or GIF failed.
+pub fn write_rollouts(
+    writer: &mut DatasetWriter,
+    rollouts: &[PushTRollout],
+    opts: &RolloutOptions,
+    gif_dir: Option<&Path>,
+) -> Result<(), PolicyError> {
+    for (index, r) in rollouts.iter().enumerate() {
+        let episode = |source: PolicyError| PolicyError::Episode {
+            index,
+            seed: r.seed,
+            source: Box::new(source),
+        };
+        let buffer = rollout_buffer(r, opts).map_err(episode)?;
+        writer.add_episode(&buffer).map_err(|e| episode(e.into()))?;
+        if let Some(dir) = gif_dir {
+            write_rollout_gif(dir, r).map_err(episode)?;
+        }
+    }
+    Ok(())
 }

@@ -9,12 +9,11 @@
 use std::path::{Path, PathBuf};
 
 use sha2::{Digest as _, Sha256};
-use vigil_data::{DatasetWriter, WriteOptions};
 use vigil_envs::pusht::{PushTConfig, Variation};
 use vigil_nn::scheduler::Sampler;
 use vigil_policy::diffusion::DiffusionPolicy;
 use vigil_policy::episodes::{EpisodeSet, Unobserved, run_episodes};
-use vigil_policy::rollout::{RolloutOptions, rollout_buffer, rollout_spec, write_rollout_gif};
+use vigil_policy::rollout::{RolloutOptions, create_rollout_dataset, write_rollouts};
 
 fn fixtures() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures")
@@ -47,16 +46,13 @@ fn record(
     threads: Option<usize>,
 ) {
     let policy = shipped_policy();
-    let spec = rollout_spec(&policy, &set.env, opts);
-    let mut writer =
-        DatasetWriter::create_with(out, spec, WriteOptions { overwrite: false }).unwrap();
-    let rollouts = run_episodes(&policy, set, threads, &Unobserved, &|_| {}).unwrap();
-    for (r, ()) in &rollouts {
-        writer
-            .add_episode(&rollout_buffer(r, opts).unwrap())
-            .unwrap();
-        write_rollout_gif(gifs, r).unwrap();
-    }
+    let mut writer = create_rollout_dataset(out, &policy, &set.env, opts, false).unwrap();
+    let rollouts: Vec<_> = run_episodes(&policy, set, threads, &Unobserved, &|_| {})
+        .unwrap()
+        .into_iter()
+        .map(|(r, ())| r)
+        .collect();
+    write_rollouts(&mut writer, &rollouts, opts, Some(gifs)).unwrap();
     writer.finish().unwrap();
 }
 
