@@ -1,6 +1,8 @@
 //! Receding-horizon rollouts of a diffusion policy on PushT, and their recording.
 //!
-//! At every inference step the runner samples `1 + B` chunks in one batch: chunk 0 is executed
+//! The loop is the generic [`runner::run_receding_horizon`] with [`PushTAdapter`] (keypoints in,
+//! `[x, y]` out) and [`PushTRecorder`] as the last observer; a caller's observer (a monitor, a GIF
+//! writer) runs before the recorder ([`rollout_pusht_with`]). At every inference step the runner samples `1 + B` chunks in one batch: chunk 0 is executed
 //! (its [`executed_range`](crate::diffusion::DiffusionPolicyConfig::executed_range), up to the end of
 //! the episode), the other `B` are an independent batch from the same distribution kept for the failure
 //! detectors (STAC compares consecutive batches). With `B = 0` only the executed chunk is sampled, so

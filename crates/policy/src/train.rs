@@ -69,8 +69,8 @@ pub struct TrainConfig {
 impl Default for TrainConfig {
     fn default() -> Self {
         Self {
-            obs_key: "observation.keypoints".into(),
-            action_key: "action".into(),
+            obs_key: vigil_data::columns::OBSERVATION_KEYPOINTS.into(),
+            action_key: vigil_data::columns::ACTION.into(),
             steps: 40_000,
             batch_size: 64,
             seed: 0,

@@ -3,7 +3,7 @@
 
 use std::path::Path;
 
-use vigil_data::{DType, DatasetSpec, DatasetWriter, EpisodeBuffer, FeatureSpec};
+use vigil_data::{DType, DatasetSpec, DatasetWriter, EpisodeBuffer, FeatureSpec, columns};
 use vigil_envs::pusht::PushTConfig;
 use vigil_nn::scheduler::Sampler;
 use vigil_policy::PolicyError;
@@ -15,10 +15,10 @@ use vigil_policy::train::{TrainConfig, train};
 fn write_demos(dir: &Path, episodes: usize) {
     let spec = DatasetSpec::new(10, "pusht")
         .with_feature(
-            "observation.keypoints",
+            columns::OBSERVATION_KEYPOINTS,
             FeatureSpec::new(DType::Float32, [20]),
         )
-        .with_feature("action", FeatureSpec::new(DType::Float32, [2]));
+        .with_feature(columns::ACTION, FeatureSpec::new(DType::Float32, [2]));
     let mut w = DatasetWriter::create(dir, spec).unwrap();
     for e in 0..episodes {
         let len = 30 + 3 * e;
@@ -33,8 +33,8 @@ fn write_demos(dir: &Path, episodes: usize) {
             act.push(400.0 - 200.0 * phase.fract());
         }
         let mut b = EpisodeBuffer::new("push");
-        b.set("observation.keypoints", obs);
-        b.set("action", act);
+        b.set(columns::OBSERVATION_KEYPOINTS, obs);
+        b.set(columns::ACTION, act);
         w.add_episode(&b).unwrap();
     }
     w.finish().unwrap();
@@ -298,16 +298,16 @@ fn rollouts_execute_pred_1_to_9_and_record_the_documented_columns() {
     let ds = vigil_data::Dataset::open(&dir).unwrap();
     let ep = ds.read_episode(0).unwrap();
     assert_eq!(ep.len(), 3);
-    assert_eq!(ep.shape("action.samples").unwrap(), &[4, 16, 2]);
-    assert_eq!(ep.shape("observation.window").unwrap(), &[2, 20]);
+    assert_eq!(ep.shape(columns::ACTION_SAMPLES).unwrap(), &[4, 16, 2]);
+    assert_eq!(ep.shape(columns::OBSERVATION_WINDOW).unwrap(), &[2, 20]);
     assert_eq!(
-        ep.f32_column("action.chunk").unwrap(),
+        ep.f32_column(columns::ACTION_CHUNK).unwrap(),
         r.steps
             .iter()
             .flat_map(|s| s.chunk.clone())
             .collect::<Vec<_>>()
     );
-    assert_eq!(ep.i64_column("executed_steps").unwrap(), &[8, 8, 4]);
-    assert!(ep.column("observation.image").is_some());
+    assert_eq!(ep.i64_column(columns::EXECUTED_STEPS).unwrap(), &[8, 8, 4]);
+    assert!(ep.column(columns::OBSERVATION_IMAGE).is_some());
     assert_eq!(ds.episodes()[0].extra["seed"], 3);
 }
