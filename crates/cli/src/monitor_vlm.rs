@@ -1,20 +1,17 @@
-//! The VLM monitor in `vigil monitor calibrate|eval`: flags, frames re-rendered from recorded PushT
-//! states, and the offline run of the monitor over recorded episodes.
+//! The VLM monitor and Sentinel in the CLI: flags, PushT frames (re-rendered from recorded states, or
+//! the live environment), and thin wrappers over `vigil_monitor`'s [`vigil_monitor::LiveSentinel`] for
+//! `vigil rollout pusht --stac` and `vigil quickstart`.
 
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
-use std::time::Duration;
 
 use anyhow::{Context, bail};
-use vigil_envs::pusht::{Pose2, Scene, Variation, render};
+use vigil_envs::pusht::{Pose2, PushTConfig, PushTEnv, Scene, Variation, render};
 use vigil_models::{VisionLanguageModel, VlmBackend, VlmConfig, VlmImage};
-use vigil_monitor::vlm::first_failure;
 use vigil_monitor::{
-    Frame, PromptTemplate, RolloutEpisode, VlmMonitor, VlmMonitorConfig, VlmSchedule, VlmVerdict,
+    Alarm, Detector, FinishedEpisode, Frame, LiveConfig, MonitorStep, PromptTemplate,
+    RolloutEpisode, VlmExamples, VlmMonitorConfig, VlmReplay, VlmSchedule, VlmSetup,
 };
-
-/// PushT's control period: 10 Hz.
-const CONTROL_DT_SECS: f64 = 0.1;
 
 /// The VLM monitor's options (no `--vlm`: no VLM).
 #[derive(Debug, Clone, clap::Args)]
@@ -81,14 +78,11 @@ struct VlmFile {
     monitor: Option<VlmMonitorConfig>,
 }
 
-/// A configured VLM: the backend and the monitor settings.
+/// A configured VLM ([`VlmSetup`]) and where to record its queries.
 pub struct Vlm {
-    pub model: Arc<dyn VisionLanguageModel>,
-    pub backend: VlmConfig,
-    pub monitor: VlmMonitorConfig,
-    examples: (Vec<VlmImage>, Vec<VlmImage>),
+    /// The backend, monitor settings, examples and frame size.
+    pub setup: VlmSetup,
     record: Option<PathBuf>,
-    frame_px: u32,
 }
 
 impl Vlm {
@@ -105,185 +99,140 @@ impl Vlm {
             }
             None => VlmFile::default(),
         };
-        let mut backend = file.backend.unwrap_or_default();
-        if let Some(name) = &args.vlm {
-            let kind: VlmBackend = name.parse().with_context(|| format!("--vlm {name}"))?;
-            if kind != backend.backend {
-                backend = VlmConfig {
-                    api_key: None,
-                    ..VlmConfig::new(kind)
-                };
-            }
-        }
-        if let Some(url) = &args.vlm_base_url {
-            backend.base_url = Some(url.clone());
-        }
-        if let Some(model) = &args.vlm_model {
-            backend.model.clone_from(model);
-        }
-        if let Some(n) = args.vlm_max_requests {
-            backend.max_requests = Some(n);
-        }
-        if let Some(t) = args.vlm_timeout_secs {
-            backend.timeout_secs = t;
-        }
-        let mut monitor = file.monitor.unwrap_or_default();
-        if let Some(names) = &args.vlm_templates {
-            monitor.templates = names
-                .iter()
-                .map(|n| {
-                    PromptTemplate::from_name(n).with_context(|| format!("--vlm-templates {n}"))
-                })
-                .collect::<anyhow::Result<_>>()?;
-        }
-        if args.vlm_every.is_some() || args.vlm_at.is_some() || args.vlm_no_end {
-            monitor.schedule = VlmSchedule {
-                every_inference_steps: args.vlm_every,
-                at_fractions: args.vlm_at.clone().unwrap_or_else(|| {
-                    if args.vlm_every.is_some() {
-                        Vec::new()
-                    } else {
-                        vec![0.5]
-                    }
-                }),
-                at_end: !args.vlm_no_end,
-            };
-        }
-        if let Some(nu) = args.vlm_frame_stride {
-            monitor.frame_stride = nu;
-        }
-        monitor.unparseable_as_failure |= args.vlm_unparseable_as_failure;
-        monitor.max_tokens = backend.max_tokens;
-        monitor.temperature = backend.temperature;
-        monitor.validate().context("VLM monitor settings")?;
+        let backend = backend_config(args, file.backend.unwrap_or_default())?;
+        let monitor = monitor_config(args, file.monitor.unwrap_or_default(), &backend)?;
         let model: Arc<dyn VisionLanguageModel> =
             Arc::from(vigil_models::connect(&backend).context("VLM backend settings")?);
         let examples = match &args.vlm_examples {
-            Some(dir) => examples(dir, args.vlm_frame_px)?,
-            None => (Vec::new(), Vec::new()),
+            Some(dir) => examples(dir, args.vlm_frame_px)
+                .with_context(|| format!("--vlm-examples {}", dir.display()))?,
+            None => VlmExamples::default(),
         };
-        Ok(Some(Self {
+        let setup = VlmSetup {
             model,
             backend,
             monitor,
             examples,
-            record: args.vlm_record.clone(),
             frame_px: args.vlm_frame_px,
+        };
+        Ok(Some(Self {
+            setup,
+            record: args.vlm_record.clone(),
         }))
     }
 
-    /// What the verdicts depend on (stored with a joint calibration; no key).
-    pub fn describe(&self) -> serde_json::Value {
-        serde_json::json!({
-            "model": self.model.name(),
-            "backend": self.backend,
-            "monitor": self.monitor,
-            "frame_px": self.frame_px,
-        })
-    }
-
-    /// A short row name, e.g. `vlm:openai:gpt-4o:video-qa`.
-    pub fn row_name(&self) -> String {
-        let templates: Vec<&str> = self.monitor.templates.iter().map(|t| t.name()).collect();
-        format!("vlm:{}:{}", self.model.name(), templates.join("+"))
-    }
-
-    /// How long to wait for one query's answers: every attempt's timeout and backoff, plus slack.
-    pub fn patience(&self) -> Duration {
-        Duration::from_secs_f64(
-            self.backend.timeout_secs * f64::from(self.backend.max_retries + 1)
-                + self.backend.max_backoff_secs * f64::from(self.backend.max_retries)
-                + 5.0,
-        )
-    }
-
-    /// The frame size sent to the VLM, pixels.
-    pub fn frame_px(&self) -> u32 {
-        self.frame_px
-    }
-
-    /// A fresh monitor with this configuration.
-    pub fn new_monitor(&self) -> anyhow::Result<VlmMonitor> {
-        Ok(VlmMonitor::with_examples(
-            Arc::clone(&self.model),
-            self.monitor.clone(),
-            self.examples.0.clone(),
-            self.examples.1.clone(),
-        )?)
-    }
-
-    /// Runs the monitor over recorded episodes as it would have run live (the episode's frames in
-    /// order, then the end of episode), waiting for each episode's answers. Returns, per episode, the
-    /// inference step of the first failure verdict's query, and writes the records when asked.
-    pub fn run(
-        &self,
-        split: &str,
-        episodes: &[&RolloutEpisode],
-    ) -> anyhow::Result<(Vec<Option<usize>>, Vec<VlmVerdict>)> {
-        let mut monitor = self.new_monitor()?;
-        let patience = self.patience();
+    /// The VLM over the recorded episodes of `split` ([`VlmSetup::replay`]), with a progress bar; warns
+    /// about faults and writes the records when asked.
+    pub fn run(&self, split: &str, episodes: &[&RolloutEpisode]) -> anyhow::Result<VlmReplay> {
+        let period = match episodes.first() {
+            Some(ep) => vigil_monitor::rollouts::control_period_secs(&ep.dataset)?,
+            None => 0.0,
+        };
+        let px = self.setup.frame_px;
         let bar = crate::util::progress(episodes.len() as u64, &format!("VLM on {split}"));
-        let mut alarms = Vec::with_capacity(episodes.len());
-        let mut records = Vec::new();
-        for ep in episodes {
-            monitor.start_episode(ep.index as u64);
-            let mut verdicts = Vec::new();
-            for frame in frames(ep, self.frame_px)? {
-                verdicts.extend(monitor.observe(frame));
-            }
-            verdicts.extend(monitor.finish());
-            verdicts.extend(monitor.wait(patience));
-            if monitor.in_flight() > 0 {
-                bail!(
-                    "{split} episode {}: the VLM did not answer within {:.0} s",
-                    ep.index,
-                    patience.as_secs_f64()
-                );
-            }
-            verdicts.sort_by_key(|v| v.query);
-            alarms.push(first_failure(&verdicts).map(|v| v.inference_step));
-            records.extend(verdicts);
-            bar.inc(1);
-        }
+        let replay =
+            self.setup
+                .replay(split, episodes, |ep| frames(ep, px, period), || bar.inc(1))?;
         bar.finish_and_clear();
-        let faults: usize = records.iter().map(VlmVerdict::faults).sum();
-        if faults > 0 || monitor.skipped_queries() > 0 {
+        if replay.faults > 0 || replay.skipped_queries > 0 {
             eprintln!(
-                "warning: VLM on {split}: {faults} faulty answers (unparseable or errors), {} skipped \
+                "warning: VLM on {split}: {} faulty answers (unparseable or errors), {} skipped \
                  queries; see the records for each",
-                monitor.skipped_queries()
+                replay.faults, replay.skipped_queries
             );
         }
         if let Some(dir) = &self.record {
             std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
-            let path = dir.join(format!("{split}.jsonl"));
-            vigil_monitor::vlm::write_records(&path, &records)?;
+            vigil_monitor::vlm::write_records(
+                &dir.join(format!("{split}.jsonl")),
+                &replay.verdicts,
+            )?;
         }
-        Ok((alarms, records))
+        Ok(replay)
     }
 }
 
+/// The backend settings: the file's, with the flags' backend, URL, model, budget and timeout.
+fn backend_config(args: &VlmArgs, mut backend: VlmConfig) -> anyhow::Result<VlmConfig> {
+    if let Some(name) = &args.vlm {
+        let kind: VlmBackend = name.parse().with_context(|| format!("--vlm {name}"))?;
+        if kind != backend.backend {
+            backend = VlmConfig {
+                api_key: None,
+                ..VlmConfig::new(kind)
+            };
+        }
+    }
+    if let Some(url) = &args.vlm_base_url {
+        backend.base_url = Some(url.clone());
+    }
+    if let Some(model) = &args.vlm_model {
+        backend.model.clone_from(model);
+    }
+    if let Some(n) = args.vlm_max_requests {
+        backend.max_requests = Some(n);
+    }
+    if let Some(t) = args.vlm_timeout_secs {
+        backend.timeout_secs = t;
+    }
+    Ok(backend)
+}
+
+/// The monitor settings: the file's, with the flags' templates, schedule and stride.
+fn monitor_config(
+    args: &VlmArgs,
+    mut monitor: VlmMonitorConfig,
+    backend: &VlmConfig,
+) -> anyhow::Result<VlmMonitorConfig> {
+    if let Some(names) = &args.vlm_templates {
+        monitor.templates = names
+            .iter()
+            .map(|n| PromptTemplate::from_name(n).with_context(|| format!("--vlm-templates {n}")))
+            .collect::<anyhow::Result<_>>()?;
+    }
+    if args.vlm_every.is_some() || args.vlm_at.is_some() || args.vlm_no_end {
+        let default_at = if args.vlm_every.is_some() {
+            vec![]
+        } else {
+            vec![0.5]
+        };
+        monitor.schedule = VlmSchedule {
+            every_inference_steps: args.vlm_every,
+            at_fractions: args.vlm_at.clone().unwrap_or(default_at),
+            at_end: !args.vlm_no_end,
+        };
+    }
+    if let Some(nu) = args.vlm_frame_stride {
+        monitor.frame_stride = nu;
+    }
+    monitor.unparseable_as_failure |= args.vlm_unparseable_as_failure;
+    monitor.max_tokens = backend.max_tokens;
+    monitor.temperature = backend.temperature;
+    monitor.validate().context("VLM monitor settings")?;
+    Ok(monitor)
+}
+
 /// Re-renders an episode's frames from its recorded `observation.state` (agent x, y, block x, y,
-/// angle) with the T's shape and goal of its variation and seed.
-pub fn frames(ep: &RolloutEpisode, px: u32) -> anyhow::Result<Vec<Frame>> {
+/// angle) with the T's shape and goal of its variation and seed; the recording's control period
+/// `period_secs` times the environment step is the frame's time.
+pub fn frames(ep: &RolloutEpisode, px: u32, period_secs: f64) -> anyhow::Result<Vec<Frame>> {
+    let what = || format!("{} episode {}", ep.dataset.display(), ep.index);
     if ep.state_dim != 5 {
         bail!(
-            "{} episode {}: the VLM monitor needs `observation.state` [5] (PushT rollouts), found {} values",
-            ep.dataset.display(),
-            ep.index,
+            "{}: the VLM monitor needs `observation.state` [5] (PushT rollouts), found {} values",
+            what(),
             ep.state_dim
         );
     }
     let Some(seed) = ep.seed else {
         bail!(
-            "{} episode {}: no `seed` in the episode metadata (needed for the variation's shape and goal)",
-            ep.dataset.display(),
-            ep.index
+            "{}: no `seed` in the episode metadata (needed for the variation's shape and goal)",
+            what()
         );
     };
-    let variation = Variation::from_name(&ep.variation)
-        .with_context(|| format!("{} episode {}", ep.dataset.display(), ep.index))?;
-    let params = variation.sample(seed);
+    let params = Variation::from_name(&ep.variation)
+        .with_context(what)?
+        .sample(seed);
     (0..ep.steps())
         .map(|t| {
             let s = ep.state(t);
@@ -294,58 +243,33 @@ pub fn frames(ep: &RolloutEpisode, px: u32) -> anyhow::Result<Vec<Frame>> {
                 goal: params.goal,
                 action: None,
             };
-            let png = render(&scene, px).to_png()?;
             Ok(Frame {
                 inference_step: t,
                 env_step: ep.env_steps[t],
-                elapsed_secs: ep.env_steps[t] as f64 * CONTROL_DT_SECS,
-                image: VlmImage::png(png),
+                elapsed_secs: ep.env_steps[t] as f64 * period_secs,
+                image: VlmImage::png(render(&scene, px).to_png()?),
             })
         })
         .collect()
 }
 
-/// The live frame of an inference step: the environment rendered at `px` (PNG).
-pub fn live_frame(
-    env: &vigil_envs::pusht::PushTEnv,
-    inference_step: usize,
-    env_step: usize,
-    px: u32,
-) -> anyhow::Result<Frame> {
-    Ok(Frame {
-        inference_step,
-        env_step,
-        elapsed_secs: env_step as f64 * CONTROL_DT_SECS,
-        image: VlmImage::png(env.render(px, false).to_png()?),
-    })
+/// The ensemble variants' examples from the successful episodes in `dir` ([`VlmExamples`]).
+fn examples(dir: &Path, px: u32) -> anyhow::Result<VlmExamples> {
+    let episodes = vigil_monitor::read_rollouts(dir)?;
+    let period = vigil_monitor::rollouts::control_period_secs(dir)?;
+    Ok(VlmExamples::from_episodes(&episodes, |ep| {
+        frames(ep, px, period)
+    })?)
 }
 
-/// The ensemble variants' examples: the first successful episode's frames (the success video) and
-/// the last frame of the first three successes (the goal images).
-fn examples(dir: &Path, px: u32) -> anyhow::Result<(Vec<VlmImage>, Vec<VlmImage>)> {
-    let episodes = vigil_monitor::read_rollouts(dir)
-        .with_context(|| format!("reading --vlm-examples {}", dir.display()))?;
-    let successes: Vec<&RolloutEpisode> = episodes.iter().filter(|e| e.success).take(3).collect();
-    let Some(first) = successes.first() else {
-        bail!("--vlm-examples {}: no successful episode", dir.display());
-    };
-    let video = frames(first, px)?.into_iter().map(|f| f.image).collect();
-    let goals = successes
-        .iter()
-        .map(|e| Ok(frames(e, px)?.pop().map(|f| f.image)))
-        .collect::<anyhow::Result<Vec<_>>>()?
-        .into_iter()
-        .flatten()
-        .collect();
-    Ok((video, goals))
+/// PushT's control period: physics substeps per action times the substep.
+fn control_period_secs(config: &PushTConfig) -> f64 {
+    config.substeps_per_action as f64 * config.physics.dt_secs
 }
 
 /// `vigil rollout pusht --stac CAL [--vlm ..]`: Sentinel live in the rollout loop.
 pub struct LiveSentinel {
-    calibration: vigil_monitor::Calibration,
-    threshold: f64,
-    vlm: Option<Vlm>,
-    stop_on_alarm: bool,
+    inner: vigil_monitor::LiveSentinel,
 }
 
 impl LiveSentinel {
@@ -357,159 +281,125 @@ impl LiveSentinel {
         stop_on_alarm: bool,
         batch: usize,
     ) -> anyhow::Result<Option<Self>> {
-        let vlm = Vlm::from_args(vlm)?;
-        let (calibration, threshold) = match (stac, joint) {
-            (_, Some(joint)) => {
-                if vlm.is_none() {
-                    bail!(
-                        "--joint {} needs the VLM it was calibrated with (--vlm)",
-                        joint.display()
-                    );
-                }
-                let j = vigil_monitor::JointCalibration::load(joint)?;
-                let t = j.stac_threshold;
-                (j.stac, t)
+        let vlm = Vlm::from_args(vlm)?.map(|v| v.setup);
+        // The variations change the scene, not the control rate.
+        let config = LiveConfig {
+            stop_on_alarm,
+            control_period_secs: control_period_secs(&PushTConfig::default()),
+        };
+        let inner = match (stac, joint, vlm) {
+            (_, Some(joint), None) => {
+                bail!(
+                    "--joint {} needs the VLM it was calibrated with (--vlm)",
+                    joint.display()
+                )
             }
-            (Some(stac), None) => {
-                let c = vigil_monitor::Calibration::load(stac)?;
-                let t = c.threshold;
-                (c, t)
+            (_, Some(joint), Some(vlm)) => vigil_monitor::LiveSentinel::joint(
+                vigil_monitor::JointCalibration::load(joint)?,
+                vlm,
+                config,
+            )?,
+            (Some(stac), None, vlm) => vigil_monitor::LiveSentinel::new(
+                vigil_monitor::Calibration::load(stac)?,
+                vlm,
+                config,
+            )?,
+            (None, None, Some(_)) => {
+                bail!("live monitoring runs STAC OR the VLM: pass a STAC calibration with --stac")
             }
-            (None, None) => {
-                if vlm.is_some() {
-                    bail!(
-                        "live monitoring runs STAC OR the VLM: pass a STAC calibration with --stac"
-                    );
-                }
-                return Ok(None);
-            }
+            (None, None, None) => return Ok(None),
         };
         if batch == 0 {
             bail!("live STAC needs sampled chunks: pass --batch B (e.g. 64)");
         }
-        Ok(Some(Self {
-            calibration,
-            threshold,
-            vlm,
-            stop_on_alarm,
-        }))
+        Ok(Some(Self { inner }))
+    }
+
+    /// The library's live Sentinel.
+    pub fn inner(&self) -> &vigil_monitor::LiveSentinel {
+        &self.inner
     }
 
     /// A fresh monitor for one episode.
     pub fn episode(&self, seed: u64) -> anyhow::Result<EpisodeMonitor> {
-        let stac = vigil_monitor::StacDetector::from_config(
-            self.calibration.stac_config()?,
-            self.threshold,
-        )?;
-        let vlm = self.vlm.as_ref().map(Vlm::new_monitor).transpose()?;
         Ok(EpisodeMonitor {
-            sentinel: vigil_monitor::Sentinel::new(stac, vlm),
-            frame_px: self.vlm.as_ref().map_or(256, |v| v.frame_px),
-            patience: self.vlm.as_ref().map_or(Duration::ZERO, Vlm::patience),
-            stop_on_alarm: self.stop_on_alarm,
-            seed,
-            scores: Vec::new(),
-            verdicts: Vec::new(),
-            error: None,
-            printed: false,
-            last_env_step: 0,
+            inner: self.inner.episode(seed)?,
+            frame_px: self.inner.vlm().map_or(256, |v| v.frame_px),
         })
     }
 
     /// What the records depend on.
     pub fn describe(&self) -> serde_json::Value {
-        serde_json::json!({
-            "stac": {"score": self.calibration.score_name, "threshold": self.threshold},
-            "vlm": self.vlm.as_ref().map(Vlm::describe),
-            "stop_on_alarm": self.stop_on_alarm,
-        })
+        self.inner.describe()
     }
 }
 
-/// Sentinel over one live episode, fed by the rollout's observer.
+/// Sentinel over one live PushT episode, fed by the rollout's observer.
 pub struct EpisodeMonitor {
-    sentinel: vigil_monitor::Sentinel,
+    inner: vigil_monitor::EpisodeMonitor,
     frame_px: u32,
-    patience: Duration,
-    stop_on_alarm: bool,
-    seed: u64,
-    scores: Vec<Option<f64>>,
-    verdicts: Vec<VlmVerdict>,
-    error: Option<anyhow::Error>,
-    printed: bool,
-    last_env_step: usize,
 }
 
 impl EpisodeMonitor {
-    /// One inference step: STAC scores the batch, the VLM gets the frame; returns whether the episode
-    /// goes on (false after an alarm with `--stop-on-alarm`, or on an error).
+    /// One inference step ([`vigil_monitor::EpisodeMonitor::observe`]), the VLM's frame rendered from
+    /// `env`.
+    pub fn step(
+        &mut self,
+        env_step: usize,
+        samples: &[f32],
+        batch: usize,
+        env: &PushTEnv,
+    ) -> MonitorStep {
+        let px = self.frame_px;
+        self.inner.observe(env_step, samples, batch, || {
+            env.render(px, false).to_png().map(VlmImage::png)
+        })
+    }
+
+    /// One inference step; prints the episode's first alarm; returns whether the episode goes on
+    /// (false after an alarm with `--stop-on-alarm`, or on an error).
     pub fn observe(
         &mut self,
         env_step: usize,
         samples: &[f32],
         batch: usize,
-        env: &vigil_envs::pusht::PushTEnv,
+        env: &PushTEnv,
     ) -> bool {
-        self.last_env_step = env_step;
-        let frame = match live_frame(env, self.scores.len(), env_step, self.frame_px) {
-            Ok(frame) => frame,
-            Err(e) => {
-                self.error = Some(e);
-                return false;
-            }
-        };
-        match self.sentinel.observe(samples, batch, Some(frame)) {
-            Ok(v) => {
-                self.scores.push(v.stac.score);
-                self.verdicts.extend(v.vlm);
-                self.report_alarm(env_step);
-                !(self.stop_on_alarm && v.alarm.is_some())
-            }
-            Err(e) => {
-                self.error = Some(e.into());
-                false
-            }
+        let step = self.step(env_step, samples, batch, env);
+        if let Some(notice) = step.new_alarm {
+            report_alarm(self.inner.seed(), notice.alarm, notice.env_step);
         }
+        step.keep_going
     }
 
-    fn report_alarm(&mut self, env_step: usize) {
-        if let Some(alarm) = self.sentinel.alarm()
-            && !self.printed
-        {
-            self.printed = true;
-            eprintln!(
-                "seed {}: {} ALARM at inference step {} (env step {env_step})",
-                self.seed,
-                match alarm.detector {
-                    vigil_monitor::Detector::Stac => "STAC",
-                    vigil_monitor::Detector::Vlm => "VLM",
-                },
-                alarm.inference_step
-            );
-        }
+    /// Ends the episode (the VLM's last query and its outstanding answers) and returns it.
+    pub fn finish_record(self, index: usize, success: bool) -> anyhow::Result<FinishedEpisode> {
+        let seed = self.inner.seed();
+        self.inner
+            .finish(index, success)
+            .with_context(|| format!("Sentinel in episode {index} (seed {seed})"))
     }
 
-    /// Ends the episode (the VLM's last query and its outstanding answers) and returns its record.
-    pub fn finish(mut self, index: usize, success: bool) -> anyhow::Result<serde_json::Value> {
-        if let Some(e) = self.error.take() {
-            return Err(e.context(format!("Sentinel in episode {index} (seed {})", self.seed)));
+    /// Ends the episode, prints an alarm its last verdicts raised, and returns its record.
+    pub fn finish(self, index: usize, success: bool) -> anyhow::Result<serde_json::Value> {
+        let seed = self.inner.seed();
+        let done = self.finish_record(index, success)?;
+        if let Some(notice) = done.late_alarm {
+            report_alarm(seed, notice.alarm, notice.env_step);
         }
-        self.verdicts.extend(self.sentinel.finish());
-        self.verdicts.extend(self.sentinel.wait(self.patience));
-        // A verdict that arrives after the episode: reported at its last inference step.
-        self.report_alarm(self.last_env_step);
-        self.verdicts.sort_by_key(|v| v.query);
-        let cumulative = self.sentinel.stac().cumulative();
-        Ok(serde_json::json!({
-            "episode_index": index,
-            "seed": self.seed,
-            "success": success,
-            "alarm": self.sentinel.alarm(),
-            "stac": {"scores": self.scores, "cumulative": cumulative},
-            "vlm": self.verdicts,
-            "vlm_outstanding": self.sentinel.vlm().map_or(0, VlmMonitor::in_flight),
-        }))
+        Ok(serde_json::to_value(&done.record)?)
     }
+}
+
+fn report_alarm(seed: u64, alarm: Alarm, env_step: usize) {
+    let detector = match alarm.detector {
+        Detector::Stac => "STAC",
+        Detector::Vlm => "VLM",
+    };
+    eprintln!(
+        "seed {seed}: {detector} ALARM at inference step {} (env step {env_step})",
+        alarm.inference_step
+    );
 }
 
 #[cfg(test)]
@@ -524,8 +414,9 @@ mod tests {
         vlm: VlmArgs,
     }
 
-    fn vlm(args: &[&str]) -> anyhow::Result<Option<Vlm>> {
-        Vlm::from_args(&Cli::try_parse_from(std::iter::once("t").chain(args.iter().copied()))?.vlm)
+    fn vlm(args: &[&str]) -> anyhow::Result<Option<VlmSetup>> {
+        let cli = Cli::try_parse_from(std::iter::once("t").chain(args.iter().copied()))?;
+        Ok(Vlm::from_args(&cli.vlm)?.map(|v| v.setup))
     }
 
     #[test]
@@ -578,5 +469,10 @@ mod tests {
                 .unwrap()
         );
         assert!(err.contains("video-qa-goal-images"), "{err}");
+    }
+
+    #[test]
+    fn pusht_runs_at_10_hz() {
+        assert_eq!(control_period_secs(&PushTConfig::default()), 0.1);
     }
 }

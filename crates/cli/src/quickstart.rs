@@ -113,9 +113,16 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
         samples: batch,
         ..Default::default()
     };
-    let mut detector = vigil_monitor::StacDetector::new(&calibration)?;
-    let vlm = crate::monitor_vlm::Vlm::from_args(&args.vlm)?;
-    match &vlm {
+    // The same monitoring path as `vigil rollout pusht --stac CAL [--vlm ..]`.
+    let live = crate::monitor_vlm::LiveSentinel::from_args(
+        Some(&calibration_path),
+        None,
+        &args.vlm,
+        false,
+        batch,
+    )?
+    .context("Sentinel needs the STAC calibration")?;
+    match live.inner().vlm() {
         Some(v) => println!(
             "      and the VLM monitor ({}) on its own schedule: Sentinel = STAC OR VLM",
             v.row_name()
@@ -133,46 +140,24 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
         };
         for i in 0..args.rollouts {
             let seed = 100_000 + i as u64;
-            detector.reset();
-            let mut monitor = vlm
-                .as_ref()
-                .map(crate::monitor_vlm::Vlm::new_monitor)
-                .transpose()?;
-            let frame_px = vlm.as_ref().map_or(256, crate::monitor_vlm::Vlm::frame_px);
-            let mut vlm_verdicts = Vec::new();
+            let mut monitor = live.episode(seed)?;
             let mut cumulative = Vec::new();
-            let mut failure = None;
             let mut observe = |env_step: usize,
                                samples: &[f32],
                                env: &vigil_envs::pusht::PushTEnv|
              -> bool {
-                if let Some(m) = &mut monitor {
-                    match crate::monitor_vlm::live_frame(env, cumulative.len(), env_step, frame_px)
-                    {
-                        Ok(frame) => vlm_verdicts.extend(m.observe(frame)),
-                        Err(e) => {
-                            failure = Some(e);
-                            return false;
-                        }
+                let step = monitor.step(env_step, samples, batch, env);
+                if let Some(v) = step.verdict.as_ref().map(|v| v.stac) {
+                    if v.alarm && v.first_alarm_step == Some(v.step) {
+                        println!(
+                            "      {variation:<9} seed {seed}: STAC ALARM at env step {env_step} \
+                             (inference step {}, cumulative {:.3} > {:.3})",
+                            v.step, v.cumulative, calibration.threshold
+                        );
                     }
+                    cumulative.push(v.cumulative);
                 }
-                match detector.observe(samples, batch) {
-                    Ok(v) => {
-                        if v.alarm && v.first_alarm_step == Some(v.step) {
-                            println!(
-                                "      {variation:<9} seed {seed}: STAC ALARM at env step {env_step} \
-                                 (inference step {}, cumulative {:.3} > {:.3})",
-                                v.step, v.cumulative, calibration.threshold
-                            );
-                        }
-                        cumulative.push(v.cumulative);
-                        true
-                    }
-                    Err(e) => {
-                        failure = Some(e.into());
-                        false
-                    }
-                }
+                step.keep_going
             };
             let r = vigil_policy::rollout::rollout_pusht_observed(
                 &policy,
@@ -182,40 +167,34 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
                 &opts,
                 &mut observe,
             )?;
-            if let Some(e) = failure {
-                return Err(e).context("the Sentinel detectors failed");
+            let record = monitor
+                .finish_record(i, r.success)
+                .context("the Sentinel detectors failed")?
+                .record;
+            for v in &record.vlm {
+                println!(
+                    "      {variation:<9} seed {seed}: VLM on the video up to inference step {}: {} \
+                     ({} of {} prompts say failure, {} faulty answers)",
+                    v.inference_step,
+                    if v.failure { "FAILURE" } else { "ok" },
+                    v.failure_votes,
+                    v.answers.len(),
+                    v.faults()
+                );
             }
-            let vlm_flagged = match (&mut monitor, &vlm) {
-                (Some(m), Some(v)) => {
-                    vlm_verdicts.extend(m.finish());
-                    vlm_verdicts.extend(m.wait(v.patience()));
-                    vlm_verdicts.sort_by_key(|v| v.query);
-                    for v in &vlm_verdicts {
-                        println!(
-                            "      {variation:<9} seed {seed}: VLM on the video up to inference step {}: {} \
-                             ({} of {} prompts say failure, {} faulty answers)",
-                            v.inference_step,
-                            if v.failure { "FAILURE" } else { "ok" },
-                            v.failure_votes,
-                            v.answers.len(),
-                            v.faults()
-                        );
-                    }
-                    Some(vlm_verdicts.iter().any(|v| v.failure))
-                }
-                _ => None,
-            };
             let gif = args.out.join(format!("policy-{variation}-seed{seed}.gif"));
-            vigil_envs::pusht::write_gif(&gif, &r.gif_frames, 10.0)?;
+            let fps = 1.0 / (config.substeps_per_action as f64 * config.physics.dt_secs);
+            vigil_envs::pusht::write_gif(&gif, &r.gif_frames, fps)?;
+            let stac_flagged = record.stac.cumulative > calibration.threshold;
             println!(
                 "      {variation:<9} seed {seed}: {} after {} steps (max coverage {:.2}), {} -> {}",
                 if r.success { "success" } else { "failure" },
                 r.env_steps,
                 r.max_coverage,
-                match (detector.cumulative() > calibration.threshold, vlm_flagged) {
+                match (stac_flagged, record.vlm.iter().any(|v| v.failure)) {
                     (true, _) => "flagged by STAC",
-                    (false, Some(true)) => "flagged by the VLM",
-                    (false, _) => "not flagged",
+                    (false, true) => "flagged by the VLM",
+                    (false, false) => "not flagged",
                 },
                 gif.display()
             );

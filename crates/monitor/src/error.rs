@@ -189,6 +189,79 @@ pub enum MonitorError {
         /// The policy's error.
         source: vigil_core::BoxError,
     },
+    /// A score is registered twice under one name.
+    #[error("a score named {name:?} is registered already")]
+    DuplicateScore {
+        /// The name.
+        name: String,
+    },
+    /// A pool specification `NAME=SPLIT,SPLIT` does not parse or names an unknown split.
+    #[error("pool {spec:?}: {reason}")]
+    InvalidPool {
+        /// The specification given.
+        spec: String,
+        /// What is wrong with it.
+        reason: String,
+    },
+    /// Scoring one split of an evaluation failed.
+    #[error("scoring {split} with {score}")]
+    Scoring {
+        /// The split.
+        split: String,
+        /// The score function.
+        score: String,
+        /// The scorer's error.
+        #[source]
+        source: Box<MonitorError>,
+    },
+    /// A joint STAC + VLM calibration is evaluated without the STAC calibration it was made from.
+    #[error(
+        "the joint calibration of {score} needs the STAC calibration of the same score and config \
+         in the evaluation too"
+    )]
+    JointWithoutStac {
+        /// The STAC score of the joint calibration.
+        score: String,
+    },
+    /// Something needs the VLM's verdicts and none were given.
+    #[error("{what} needs the VLM it was calibrated with")]
+    NeedsVlm {
+        /// What needs them, e.g. "a joint calibration".
+        what: &'static str,
+    },
+    /// The caller's frame source failed.
+    #[error("rendering the frame of inference step {inference_step}")]
+    Frame {
+        /// The inference step whose frame was asked for.
+        inference_step: usize,
+        /// The frame source's error.
+        #[source]
+        source: vigil_core::BoxError,
+    },
+    /// The caller's frame source failed for a recorded episode.
+    #[error("rendering the frames of {split} episode {episode}")]
+    EpisodeFrames {
+        /// The split.
+        split: String,
+        /// The episode index.
+        episode: usize,
+        /// The frame source's error.
+        #[source]
+        source: vigil_core::BoxError,
+    },
+    /// The VLM left queries of a recorded episode unanswered past the patience.
+    #[error("{split} episode {episode}: the VLM did not answer within {patience_secs:.0} s")]
+    VlmTimeout {
+        /// The split.
+        split: String,
+        /// The episode index.
+        episode: usize,
+        /// How long it waited, seconds.
+        patience_secs: f64,
+    },
+    /// Writing a plot failed.
+    #[error(transparent)]
+    Report(#[from] vigil_report::ReportError),
 }
 
 /// `Result` with [`MonitorError`].

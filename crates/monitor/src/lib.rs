@@ -15,11 +15,17 @@
 //!   [`first_exceedance`] are the offline equivalents.
 //! - [`evaluate`] computes [`Metrics`] (TP/TN/FP/FN, rates, balanced accuracy, F1, AUROC, detection
 //!   times) over labelled episodes ([`EpisodeScores`]); [`roc_curve`] gives the curve to plot.
-//! - [`ScoreKind`] names every score function of the evaluation (STAC and the baselines: output
-//!   variance, temporal min, DDPM loss, reconstruction, embedding Mahalanobis); [`Scorer`] computes their
-//!   per-step and cumulative scores over [`RolloutEpisode`]s read by [`read_rollouts`], and calibrates
-//!   them ([`Scorer::calibrate`]). The model-based ones use the policy through
-//!   [`vigil_core::DiffusionScoring`].
+//! - [`ScoreKind`] names every built-in score function of the evaluation (STAC and the baselines:
+//!   output variance, temporal min, DDPM loss, reconstruction, embedding Mahalanobis, elapsed time);
+//!   [`Scorer`] computes their per-step and cumulative scores over [`RolloutEpisode`]s read by
+//!   [`read_rollouts`], and calibrates them ([`Scorer::calibrate`]). The model-based ones use the policy
+//!   through [`vigil_core::DiffusionScoring`].
+//! - A score is a plug-in: a [`StepScore`] (name, columns it reads, per-step value, sign, calibration
+//!   statistic, report group) registered in a [`ScoreRegistry`]; the built-in scores register the same
+//!   way ([`ScoreRegistry::builtin`]), and `examples/endpoint_spread.rs` adds one from outside the crate.
+//! - [`eval`] evaluates calibrations on test [`eval::Split`]s, per split and per pool of splits, with
+//!   the VLM and Sentinel rows: [`eval::Evaluator`] gives an [`eval::EvalReport`] (the
+//!   `vigil monitor eval --json` output); [`report`] prints it as markdown and writes its plots.
 //! - [`VlmMonitor`] ([`vlm`]) is the VLM task-progress monitor: the thesis's prompt templates
 //!   ([`PromptTemplate`]), chain-of-thought answers parsed into ok / failure / unparseable
 //!   ([`parse_assessment`]), prompt ensembles by majority vote, its own schedule ([`VlmSchedule`]) and
@@ -27,6 +33,9 @@
 //!   [`vigil_models::VisionLanguageModel`]s.
 //! - [`Sentinel`] ([`sentinel`]) runs STAC OR the VLM in one loop; [`JointCalibration`] calibrates the
 //!   combination with one conformal quantile so that its false-positive rate stays below `delta`.
+//!   [`LiveSentinel`] and [`EpisodeMonitor`] run it beside any environment's control loop (frames from a
+//!   caller's closure, the control period from its config) and record each episode
+//!   ([`EpisodeRecord`]); [`VlmSetup::replay`] runs the VLM over recorded episodes.
 //! - [`bench_stac`] times the scorer for the CLI; [`MonitorError`] is the crate's one error type.
 //!
 //! The modules' docs hold the exact definitions: [`stac`] (overlap, statistics, bandwidths, KL directions),
@@ -63,8 +72,10 @@ pub mod bench;
 pub mod calibration;
 pub mod detector;
 mod error;
+pub mod eval;
 mod linalg;
 pub mod metrics;
+pub mod report;
 pub mod rollouts;
 pub mod scores;
 pub mod sentinel;
@@ -79,10 +90,14 @@ pub use detector::{StacDetector, Verdict, cumulative_scores, first_exceedance};
 pub use error::{MonitorError, Result};
 pub use metrics::{EpisodeScores, Metrics, auroc, evaluate, roc_curve};
 pub use rollouts::{RolloutEpisode, read_rollouts};
-pub use scores::{FittedScore, Gaussian, ScoreConfig, ScoreKind, Scorer, running_sum};
+pub use scores::{
+    EpisodeStatistic, FittedScore, Gaussian, ScoreConfig, ScoreContext, ScoreGroup, ScoreKind,
+    ScoreRegistry, Scorer, StepScore, running_sum,
+};
 pub use sentinel::{
-    Alarm, Detector, JointCalibration, Sentinel, SentinelVerdict, alarm_episode, alarm_series,
-    combine_alarms,
+    Alarm, AlarmNotice, Detector, EpisodeMonitor, EpisodeRecord, FinishedEpisode, JointCalibration,
+    LiveConfig, LiveSentinel, MonitorStep, Sentinel, SentinelVerdict, VlmExamples, VlmReplay,
+    VlmSetup, alarm_episode, alarm_series, combine_alarms,
 };
 pub use stac::{KdeBandwidth, MmdBandwidth, StacConfig, StacScorer, Statistic, stac_distance};
 pub use vlm::{

@@ -7,6 +7,10 @@
 
 use std::path::{Path, PathBuf};
 
+use vigil_data::columns::{
+    ACTION_CHUNK, ACTION_SAMPLES, ENV_STEP, OBSERVATION_STATE, OBSERVATION_WINDOW,
+};
+
 use crate::{MonitorError, Result};
 
 /// One recorded episode: `T` inference steps.
@@ -76,6 +80,31 @@ impl RolloutEpisode {
         let per = self.batch * self.horizon * self.action_dim;
         &self.samples[t * per..(t + 1) * per]
     }
+
+    /// Whether the episode holds recorded column `name` ([`vigil_data::columns`]): the observation
+    /// window, executed chunk and environment step always; the sampled chunks when `B > 0`;
+    /// `observation.state` when it was recorded; nothing else.
+    pub fn has_column(&self, name: &str) -> bool {
+        match name {
+            OBSERVATION_WINDOW | ACTION_CHUNK | ENV_STEP => true,
+            ACTION_SAMPLES => self.batch > 0,
+            OBSERVATION_STATE => self.state_dim > 0,
+            _ => false,
+        }
+    }
+}
+
+/// The control period of a rollout dataset's recording, seconds: `1 / fps` (the environment's control
+/// rate; `env_step * period` is the time of an inference step).
+///
+/// # Errors
+/// [`MonitorError::Data`] when the dataset cannot be opened.
+pub fn control_period_secs(dir: &Path) -> Result<f64> {
+    let dataset = vigil_data::Dataset::open(dir).map_err(|e| MonitorError::Data {
+        path: dir.to_owned(),
+        source: Box::new(e),
+    })?;
+    Ok(1.0 / f64::from(dataset.info().fps))
 }
 
 fn invalid(dataset: &Path, field: &str, reason: impl Into<String>) -> MonitorError {
@@ -107,26 +136,26 @@ pub fn read_rollouts(dir: &Path) -> Result<Vec<RolloutEpisode>> {
             )
         })
     };
-    let samples_shape = shape("action.samples")?;
-    let chunk_shape = shape("action.chunk")?;
-    let window_shape = shape("observation.window")?;
+    let samples_shape = shape(ACTION_SAMPLES)?;
+    let chunk_shape = shape(ACTION_CHUNK)?;
+    let window_shape = shape(OBSERVATION_WINDOW)?;
     let [batch, horizon, action_dim] = samples_shape[..] else {
         return Err(invalid(
             dir,
-            "action.samples",
+            ACTION_SAMPLES,
             format!("shape {samples_shape:?} is not [B, h, A]"),
         ));
     };
     if chunk_shape != [horizon, action_dim] {
         return Err(invalid(
             dir,
-            "action.chunk",
+            ACTION_CHUNK,
             format!("shape {chunk_shape:?} does not match action.samples {samples_shape:?}"),
         ));
     }
     let window_len: usize = window_shape.iter().product();
     let state_dim: usize = features
-        .get("observation.state")
+        .get(OBSERVATION_STATE)
         .map_or(0, |f| f.shape.iter().product());
     let mut out = Vec::with_capacity(dataset.num_episodes());
     for meta in dataset.episodes() {
@@ -146,7 +175,7 @@ pub fn read_rollouts(dir: &Path) -> Result<Vec<RolloutEpisode>> {
             source: Box::new(e),
         };
         let env_steps: Vec<usize> = ep
-            .i64_column("env_step")
+            .i64_column(ENV_STEP)
             .map_err(column_err)?
             .iter()
             .map(|v| usize::try_from(*v).unwrap_or(0))
@@ -185,17 +214,14 @@ pub fn read_rollouts(dir: &Path) -> Result<Vec<RolloutEpisode>> {
             window_len,
             execution_horizon,
             obs_windows: ep
-                .f32_column("observation.window")
+                .f32_column(OBSERVATION_WINDOW)
                 .map_err(column_err)?
                 .to_vec(),
-            chunks: ep.f32_column("action.chunk").map_err(column_err)?.to_vec(),
-            samples: ep
-                .f32_column("action.samples")
-                .map_err(column_err)?
-                .to_vec(),
+            chunks: ep.f32_column(ACTION_CHUNK).map_err(column_err)?.to_vec(),
+            samples: ep.f32_column(ACTION_SAMPLES).map_err(column_err)?.to_vec(),
             state_dim,
             states: if state_dim > 0 {
-                ep.f32_column("observation.state")
+                ep.f32_column(OBSERVATION_STATE)
                     .map_err(column_err)?
                     .to_vec()
             } else {
@@ -205,14 +231,14 @@ pub fn read_rollouts(dir: &Path) -> Result<Vec<RolloutEpisode>> {
         };
         let t = episode.steps();
         for (name, len, per) in [
-            ("observation.window", episode.obs_windows.len(), window_len),
-            ("action.chunk", episode.chunks.len(), horizon * action_dim),
+            (OBSERVATION_WINDOW, episode.obs_windows.len(), window_len),
+            (ACTION_CHUNK, episode.chunks.len(), horizon * action_dim),
             (
-                "action.samples",
+                ACTION_SAMPLES,
                 episode.samples.len(),
                 batch * horizon * action_dim,
             ),
-            ("observation.state", episode.states.len(), state_dim),
+            (OBSERVATION_STATE, episode.states.len(), state_dim),
         ] {
             if len != t * per {
                 return Err(invalid(

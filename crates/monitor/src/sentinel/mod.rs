@@ -32,8 +32,21 @@
 //! behaviour drifts (a model update behind an API) breaks the guarantee, as does calibrating on
 //! episodes the VLM was not run on. The test `joint_calibration_bounds_the_combined_fpr` checks the
 //! bound over random splits, and that the naive OR exceeds `delta`.
+//!
+//! # Around a control loop, and over recordings
+//! [`LiveSentinel`] and [`EpisodeMonitor`] ([`live`]) run Sentinel beside any environment's control
+//! loop: the caller hands over each step's sampled chunks and a closure that renders the frame (called
+//! only when a VLM runs), and the control period from its config. [`VlmSetup::replay`] runs the VLM
+//! over recorded episodes as it would have run live.
+
+pub mod live;
 
 use serde::{Deserialize, Serialize};
+
+pub use live::{
+    AlarmNotice, EpisodeMonitor, EpisodeRecord, FinishedEpisode, LiveConfig, LiveSentinel,
+    MonitorStep, StacRecord, VlmExamples, VlmReplay, VlmSetup,
+};
 
 use crate::vlm::{Frame, VlmMonitor, VlmVerdict};
 use crate::{

@@ -22,15 +22,32 @@
 //! `j - k` of the current one are the same time. The model-based scores use the first `S`
 //! ([`ScoreConfig::model_samples`]) chunks of each batch, to bound their cost (each costs forward passes of
 //! the policy's network); their noise is seeded per (config seed, episode, step).
+//!
+//! # Scores are plug-ins
+//! Each score is a [`StepScore`]: its name, the recorded columns it reads, its per-step value over a
+//! [`RolloutEpisode`], whether it is nonnegative, the episode statistic its calibration thresholds and
+//! its report group. A [`ScoreRegistry`] holds them by name; [`ScoreRegistry::builtin`] registers the
+//! scores above (each [`ScoreKind`] is one registration), and [`ScoreRegistry::register`] adds one
+//! from outside the crate (`examples/endpoint_spread.rs`). [`Scorer`] scores, calibrates and reloads any
+//! registered score the same way; a registered score's calibration file names it in
+//! [`ScoreConfig::name`] with `kind = "custom"`.
+
+mod builtin;
+pub mod registry;
+
+use std::sync::Arc;
 
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
-use vigil_core::{ChunkBatch, DiffusionScoring, rng::derive_seed};
+use vigil_core::DiffusionScoring;
+
+pub use registry::{EpisodeStatistic, ScoreContext, ScoreGroup, ScoreRegistry, StepScore};
 
 use crate::rollouts::RolloutEpisode;
-use crate::{Calibration, MonitorError, QuantileRule, Result, StacConfig, StacScorer, Statistic};
+use crate::{Calibration, MonitorError, QuantileRule, Result, StacConfig, Statistic};
 
-/// A score function (its CLI name in kebab case).
+/// A built-in score function (its CLI name in kebab case), or [`ScoreKind::Custom`] for one registered
+/// from outside the crate.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum ScoreKind {
@@ -58,10 +75,13 @@ pub enum ScoreKind {
     /// measures how much of a detector's accuracy episode length alone explains (failed PushT episodes
     /// run to the step limit, successful ones stop early).
     ElapsedTime,
+    /// A score registered from outside this crate ([`ScoreRegistry::register`]); its name is
+    /// [`ScoreConfig::name`]. Not in [`ScoreKind::ALL`].
+    Custom,
 }
 
 impl ScoreKind {
-    /// Every score function, STAC first.
+    /// Every built-in score function, STAC first.
     pub const ALL: [Self; 11] = [
         Self::StacMmd,
         Self::StacFkl,
@@ -90,10 +110,11 @@ impl ScoreKind {
             Self::TemporalRecon => "temporal-recon",
             Self::EmbeddingMahalanobis => "embedding-mahalanobis",
             Self::ElapsedTime => "elapsed-time",
+            Self::Custom => "custom",
         }
     }
 
-    /// Parses a CLI name.
+    /// Parses the CLI name of a built-in score.
     ///
     /// # Errors
     /// [`MonitorError::UnknownScore`] listing the known names.
@@ -105,6 +126,12 @@ impl ScoreKind {
                 name: name.to_owned(),
                 known: Self::ALL.map(Self::name).join(", "),
             })
+    }
+
+    /// The built-in score's registration: how it is computed ([`StepScore`]); `None` for
+    /// [`ScoreKind::Custom`].
+    pub fn step_score(self) -> Option<Arc<dyn StepScore>> {
+        builtin::score(self)
     }
 
     /// Whether it needs the policy ([`DiffusionScoring`]).
@@ -140,6 +167,9 @@ impl std::fmt::Display for ScoreKind {
 pub struct ScoreConfig {
     /// The score function (default `stac-mmd`).
     pub kind: ScoreKind,
+    /// The name of a registered score when `kind` is [`ScoreKind::Custom`] (not written otherwise).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub name: Option<String>,
     /// STAC statistic with its bandwidth (default: the kind's, e.g. MMD with the median heuristic).
     pub statistic: Option<Statistic>,
     /// Action dimensions to keep (`None`: all).
@@ -171,6 +201,7 @@ impl Default for ScoreConfig {
     fn default() -> Self {
         Self {
             kind: ScoreKind::StacMmd,
+            name: None,
             statistic: None,
             dims: None,
             model_samples: 32,
@@ -193,7 +224,31 @@ impl ScoreConfig {
         }
     }
 
-    fn stac_config(&self, ep: &RolloutEpisode) -> Result<StacConfig> {
+    /// The default config of the registered score `name` ([`ScoreKind::Custom`]).
+    pub fn custom(name: impl Into<String>) -> Self {
+        Self {
+            kind: ScoreKind::Custom,
+            name: Some(name.into()),
+            ..Self::default()
+        }
+    }
+
+    /// The name of the score this config selects: the built-in kind's, or [`ScoreConfig::name`] for a
+    /// custom one (`None` when a custom config has no name).
+    pub fn score_name(&self) -> Option<&str> {
+        match self.kind {
+            ScoreKind::Custom => self.name.as_deref(),
+            kind => Some(kind.name()),
+        }
+    }
+
+    /// The number of sampled chunks per step a score uses on `ep`: [`ScoreConfig::batch_limit`] clamped
+    /// to `1..=B`, or all `B`.
+    pub fn batch(&self, ep: &RolloutEpisode) -> usize {
+        self.batch_limit.map_or(ep.batch, |l| l.clamp(1, ep.batch))
+    }
+
+    pub(crate) fn stac_config(&self, ep: &RolloutEpisode) -> Result<StacConfig> {
         let statistic = self
             .statistic
             .or_else(|| self.kind.statistic())
@@ -297,10 +352,28 @@ pub struct FittedScore {
     /// grows as `B` shrinks), so a runtime detector must sample as many.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub batch: Option<usize>,
+    /// A registered score's own fitted state ([`StepScore::fit`]); the built-in scores use the fields
+    /// above and leave it out.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub state: Option<serde_json::Value>,
 }
 
-/// Scores recorded episodes with one score function.
+impl FittedScore {
+    /// Settings with nothing fitted yet.
+    pub fn unfitted(score: ScoreConfig) -> Self {
+        Self {
+            score,
+            stac: None,
+            gaussian: None,
+            batch: None,
+            state: None,
+        }
+    }
+}
+
+/// Scores recorded episodes with one registered score function ([`StepScore`]).
 pub struct Scorer<'a> {
+    score: Arc<dyn StepScore>,
     fitted: FittedScore,
     policy: Option<&'a dyn DiffusionScoring>,
 }
@@ -308,6 +381,7 @@ pub struct Scorer<'a> {
 impl std::fmt::Debug for Scorer<'_> {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("Scorer")
+            .field("score", &self.score.name())
             .field("fitted", &self.fitted)
             .field("policy", &self.policy.is_some())
             .finish()
@@ -315,28 +389,47 @@ impl std::fmt::Debug for Scorer<'_> {
 }
 
 impl<'a> Scorer<'a> {
-    /// A scorer for `config`; the embedding baseline needs [`Scorer::fit_gaussian`] first.
+    /// A scorer for a built-in score's `config`; the embedding baseline needs [`Scorer::fit_gaussian`]
+    /// first. [`ScoreRegistry::scorer`] also knows registered scores.
+    ///
+    /// # Errors
+    /// [`MonitorError::NeedsPolicy`] when the score needs the policy and `policy` is `None`;
+    /// [`MonitorError::UnknownScore`] for a [`ScoreKind::Custom`] config.
+    pub fn new(config: ScoreConfig, policy: Option<&'a dyn DiffusionScoring>) -> Result<Self> {
+        ScoreRegistry::builtin().scorer(config, policy)
+    }
+
+    /// A scorer computing `score` with `config`'s settings.
     ///
     /// # Errors
     /// [`MonitorError::NeedsPolicy`] when the score needs the policy and `policy` is `None`.
-    pub fn new(config: ScoreConfig, policy: Option<&'a dyn DiffusionScoring>) -> Result<Self> {
-        if config.kind.needs_policy() && policy.is_none() {
+    pub fn with_score(
+        score: Arc<dyn StepScore>,
+        config: ScoreConfig,
+        policy: Option<&'a dyn DiffusionScoring>,
+    ) -> Result<Self> {
+        Self::fitted_with(score, FittedScore::unfitted(config), policy)
+    }
+
+    fn fitted_with(
+        score: Arc<dyn StepScore>,
+        fitted: FittedScore,
+        policy: Option<&'a dyn DiffusionScoring>,
+    ) -> Result<Self> {
+        if score.needs_policy() && policy.is_none() {
             return Err(MonitorError::NeedsPolicy {
-                score: config.kind.name().to_owned(),
+                score: score.name().to_owned(),
             });
         }
         Ok(Self {
-            fitted: FittedScore {
-                score: config,
-                stac: None,
-                gaussian: None,
-                batch: None,
-            },
+            score,
+            fitted,
             policy,
         })
     }
 
-    /// The scorer a calibration file describes.
+    /// The scorer a calibration file of a built-in score describes ([`ScoreRegistry::from_calibration`]
+    /// for registered ones).
     ///
     /// # Errors
     /// [`MonitorError::ConfigMismatch`] when the file's config is not a [`FittedScore`];
@@ -345,16 +438,7 @@ impl<'a> Scorer<'a> {
         calibration: &Calibration,
         policy: Option<&'a dyn DiffusionScoring>,
     ) -> Result<Self> {
-        let fitted: FittedScore =
-            serde_json::from_value(calibration.config.clone()).map_err(|source| {
-                MonitorError::ConfigMismatch {
-                    expected: "FittedScore",
-                    source,
-                }
-            })?;
-        let mut scorer = Self::new(fitted.score.clone(), policy)?;
-        scorer.fitted = fitted;
-        Ok(scorer)
+        ScoreRegistry::builtin().from_calibration(calibration, policy)
     }
 
     /// The settings and fitted state.
@@ -362,41 +446,33 @@ impl<'a> Scorer<'a> {
         &self.fitted
     }
 
-    /// The score function.
+    /// The score function's kind ([`ScoreKind::Custom`] for a registered one; [`Scorer::name`] names it).
     pub fn kind(&self) -> ScoreKind {
         self.fitted.score.kind
     }
 
-    fn policy(&self) -> Result<&'a dyn DiffusionScoring> {
-        self.policy.ok_or_else(|| MonitorError::NeedsPolicy {
-            score: self.kind().name().to_owned(),
-        })
+    /// The score's name, e.g. `stac-mmd`.
+    pub fn name(&self) -> &str {
+        self.score.name()
     }
 
-    fn embeddings(&self, ep: &RolloutEpisode) -> Result<Vec<f64>> {
-        let policy = self.policy()?;
-        let mut out = Vec::new();
-        for t in 0..ep.steps() {
-            let e = policy
-                .observation_embedding(ep.window(t))
-                .map_err(|source| self.model_error(ep, t, source))?;
-            out.extend(e.iter().map(|v| f64::from(*v)));
-        }
-        Ok(out)
+    /// The score's registration.
+    pub fn score(&self) -> &Arc<dyn StepScore> {
+        &self.score
     }
 
-    fn model_error(
-        &self,
-        ep: &RolloutEpisode,
-        t: usize,
-        source: vigil_core::BoxError,
-    ) -> MonitorError {
-        MonitorError::Model {
-            score: self.kind().name().to_owned(),
-            episode: ep.index,
-            step: t,
-            source,
-        }
+    /// What the score sees while scoring.
+    pub fn context(&self) -> ScoreContext<'_> {
+        ScoreContext::new(self.score.name(), &self.fitted, self.policy)
+    }
+
+    /// Fits the score on `episodes` ([`StepScore::fit`]: the embedding Gaussian, the resolved STAC
+    /// config; a no-op for most scores).
+    ///
+    /// # Errors
+    /// The score's fitting errors.
+    pub fn fit(&mut self, episodes: &[&RolloutEpisode]) -> Result<()> {
+        self.score.fit(&mut self.fitted, episodes, self.policy)
     }
 
     /// Fits the embedding Gaussian on every step of `episodes` (embedding baseline; a no-op otherwise).
@@ -407,148 +483,45 @@ impl<'a> Scorer<'a> {
         if self.kind() != ScoreKind::EmbeddingMahalanobis {
             return Ok(());
         }
-        let mut points = Vec::new();
-        let mut d = 0;
-        for ep in episodes {
-            let e = self.embeddings(ep)?;
-            d = e.len() / ep.steps().max(1);
-            points.extend(e);
-        }
-        self.fitted.gaussian = Some(Gaussian::fit(&points, d, self.fitted.score.ridge)?);
-        Ok(())
+        self.fit(episodes)
     }
 
     /// The per-step scores of an episode, `[T]` (`None` where undefined).
     ///
     /// # Errors
-    /// Shape errors, policy errors, or a missing fit of the embedding baseline.
-    #[allow(clippy::needless_range_loop)] // `t` indexes the episode's steps and the output alike
+    /// [`MonitorError::InvalidRollouts`] when the episode lacks a column the score reads
+    /// ([`StepScore::columns`]) or the score returns a value count other than `T`; shape errors, policy
+    /// errors, or a missing fit of the embedding baseline.
     pub fn step_scores(&self, ep: &RolloutEpisode) -> Result<Vec<Option<f64>>> {
-        let t_len = ep.steps();
-        let cfg = &self.fitted.score;
-        let (h, a, k) = (ep.horizon, ep.action_dim, ep.execution_horizon);
-        let dims: Vec<usize> = cfg.dims.clone().unwrap_or_else(|| (0..a).collect());
-        let mut out = vec![None; t_len];
-        let nb = cfg.batch_limit.map_or(ep.batch, |l| l.clamp(1, ep.batch));
-        let samples = |t: usize| &ep.samples(t)[..nb * h * a];
-        match cfg.kind {
-            ScoreKind::StacMmd | ScoreKind::StacFkl | ScoreKind::StacRkl => {
-                let mut scorer = StacScorer::new(cfg.stac_config(ep)?)?;
-                for t in 1..t_len {
-                    out[t] = Some(scorer.distance(samples(t - 1), nb, samples(t), nb)?);
-                }
-            }
-            ScoreKind::OutputVariance => {
-                let n = nb as f64;
-                for (t, slot) in out.iter_mut().enumerate() {
-                    let s = samples(t);
-                    let mut total = 0.0;
-                    for i in 0..h {
-                        for &d in &dims {
-                            let (mut sum, mut sq) = (0.0, 0.0);
-                            for b in 0..nb {
-                                let v = f64::from(s[(b * h + i) * a + d]);
-                                sum += v;
-                                sq += v * v;
-                            }
-                            let mean = sum / n;
-                            total += (sq / n - mean * mean).max(0.0);
-                        }
-                    }
-                    *slot = Some(total / (h * dims.len()) as f64);
-                }
-            }
-            ScoreKind::TemporalMin => {
-                for t in 1..t_len {
-                    let prev = ep.chunk(t - 1);
-                    let s = samples(t);
-                    let mut best = f64::INFINITY;
-                    for b in 0..nb {
-                        let mut sq = 0.0;
-                        for i in 0..h - k {
-                            for &d in &dims {
-                                let diff = f64::from(prev[(k + i) * a + d])
-                                    - f64::from(s[(b * h + i) * a + d]);
-                                sq += diff * diff;
-                            }
-                        }
-                        best = best.min(sq);
-                    }
-                    out[t] = Some(best.sqrt());
-                }
-            }
-            ScoreKind::DdpmLoss
-            | ScoreKind::TemporalDdpmLoss
-            | ScoreKind::Recon
-            | ScoreKind::TemporalRecon => {
-                let policy = self.policy()?;
-                let temporal = matches!(
-                    cfg.kind,
-                    ScoreKind::TemporalDdpmLoss | ScoreKind::TemporalRecon
-                );
-                let s_count = cfg.model_samples.clamp(1, nb);
-                let per = h * a;
-                let episode_seed = derive_seed(cfg.seed, ep.seed.unwrap_or(ep.index as u64));
-                for t in usize::from(temporal)..t_len {
-                    let s = &ep.samples(t)[..s_count * per];
-                    let (chunks, window) = if temporal {
-                        let prev = ep.chunk(t - 1);
-                        let mut joined = Vec::with_capacity(s_count * per);
-                        for b in 0..s_count {
-                            joined.extend_from_slice(&prev[..k * a]);
-                            joined.extend_from_slice(&s[b * per..b * per + (h - k) * a]);
-                        }
-                        (joined, ep.window(t - 1))
-                    } else {
-                        (s.to_vec(), ep.window(t))
-                    };
-                    let batch = ChunkBatch::new(chunks, s_count, h, a).map_err(|e| {
-                        MonitorError::ShapeMismatch {
-                            what: "model-score chunks",
-                            shape: vec![s_count, h, a],
-                            expected: s_count * per,
-                            actual: match e {
-                                vigil_core::Error::ShapeMismatch { actual, .. } => actual,
-                                _ => 0,
-                            },
-                        }
-                    })?;
-                    let seed = derive_seed(episode_seed, t as u64);
-                    let value =
-                        if matches!(cfg.kind, ScoreKind::DdpmLoss | ScoreKind::TemporalDdpmLoss) {
-                            let losses = policy
-                                .ddpm_loss(window, &batch, cfg.ddpm_draws.max(1), seed)
-                                .map_err(|e| self.model_error(ep, t, e))?;
-                            mean_f32(&losses)
-                        } else {
-                            let mut sum = 0.0;
-                            for (i, &depth) in cfg.recon_depths.iter().enumerate() {
-                                let errors = policy
-                                    .reconstruction_error(
-                                        window,
-                                        &batch,
-                                        depth,
-                                        derive_seed(seed, i as u64),
-                                    )
-                                    .map_err(|e| self.model_error(ep, t, e))?;
-                                sum += mean_f32(&errors);
-                            }
-                            sum / cfg.recon_depths.len().max(1) as f64
-                        };
-                    out[t] = Some(value);
-                }
-            }
-            ScoreKind::ElapsedTime => out.fill(Some(1.0)),
-            ScoreKind::EmbeddingMahalanobis => {
-                let g = self.fitted.gaussian.as_ref().ok_or(MonitorError::Empty {
-                    what: "embedding Gaussian (calibrate first)",
-                })?;
-                let e = self.embeddings(ep)?;
-                let d = g.mean.len();
-                for (t, slot) in out.iter_mut().enumerate() {
-                    *slot = Some(g.distance(&e[t * d..(t + 1) * d]));
-                }
-            }
+        let _span = tracing::debug_span!(
+            "score_episode",
+            score = self.name(),
+            episode = ep.index,
+            steps = ep.steps()
+        )
+        .entered();
+        let invalid = |field: String, reason: String| MonitorError::InvalidRollouts {
+            path: ep.dataset.clone(),
+            field: format!("episode {}: {field}", ep.index),
+            reason,
+        };
+        if let Some(column) = self.score.columns().iter().find(|c| !ep.has_column(c)) {
+            return Err(invalid(
+                (*column).to_owned(),
+                format!("score {} reads this column", self.name()),
+            ));
+        }
+        let out = self.score.step_scores(ep, &self.context())?;
+        if out.len() != ep.steps() {
+            return Err(invalid(
+                "inference steps".to_owned(),
+                format!(
+                    "score {} gave {} values for {} steps",
+                    self.name(),
+                    out.len(),
+                    ep.steps()
+                ),
+            ));
         }
         Ok(out)
     }
@@ -582,10 +555,11 @@ impl<'a> Scorer<'a> {
         episodes.par_iter().map(|ep| self.cumulative(ep)).collect()
     }
 
-    /// Calibrates on successful episodes: the threshold from their final cumulative scores. The
-    /// embedding baseline fits its Gaussian on all of them and scores each calibration episode with a
-    /// Gaussian fitted on the others (leave-one-episode-out), so that calibration scores are not
-    /// optimistic.
+    /// Calibrates on successful episodes: the threshold from their cumulative scores' statistic
+    /// ([`StepScore::calibration_statistic`], the final cumulative score for nonnegative scores). A
+    /// score fitted on the calibration episodes (the embedding baseline) is fitted on all of them and
+    /// scores each calibration episode with a fit on the others (leave-one-episode-out), so that
+    /// calibration scores are not optimistic.
     ///
     /// # Errors
     /// [`MonitorError::Empty`] without episodes; the scores' and the quantile's errors.
@@ -598,17 +572,10 @@ impl<'a> Scorer<'a> {
         let first = episodes.first().ok_or(MonitorError::Empty {
             what: "calibration episodes",
         })?;
-        if self.kind().statistic().is_some() {
-            self.fitted.stac = Some(self.fitted.score.stac_config(first)?);
-        }
-        self.fitted.batch = Some(
-            self.fitted
-                .score
-                .batch_limit
-                .map_or(first.batch, |l| l.clamp(1, first.batch)),
-        );
-        let finals: Vec<f64> = if self.kind() == ScoreKind::EmbeddingMahalanobis {
-            (0..episodes.len())
+        self.fitted.batch = Some(self.fitted.score.batch(first));
+        let statistic = self.score.calibration_statistic();
+        let finals: Vec<f64> = if self.score.fits_on_calibration() {
+            let finals = (0..episodes.len())
                 .into_par_iter()
                 .map(|i| {
                     let others: Vec<&RolloutEpisode> = episodes
@@ -617,33 +584,31 @@ impl<'a> Scorer<'a> {
                         .filter(|(j, _)| *j != i)
                         .map(|(_, e)| *e)
                         .collect();
-                    let mut held_out = Scorer::new(self.fitted.score.clone(), self.policy)?;
-                    held_out.fit_gaussian(&others)?;
-                    Ok(held_out
-                        .cumulative(episodes[i])?
-                        .last()
-                        .copied()
-                        .unwrap_or(0.0))
+                    let mut held_out = Scorer::with_score(
+                        Arc::clone(&self.score),
+                        self.fitted.score.clone(),
+                        self.policy,
+                    )?;
+                    held_out.fit(&others)?;
+                    Ok(statistic.of(&held_out.cumulative(episodes[i])?))
                 })
-                .collect::<Result<_>>()?
+                .collect::<Result<_>>()?;
+            self.fit(episodes)?;
+            finals
         } else {
+            self.fit(episodes)?;
             self.cumulative_all(episodes)?
                 .iter()
-                .map(|c| c.last().copied().unwrap_or(0.0))
+                .map(|c| statistic.of(c))
                 .collect()
         };
-        self.fit_gaussian(episodes)?;
         let config =
             serde_json::to_value(&self.fitted).map_err(|source| MonitorError::ConfigMismatch {
                 expected: "FittedScore",
                 source,
             })?;
-        Calibration::from_scores(self.kind().name(), config, finals, delta, rule)
+        Calibration::from_scores(self.name(), config, finals, delta, rule)
     }
-}
-
-fn mean_f32(values: &[f32]) -> f64 {
-    values.iter().map(|v| f64::from(*v)).sum::<f64>() / values.len().max(1) as f64
 }
 
 /// The running sum of per-step scores (`None` counts as 0).

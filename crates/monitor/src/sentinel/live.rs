@@ -1,0 +1,505 @@
+//! Sentinel around a control loop and over recorded episodes, independent of the environment: the
+//! caller supplies the frames (a closure), the control period comes from the caller's config.
+//!
+//! - [`VlmSetup`]: a configured VLM (backend, monitor settings, example images, frame size) that
+//!   starts [`VlmMonitor`]s and names its rows.
+//! - [`VlmSetup::replay`]: the VLM monitor over recorded episodes as it would have run live, for
+//!   `vigil monitor eval|calibrate --vlm`; [`VlmSetup::calibrate_joint`] turns the replay of the
+//!   calibration successes into a [`JointCalibration`].
+//! - [`LiveSentinel`] (STAC calibration, optional VLM, stop-on-alarm, control period) starts one
+//!   [`EpisodeMonitor`] per episode: [`EpisodeMonitor::observe`] each inference step,
+//!   [`EpisodeMonitor::finish`] at the end for the episode's [`EpisodeRecord`].
+
+use std::sync::Arc;
+use std::time::Duration;
+
+use serde::{Deserialize, Serialize};
+use vigil_core::BoxError;
+use vigil_models::{VisionLanguageModel, VlmConfig, VlmImage};
+
+use super::{Alarm, JointCalibration, Sentinel, SentinelVerdict};
+use crate::vlm::{Frame, VlmMonitor, VlmMonitorConfig, VlmVerdict, first_failure};
+use crate::{Calibration, MonitorError, Result, RolloutEpisode, StacDetector};
+
+/// The example images of the ensemble variants: a success video and goal images.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct VlmExamples {
+    /// The frames of one successful episode.
+    pub success_video: Vec<VlmImage>,
+    /// The last frame of a few successful episodes.
+    pub goal_images: Vec<VlmImage>,
+}
+
+impl VlmExamples {
+    /// The first successful episode's frames (the success video) and the last frame of the first three
+    /// successes (the goal images); `frames` renders an episode.
+    ///
+    /// # Errors
+    /// [`MonitorError::Empty`] without a successful episode; [`MonitorError::EpisodeFrames`] when
+    /// `frames` fails.
+    pub fn from_episodes<F, E>(episodes: &[RolloutEpisode], mut frames: F) -> Result<Self>
+    where
+        F: FnMut(&RolloutEpisode) -> std::result::Result<Vec<Frame>, E>,
+        E: Into<BoxError>,
+    {
+        let successes: Vec<&RolloutEpisode> =
+            episodes.iter().filter(|e| e.success).take(3).collect();
+        let mut render = |ep: &RolloutEpisode| {
+            frames(ep).map_err(|e| MonitorError::EpisodeFrames {
+                split: "examples".to_owned(),
+                episode: ep.index,
+                source: e.into(),
+            })
+        };
+        let first = successes.first().ok_or(MonitorError::Empty {
+            what: "successful episodes of the VLM's examples",
+        })?;
+        let success_video = render(first)?.into_iter().map(|f| f.image).collect();
+        let mut goal_images = Vec::new();
+        for ep in &successes {
+            goal_images.extend(render(ep)?.pop().map(|f| f.image));
+        }
+        Ok(Self {
+            success_video,
+            goal_images,
+        })
+    }
+}
+
+/// A configured VLM: the backend, the monitor settings, the examples and the frame size.
+#[derive(Clone)]
+pub struct VlmSetup {
+    /// The backend.
+    pub model: Arc<dyn VisionLanguageModel>,
+    /// The backend's settings (what [`VlmSetup::describe`] records; no key).
+    pub backend: VlmConfig,
+    /// The monitor's settings.
+    pub monitor: VlmMonitorConfig,
+    /// The ensemble variants' examples.
+    pub examples: VlmExamples,
+    /// The side of the frames sent to the VLM, pixels.
+    pub frame_px: u32,
+}
+
+impl std::fmt::Debug for VlmSetup {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("VlmSetup")
+            .field("model", &self.model.name())
+            .field("backend", &self.backend)
+            .field("monitor", &self.monitor)
+            .field("frame_px", &self.frame_px)
+            .finish_non_exhaustive()
+    }
+}
+
+/// The VLM monitor over a split of recorded episodes.
+#[derive(Debug, Clone, PartialEq)]
+pub struct VlmReplay {
+    /// Per episode, the inference step of the first failure verdict's query.
+    pub alarms: Vec<Option<usize>>,
+    /// Every verdict, per episode in query order.
+    pub verdicts: Vec<VlmVerdict>,
+    /// Faulty answers (unparseable or errors) among them.
+    pub faults: usize,
+    /// Queries skipped for the in-flight limit.
+    pub skipped_queries: usize,
+}
+
+impl VlmSetup {
+    /// What the verdicts depend on (stored with a joint calibration and a live record; no key).
+    pub fn describe(&self) -> serde_json::Value {
+        serde_json::json!({
+            "model": self.model.name(),
+            "backend": self.backend,
+            "monitor": self.monitor,
+            "frame_px": self.frame_px,
+        })
+    }
+
+    /// A short row name, e.g. `vlm:openai:gpt-4o:video-qa`.
+    pub fn row_name(&self) -> String {
+        let templates: Vec<&str> = self.monitor.templates.iter().map(|t| t.name()).collect();
+        format!("vlm:{}:{}", self.model.name(), templates.join("+"))
+    }
+
+    /// How long to wait for one query's answers: every attempt's timeout and backoff, plus 5 s.
+    pub fn patience(&self) -> Duration {
+        Duration::from_secs_f64(
+            self.backend.timeout_secs * f64::from(self.backend.max_retries + 1)
+                + self.backend.max_backoff_secs * f64::from(self.backend.max_retries)
+                + 5.0,
+        )
+    }
+
+    /// A fresh monitor with this configuration.
+    ///
+    /// # Errors
+    /// As [`VlmMonitor::with_examples`].
+    pub fn new_monitor(&self) -> Result<VlmMonitor> {
+        VlmMonitor::with_examples(
+            Arc::clone(&self.model),
+            self.monitor.clone(),
+            self.examples.success_video.clone(),
+            self.examples.goal_images.clone(),
+        )
+    }
+
+    /// Runs the monitor over recorded episodes as it would have run live (each episode's frames in
+    /// order, then the end of the episode), waiting for each episode's answers; `frames` renders an
+    /// episode, `progress` is called after each one.
+    ///
+    /// # Errors
+    /// [`MonitorError::EpisodeFrames`] when `frames` fails; [`MonitorError::VlmTimeout`] when the VLM
+    /// leaves a query unanswered past [`VlmSetup::patience`].
+    pub fn replay<F, E>(
+        &self,
+        split: &str,
+        episodes: &[&RolloutEpisode],
+        mut frames: F,
+        mut progress: impl FnMut(),
+    ) -> Result<VlmReplay>
+    where
+        F: FnMut(&RolloutEpisode) -> std::result::Result<Vec<Frame>, E>,
+        E: Into<BoxError>,
+    {
+        let mut monitor = self.new_monitor()?;
+        let patience = self.patience();
+        let mut alarms = Vec::with_capacity(episodes.len());
+        let mut records = Vec::new();
+        for ep in episodes {
+            monitor.start_episode(ep.index as u64);
+            let mut verdicts = Vec::new();
+            let episode_frames = frames(ep).map_err(|e| MonitorError::EpisodeFrames {
+                split: split.to_owned(),
+                episode: ep.index,
+                source: e.into(),
+            })?;
+            for frame in episode_frames {
+                verdicts.extend(monitor.observe(frame));
+            }
+            verdicts.extend(monitor.finish());
+            verdicts.extend(monitor.wait(patience));
+            if monitor.in_flight() > 0 {
+                return Err(MonitorError::VlmTimeout {
+                    split: split.to_owned(),
+                    episode: ep.index,
+                    patience_secs: patience.as_secs_f64(),
+                });
+            }
+            verdicts.sort_by_key(|v| v.query);
+            alarms.push(first_failure(&verdicts).map(|v| v.inference_step));
+            records.extend(verdicts);
+            progress();
+        }
+        Ok(VlmReplay {
+            alarms,
+            faults: records.iter().map(VlmVerdict::faults).sum(),
+            verdicts: records,
+            skipped_queries: monitor.skipped_queries(),
+        })
+    }
+
+    /// The joint calibration of STAC (`calibration`) OR this VLM, from the VLM's replay over the same
+    /// calibration successes.
+    ///
+    /// # Errors
+    /// As [`JointCalibration::new`].
+    pub fn calibrate_joint(
+        &self,
+        calibration: &Calibration,
+        replay: &VlmReplay,
+        delta: f64,
+    ) -> Result<JointCalibration> {
+        let flagged = replay.alarms.iter().map(Option::is_some).collect();
+        JointCalibration::new(calibration.clone(), flagged, delta, self.describe())
+    }
+}
+
+/// How a [`LiveSentinel`] runs beside the control loop.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct LiveConfig {
+    /// End the episode at the first alarm ([`MonitorStep::keep_going`] false).
+    pub stop_on_alarm: bool,
+    /// The environment's control period, seconds: a frame at environment step `t` is `t * period`
+    /// seconds into the episode (what the VLM's prompt states).
+    pub control_period_secs: f64,
+}
+
+/// Sentinel live in a control loop: a STAC calibration and threshold, optionally a VLM.
+#[derive(Debug, Clone)]
+pub struct LiveSentinel {
+    calibration: Calibration,
+    threshold: f64,
+    vlm: Option<VlmSetup>,
+    config: LiveConfig,
+}
+
+impl LiveSentinel {
+    /// STAC with `calibration`'s threshold, OR `vlm` when given.
+    ///
+    /// # Errors
+    /// [`MonitorError::InvalidConfig`] when the control period is not positive and finite.
+    pub fn new(
+        calibration: Calibration,
+        vlm: Option<VlmSetup>,
+        config: LiveConfig,
+    ) -> Result<Self> {
+        let threshold = calibration.threshold;
+        Self::with_threshold(calibration, threshold, vlm, config)
+    }
+
+    /// STAC OR `vlm` as jointly calibrated: STAC at the joint threshold.
+    ///
+    /// # Errors
+    /// As [`LiveSentinel::new`].
+    pub fn joint(joint: JointCalibration, vlm: VlmSetup, config: LiveConfig) -> Result<Self> {
+        Self::with_threshold(joint.stac, joint.stac_threshold, Some(vlm), config)
+    }
+
+    fn with_threshold(
+        calibration: Calibration,
+        threshold: f64,
+        vlm: Option<VlmSetup>,
+        config: LiveConfig,
+    ) -> Result<Self> {
+        let period = config.control_period_secs;
+        if !(period.is_finite() && period > 0.0) {
+            return Err(MonitorError::InvalidConfig {
+                field: "control_period_secs",
+                value: period.to_string(),
+                reason: "must be positive and finite".to_owned(),
+            });
+        }
+        Ok(Self {
+            calibration,
+            threshold,
+            vlm,
+            config,
+        })
+    }
+
+    /// The STAC calibration.
+    pub fn calibration(&self) -> &Calibration {
+        &self.calibration
+    }
+
+    /// STAC's threshold (the joint one for a joint calibration).
+    pub fn threshold(&self) -> f64 {
+        self.threshold
+    }
+
+    /// The VLM, when there is one.
+    pub fn vlm(&self) -> Option<&VlmSetup> {
+        self.vlm.as_ref()
+    }
+
+    /// A fresh monitor for the episode reset with `seed`.
+    ///
+    /// # Errors
+    /// The calibration's STAC config errors ([`StacDetector::from_config`]); the VLM monitor's.
+    pub fn episode(&self, seed: u64) -> Result<EpisodeMonitor> {
+        let stac = StacDetector::from_config(self.calibration.stac_config()?, self.threshold)?;
+        let vlm = self.vlm.as_ref().map(VlmSetup::new_monitor).transpose()?;
+        Ok(EpisodeMonitor {
+            sentinel: Sentinel::new(stac, vlm),
+            patience: self.vlm.as_ref().map_or(Duration::ZERO, VlmSetup::patience),
+            config: self.config,
+            seed,
+            scores: Vec::new(),
+            verdicts: Vec::new(),
+            error: None,
+            noticed: false,
+            last_env_step: 0,
+        })
+    }
+
+    /// What the records depend on.
+    pub fn describe(&self) -> serde_json::Value {
+        serde_json::json!({
+            "stac": {"score": self.calibration.score_name, "threshold": self.threshold},
+            "vlm": self.vlm.as_ref().map(VlmSetup::describe),
+            "stop_on_alarm": self.config.stop_on_alarm,
+        })
+    }
+}
+
+/// An episode's first alarm and the environment step at which the monitor raised it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct AlarmNotice {
+    /// The alarm.
+    pub alarm: Alarm,
+    /// The environment step of the inference step it was raised at (the last one for an alarm raised
+    /// by a verdict after the episode).
+    pub env_step: usize,
+}
+
+/// What [`EpisodeMonitor::observe`] concluded at one inference step.
+#[derive(Debug, Clone, PartialEq)]
+pub struct MonitorStep {
+    /// Sentinel's verdict; `None` when the step failed ([`EpisodeMonitor::finish`] returns the error).
+    pub verdict: Option<SentinelVerdict>,
+    /// The episode's first alarm, at the step that raised it.
+    pub new_alarm: Option<AlarmNotice>,
+    /// Whether the episode goes on: false after an error, or after an alarm with
+    /// [`LiveConfig::stop_on_alarm`].
+    pub keep_going: bool,
+}
+
+/// STAC's part of an episode's record.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct StacRecord {
+    /// The final cumulative score.
+    pub cumulative: f64,
+    /// The score of each inference step (`None` at the first).
+    pub scores: Vec<Option<f64>>,
+}
+
+/// One monitored episode, as `meta/sentinel.jsonl` records it (fields in alphabetical order, the JSON
+/// object's).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EpisodeRecord {
+    /// The first alarm.
+    pub alarm: Option<Alarm>,
+    /// The episode's index.
+    pub episode_index: usize,
+    /// Its reset seed.
+    pub seed: u64,
+    /// STAC's scores.
+    pub stac: StacRecord,
+    /// Whether the policy succeeded.
+    pub success: bool,
+    /// Every VLM verdict, in query order (serialised with sorted keys).
+    #[serde(serialize_with = "crate::eval::sorted")]
+    pub vlm: Vec<VlmVerdict>,
+    /// Queries still unanswered when the record was made.
+    pub vlm_outstanding: usize,
+}
+
+/// A finished episode: its record and an alarm raised by the verdicts that arrived after it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FinishedEpisode {
+    /// The record.
+    pub record: EpisodeRecord,
+    /// The episode's first alarm when the end of the episode raised it.
+    pub late_alarm: Option<AlarmNotice>,
+}
+
+/// Sentinel over one live episode, fed by the control loop (push model).
+#[derive(Debug)]
+pub struct EpisodeMonitor {
+    sentinel: Sentinel,
+    patience: Duration,
+    config: LiveConfig,
+    seed: u64,
+    scores: Vec<Option<f64>>,
+    verdicts: Vec<VlmVerdict>,
+    error: Option<MonitorError>,
+    noticed: bool,
+    last_env_step: usize,
+}
+
+impl EpisodeMonitor {
+    /// One inference step at environment step `env_step`: STAC scores the batch of sampled chunks
+    /// (`[batch, h, A]`), the VLM (when there is one) gets the frame that `frame` renders. An error ends
+    /// the episode (`keep_going` false) and is returned by [`EpisodeMonitor::finish`].
+    pub fn observe<F, E>(
+        &mut self,
+        env_step: usize,
+        samples: &[f32],
+        batch: usize,
+        frame: F,
+    ) -> MonitorStep
+    where
+        F: FnOnce() -> std::result::Result<VlmImage, E>,
+        E: Into<BoxError>,
+    {
+        let failed = MonitorStep {
+            verdict: None,
+            new_alarm: None,
+            keep_going: false,
+        };
+        if self.error.is_some() {
+            return failed;
+        }
+        self.last_env_step = env_step;
+        let inference_step = self.scores.len();
+        let frame = match self.sentinel.vlm().map(|_| frame()) {
+            None => None,
+            Some(Ok(image)) => Some(Frame {
+                inference_step,
+                env_step,
+                elapsed_secs: env_step as f64 * self.config.control_period_secs,
+                image,
+            }),
+            Some(Err(e)) => {
+                self.error = Some(MonitorError::Frame {
+                    inference_step,
+                    source: e.into(),
+                });
+                return failed;
+            }
+        };
+        match self.sentinel.observe(samples, batch, frame) {
+            Ok(verdict) => {
+                self.scores.push(verdict.stac.score);
+                self.verdicts.extend(verdict.vlm.iter().cloned());
+                MonitorStep {
+                    keep_going: !(self.config.stop_on_alarm && verdict.alarm.is_some()),
+                    new_alarm: self.notice(env_step),
+                    verdict: Some(verdict),
+                }
+            }
+            Err(e) => {
+                self.error = Some(e);
+                failed
+            }
+        }
+    }
+
+    fn notice(&mut self, env_step: usize) -> Option<AlarmNotice> {
+        let alarm = self.sentinel.alarm().filter(|_| !self.noticed)?;
+        self.noticed = true;
+        Some(AlarmNotice { alarm, env_step })
+    }
+
+    /// The reset seed.
+    pub fn seed(&self) -> u64 {
+        self.seed
+    }
+
+    /// Sentinel.
+    pub fn sentinel(&self) -> &Sentinel {
+        &self.sentinel
+    }
+
+    /// Ends the episode: the VLM's last query and its outstanding answers (waiting up to
+    /// [`VlmSetup::patience`]), then the record.
+    ///
+    /// # Errors
+    /// The first error of [`EpisodeMonitor::observe`].
+    pub fn finish(mut self, episode_index: usize, success: bool) -> Result<FinishedEpisode> {
+        if let Some(e) = self.error.take() {
+            return Err(e);
+        }
+        self.verdicts.extend(self.sentinel.finish());
+        self.verdicts.extend(self.sentinel.wait(self.patience));
+        // A verdict that arrives after the episode: noticed at its last inference step.
+        let late_alarm = self.notice(self.last_env_step);
+        self.verdicts.sort_by_key(|v| v.query);
+        Ok(FinishedEpisode {
+            record: EpisodeRecord {
+                alarm: self.sentinel.alarm(),
+                episode_index,
+                seed: self.seed,
+                stac: StacRecord {
+                    cumulative: self.sentinel.stac().cumulative(),
+                    scores: self.scores,
+                },
+                success,
+                vlm: self.verdicts,
+                vlm_outstanding: self.sentinel.vlm().map_or(0, VlmMonitor::in_flight),
+            },
+            late_alarm,
+        })
+    }
+}
