@@ -465,7 +465,7 @@ mod tests {
             ["constant", "stac-rkl"]
         );
         assert_eq!(r.select(&["all".to_owned()]).unwrap().len(), 12);
-        let err = r.get("nope").unwrap_err().to_string();
+        let err = r.get("nope").map(|_| ()).unwrap_err().to_string();
         assert!(err.contains("nope") && err.contains("constant"), "{err}");
         let err = ScoreRegistry::builtin().scorer(ScoreConfig::custom("constant"), None);
         assert!(matches!(err, Err(MonitorError::UnknownScore { .. })));

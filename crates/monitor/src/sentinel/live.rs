@@ -503,3 +503,276 @@ impl EpisodeMonitor {
         })
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use vigil_models::{FinishReason, VlmBackend, VlmResponse};
+
+    use super::*;
+    use crate::{Detector, QuantileRule, StacConfig};
+
+    /// A VLM that always gives the same assessment.
+    struct Says(&'static str);
+
+    impl VisionLanguageModel for Says {
+        fn name(&self) -> String {
+            "says".to_owned()
+        }
+        fn ask(&self, _: &vigil_models::VlmRequest) -> vigil_models::Result<VlmResponse> {
+            Ok(VlmResponse {
+                text: format!("Analysis: -.\nOverall assessment: {}", self.0),
+                finish_reason: FinishReason::Stop,
+                output_tokens: None,
+                attempts: 1,
+                latency_secs: 0.0,
+            })
+        }
+    }
+
+    fn setup(answer: &'static str, every: Option<usize>) -> VlmSetup {
+        let mut monitor = VlmMonitorConfig::default();
+        monitor.schedule.every_inference_steps = every;
+        VlmSetup {
+            model: Arc::new(Says(answer)),
+            backend: VlmConfig::new(VlmBackend::OpenAi),
+            monitor,
+            examples: VlmExamples::default(),
+            frame_px: 64,
+        }
+    }
+
+    /// STAC at threshold 0.38 on `[4, 16, 2]` batches.
+    fn calibration() -> Calibration {
+        let scores: Vec<f64> = (0..40).map(|i| 0.01 * f64::from(i)).collect();
+        Calibration::stac(
+            &StacConfig::default(),
+            scores,
+            0.05,
+            QuantileRule::Conformal,
+        )
+        .unwrap()
+    }
+
+    /// Step `t`'s batch: 4 straight lines that continue the previous step's (STAC distance 0), moved
+    /// far away from step `jump_at` on (one inconsistent step).
+    fn batch(t: usize, jump_at: usize) -> Vec<f32> {
+        let offset = if t >= jump_at { 500.0 } else { 0.0 };
+        (0..4)
+            .flat_map(|b| {
+                (0..16).flat_map(move |i| {
+                    let x = (8 * t + i) as f32 * 3.0 + b as f32 + offset;
+                    [x, 100.0 + b as f32]
+                })
+            })
+            .collect()
+    }
+
+    fn config(stop_on_alarm: bool) -> LiveConfig {
+        LiveConfig {
+            stop_on_alarm,
+            control_period_secs: 0.1,
+        }
+    }
+
+    #[test]
+    fn stac_alone_renders_no_frame_and_notices_its_alarm_once() {
+        let live = LiveSentinel::new(calibration(), None, config(false)).unwrap();
+        let mut m = live.episode(7).unwrap();
+        let mut rendered = 0;
+        let mut steps = Vec::new();
+        for t in 0..5 {
+            steps.push(m.observe(8 * t, &batch(t, 3), 4, || {
+                rendered += 1;
+                Ok::<_, std::io::Error>(VlmImage::png(vec![]))
+            }));
+        }
+        assert_eq!(rendered, 0, "no VLM, no frame");
+        assert!(steps.iter().all(|s| s.keep_going));
+        let noticed: Vec<Option<AlarmNotice>> = steps.iter().map(|s| s.new_alarm).collect();
+        let alarm = Alarm {
+            detector: Detector::Stac,
+            inference_step: 3,
+        };
+        assert_eq!(
+            noticed,
+            [
+                None,
+                None,
+                None,
+                Some(AlarmNotice {
+                    alarm,
+                    env_step: 24
+                }),
+                None
+            ]
+        );
+        let done = m.finish(2, false).unwrap();
+        assert_eq!(done.late_alarm, None);
+        let r = &done.record;
+        assert_eq!((r.episode_index, r.seed, r.success), (2, 7, false));
+        assert_eq!(r.alarm, Some(alarm));
+        assert_eq!(r.stac.scores[0], None);
+        assert!(r.stac.scores[1].unwrap() < 1e-9 && r.stac.scores[2].unwrap() < 1e-9);
+        let sum: f64 = r.stac.scores.iter().flatten().sum();
+        assert!(r.stac.scores[3].unwrap() > 0.38 && r.stac.scores[4].unwrap() < 1e-9);
+        assert!((sum - r.stac.cumulative).abs() < 1e-12);
+        assert!(r.vlm.is_empty() && r.vlm_outstanding == 0);
+        let json = serde_json::to_value(r).unwrap();
+        assert_eq!(json["alarm"]["detector"], "stac");
+        assert_eq!(live.describe()["stac"]["score"], "stac-mmd");
+    }
+
+    #[test]
+    fn stop_on_alarm_ends_the_episode_at_the_alarm() {
+        let live = LiveSentinel::new(calibration(), None, config(true)).unwrap();
+        let mut m = live.episode(0).unwrap();
+        let keep: Vec<bool> = (0..4)
+            .map(|t| {
+                m.observe(8 * t, &batch(t, 2), 4, || {
+                    Ok::<_, std::io::Error>(VlmImage::png(vec![]))
+                })
+                .keep_going
+            })
+            .collect();
+        assert_eq!(keep, [true, true, false, false]);
+    }
+
+    #[test]
+    fn the_vlm_gets_timed_frames_and_its_failure_raises_the_alarm() {
+        let live = LiveSentinel::new(
+            calibration(),
+            Some(setup("failure", Some(2))),
+            config(false),
+        )
+        .unwrap();
+        let mut m = live.episode(0).unwrap();
+        let mut rendered = 0;
+        let mut noticed = Vec::new();
+        for t in 0..4 {
+            let step = m.observe(8 * t, &batch(t, 99), 4, || {
+                rendered += 1;
+                Ok::<_, std::io::Error>(VlmImage::png(vec![0x89]))
+            });
+            assert!(step.verdict.is_some_and(|v| !v.stac.alarm));
+            noticed.extend(step.new_alarm);
+        }
+        assert_eq!(rendered, 4);
+        let done = m.finish(0, false).unwrap();
+        noticed.extend(done.late_alarm);
+        assert_eq!(noticed.len(), 1, "one notice, during or after the episode");
+        assert_eq!(noticed[0].alarm.detector, Detector::Vlm);
+        let vlm = &done.record.vlm;
+        assert!(vlm.len() >= 2 && vlm.iter().all(|v| v.failure));
+        for v in vlm {
+            assert_eq!(v.elapsed_secs, v.env_step as f64 * 0.1, "{v:?}");
+        }
+        assert_eq!(done.record.vlm_outstanding, 0);
+    }
+
+    #[test]
+    fn a_frame_error_ends_the_episode_and_is_returned_at_the_end() {
+        let live =
+            LiveSentinel::new(calibration(), Some(setup("ok", None)), config(false)).unwrap();
+        let mut m = live.episode(0).unwrap();
+        let step = m.observe(0, &batch(0, 9), 4, || {
+            Err(std::io::Error::other("no display"))
+        });
+        assert!(!step.keep_going && step.verdict.is_none());
+        let err = m.finish(0, true).unwrap_err();
+        assert!(
+            matches!(
+                err,
+                MonitorError::Frame {
+                    inference_step: 0,
+                    ..
+                }
+            ),
+            "{err}"
+        );
+        let bad = LiveConfig {
+            control_period_secs: 0.0,
+            ..config(false)
+        };
+        assert!(LiveSentinel::new(calibration(), None, bad).is_err());
+    }
+
+    fn episode(index: usize, success: bool, steps: usize) -> RolloutEpisode {
+        RolloutEpisode {
+            dataset: "synthetic".into(),
+            index,
+            seed: None,
+            variation: "default".into(),
+            success,
+            horizon: 4,
+            action_dim: 1,
+            batch: 1,
+            window_len: 1,
+            execution_horizon: 2,
+            env_steps: (0..steps).map(|t| 2 * t).collect(),
+            obs_windows: vec![0.0; steps],
+            chunks: vec![0.0; 4 * steps],
+            samples: vec![0.0; 4 * steps],
+            state_dim: 0,
+            states: Vec::new(),
+        }
+    }
+
+    fn frames(ep: &RolloutEpisode) -> std::result::Result<Vec<Frame>, std::io::Error> {
+        Ok((0..ep.steps())
+            .map(|t| Frame {
+                inference_step: t,
+                env_step: ep.env_steps[t],
+                elapsed_secs: ep.env_steps[t] as f64 * 0.1,
+                image: VlmImage::png(vec![t as u8]),
+            })
+            .collect())
+    }
+
+    #[test]
+    fn replays_flag_at_the_end_query_and_feed_the_joint_calibration() {
+        let episodes = [episode(0, true, 3), episode(1, false, 5)];
+        let refs: Vec<&RolloutEpisode> = episodes.iter().collect();
+        let mut done = 0;
+        let says_failure = setup("failure", None);
+        let replay = says_failure
+            .replay("s", &refs, frames, || done += 1)
+            .unwrap();
+        assert_eq!(done, 2);
+        // Short episodes never reach half the 30 s limit: one query at the end, on the last frame.
+        assert_eq!(replay.alarms, [Some(2), Some(4)]);
+        assert_eq!((replay.verdicts.len(), replay.faults), (2, 0));
+        let replay = setup("ok", None).replay("s", &refs, frames, || {}).unwrap();
+        assert_eq!(replay.alarms, [None, None]);
+        let cal = calibration();
+        let flagged = VlmReplay {
+            alarms: (0..40).map(|i| (i == 0).then_some(3)).collect(),
+            ..replay
+        };
+        let joint = says_failure.calibrate_joint(&cal, &flagged, 0.1).unwrap();
+        assert_eq!(joint.vlm_false_alarms, 1);
+        assert_eq!(joint.vlm, says_failure.describe());
+        let err = says_failure
+            .replay("s", &refs, |_| Err(std::io::Error::other("gone")), || {})
+            .unwrap_err();
+        assert!(
+            matches!(&err, MonitorError::EpisodeFrames { episode: 0, .. }),
+            "{err}"
+        );
+    }
+
+    #[test]
+    fn examples_are_the_first_success_and_the_last_frames_of_three() {
+        let episodes = [
+            episode(0, false, 2),
+            episode(1, true, 3),
+            episode(2, true, 4),
+            episode(3, true, 2),
+            episode(4, true, 6),
+        ];
+        let ex = VlmExamples::from_episodes(&episodes, frames).unwrap();
+        assert_eq!(ex.success_video.len(), 3);
+        let last: Vec<VlmImage> = [2u8, 3, 1].map(|t| VlmImage::png(vec![t])).to_vec();
+        assert_eq!(ex.goal_images, last);
+        assert!(VlmExamples::from_episodes(&episodes[..1], frames).is_err());
+    }
+}
