@@ -337,3 +337,271 @@ fn eval_with_a_scripted_vlm_adds_vlm_and_sentinel_rows() {
     assert_eq!(episode["stac"]["scores"].as_array().unwrap().len(), 38);
     assert!(!text.contains("sk-cli-secret-42"));
 }
+
+/// `crates/monitor`, where the golden files' relative paths start.
+fn monitor_dir() -> std::path::PathBuf {
+    std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../monitor")
+}
+
+const GOLDEN: &str = "tests/fixtures/golden";
+const GOLDEN_VLM_URL: &str = "http://127.0.0.1:18765/v1";
+
+/// Runs `vigil` in `crates/monitor` with `VIGIL_VLM_API_KEY` set; asserts success, returns stdout.
+fn vigil_in_monitor(args: &[&str]) -> String {
+    let o = std::process::Command::new(env!("CARGO_BIN_EXE_vigil"))
+        .current_dir(monitor_dir())
+        .args(args)
+        .env("VIGIL_VLM_API_KEY", "sk-golden")
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{args:?}: {}", stderr(&o));
+    stdout(&o)
+}
+
+fn golden(name: &str) -> String {
+    std::fs::read_to_string(monitor_dir().join(GOLDEN).join(name)).unwrap()
+}
+
+/// `scripted_vlm.py` in the test: an OpenAI-compatible endpoint that answers `failure` when the
+/// prompt's elapsed time is at least 15 s and `ok` otherwise. Returns its base URL.
+fn scripted_vlm() -> String {
+    use std::io::{BufRead as _, BufReader, Read as _, Write as _};
+    let listener = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let url = format!("http://{}/v1", listener.local_addr().unwrap());
+    std::thread::spawn(move || {
+        for stream in listener.incoming().flatten() {
+            std::thread::spawn(move || {
+                let mut reader = BufReader::new(stream);
+                let mut len = 0;
+                loop {
+                    let mut line = String::new();
+                    reader.read_line(&mut line).unwrap();
+                    if line.trim().is_empty() {
+                        break;
+                    }
+                    if let Some((k, v)) = line.split_once(':')
+                        && k.eq_ignore_ascii_case("content-length")
+                    {
+                        len = v.trim().parse().unwrap();
+                    }
+                }
+                let mut body = vec![0; len];
+                reader.read_exact(&mut body).unwrap();
+                let request: serde_json::Value = serde_json::from_slice(&body).unwrap();
+                let text = request["messages"][0]["content"][0]["text"]
+                    .as_str()
+                    .unwrap();
+                let marker = "The current elapsed time is ";
+                let at = text.find(marker).unwrap() + marker.len();
+                let secs: f64 = text[at..].split(' ').next().unwrap().parse().unwrap();
+                let verdict = if secs >= 15.0 { "failure" } else { "ok" };
+                let reply = serde_json::json!({"choices": [{"index": 0, "finish_reason": "stop",
+                    "message": {"role": "assistant",
+                        "content": format!("Analysis: scripted.\nOverall assessment: {verdict}")}}]})
+                .to_string();
+                let mut stream = reader.into_inner();
+                write!(
+                    stream,
+                    "HTTP/1.1 200 OK\r\nContent-Type: application/json\r\nContent-Length: {}\r\n\
+                     Connection: close\r\n\r\n{reply}",
+                    reply.len()
+                )
+                .unwrap();
+            });
+        }
+    });
+    url
+}
+
+/// Every `vigil monitor` command reproduces the previous binary's outputs on the rollout fixtures
+/// (`crates/monitor/tests/fixtures/golden`, made by its `capture.sh`): calibration files of every
+/// score, `eval --json` and its report, the VLM / Sentinel / joint rows, `scores` and `splits`.
+#[test]
+fn monitor_commands_reproduce_the_golden_outputs() {
+    let tmp = tempfile::tempdir().unwrap();
+    let t = |name: &str| tmp.path().join(name).to_string_lossy().into_owned();
+    let (id, ood) = ("tests/fixtures/rollouts/id", "tests/fixtures/rollouts/ood");
+    let policy = "../../models/pusht-dp";
+    let cal = format!("{GOLDEN}/cal");
+    vigil_in_monitor(&[
+        "monitor",
+        "calibrate",
+        "--rollouts",
+        id,
+        "--score",
+        "all",
+        "--policy",
+        policy,
+        "--model-samples",
+        "2",
+        "--episodes",
+        "3",
+        "--rule",
+        "plain",
+        "--out",
+        &t("cal"),
+    ]);
+    let mut names = 0;
+    for entry in std::fs::read_dir(tmp.path().join("cal")).unwrap() {
+        let path = entry.unwrap().path();
+        let name = path.file_name().unwrap().to_string_lossy().into_owned();
+        let got = std::fs::read_to_string(&path).unwrap();
+        assert_eq!(got, golden(&format!("cal/{name}")), "{name}");
+        names += 1;
+    }
+    assert_eq!(names, 11, "every built-in score");
+    let json = vigil_in_monitor(&[
+        "monitor",
+        "eval",
+        "--calibration",
+        &cal,
+        "--rollouts",
+        id,
+        ood,
+        "--policy",
+        policy,
+        "--pool",
+        "both=id,ood",
+        "--pool",
+        "ood=ood",
+        "--report",
+        &t("report"),
+        "--json",
+    ]);
+    assert_eq!(json, golden("eval.json"));
+    for file in ["metrics.json", "report.md"] {
+        let got = std::fs::read_to_string(tmp.path().join("report").join(file)).unwrap();
+        assert_eq!(got, golden(&format!("report/{file}")), "{file}");
+    }
+    assert_eq!(golden("eval.txt"), golden("report/report.md") + "\n");
+    let text = vigil_in_monitor(&[
+        "monitor",
+        "eval",
+        "--calibration",
+        &format!("{cal}/stac-mmd.json"),
+        "--rollouts",
+        id,
+        ood,
+        "--pool",
+        "both=id,ood",
+        "--pool",
+        "ood=ood",
+    ]);
+    let wanted = golden("eval.txt");
+    let is_stac = |l: &&str| {
+        !l.starts_with("| ")
+            || l.starts_with("| stac-mmd ")
+            || l.starts_with("| score")
+            || l.starts_with("| ---")
+    };
+    assert_eq!(
+        text.lines().filter(is_stac).collect::<Vec<_>>(),
+        wanted.lines().filter(is_stac).collect::<Vec<_>>()
+    );
+
+    let url = scripted_vlm();
+    let vlm = [
+        "--vlm",
+        "openai",
+        "--vlm-base-url",
+        &url,
+        "--vlm-model",
+        "test-vlm",
+    ];
+    let (joint_out, stac_out) = (t("joint.json"), t("stac-mmd.json"));
+    let mut args = vec![
+        "monitor",
+        "calibrate",
+        "--rollouts",
+        id,
+        "--score",
+        "stac-mmd",
+        "--episodes",
+        "3",
+        "--delta",
+        "0.5",
+        "--joint-out",
+        &joint_out,
+        "--out",
+        &stac_out,
+    ];
+    args.extend(vlm);
+    vigil_in_monitor(&args);
+    for (file, want) in [
+        (&stac_out, "joint/stac-mmd.json"),
+        (&joint_out, "joint/joint-stac-mmd.json"),
+    ] {
+        let got = std::fs::read_to_string(file).unwrap();
+        assert_eq!(got.replace(&url, GOLDEN_VLM_URL), golden(want), "{file}");
+    }
+    let joint = format!("{GOLDEN}/joint/joint-stac-mmd.json");
+    let (stac, temporal) = (
+        format!("{GOLDEN}/joint/stac-mmd.json"),
+        format!("{cal}/temporal-min.json"),
+    );
+    let mut args = vec![
+        "monitor",
+        "eval",
+        "--calibration",
+        &stac,
+        &temporal,
+        "--joint-calibration",
+        &joint,
+        "--rollouts",
+        id,
+        ood,
+        "--json",
+    ];
+    args.extend(vlm);
+    let json = vigil_in_monitor(&args);
+    assert_eq!(json.replace(&url, GOLDEN_VLM_URL), golden("eval-vlm.json"));
+
+    let scores = vigil_in_monitor(&[
+        "monitor",
+        "scores",
+        "--rollouts",
+        id,
+        "--score",
+        "stac-mmd",
+        "--json",
+    ]);
+    assert_eq!(scores, golden("scores-stac-mmd.json"));
+    let scores = vigil_in_monitor(&[
+        "monitor",
+        "scores",
+        "--rollouts",
+        ood,
+        "--calibration",
+        &format!("{cal}/embedding-mahalanobis.json"),
+        "--policy",
+        policy,
+        "--json",
+    ]);
+    assert_eq!(scores, golden("scores-embedding.json"));
+    let scores = vigil_in_monitor(&[
+        "monitor",
+        "scores",
+        "--rollouts",
+        id,
+        "--score",
+        "temporal-min",
+    ]);
+    assert_eq!(scores, golden("scores-temporal-min.txt"));
+    let splits = vigil_in_monitor(&[
+        "monitor",
+        "splits",
+        "--rollouts",
+        id,
+        ood,
+        "--score",
+        "stac-mmd,elapsed-time",
+        "--calibration-episodes",
+        "2",
+        "--splits",
+        "20",
+        "--delta",
+        "0.5",
+        "--json",
+    ]);
+    assert_eq!(splits, golden("splits.json"));
+}
