@@ -7,10 +7,10 @@ use std::sync::Arc;
 
 use anyhow::{Context, bail};
 use vigil_envs::pusht::{Pose2, PushTConfig, PushTEnv, Scene, Variation, render};
-use vigil_models::{VisionLanguageModel, VlmBackend, VlmConfig, VlmImage};
+use vigil_models::{VisionLanguageModel, VlmImage};
 use vigil_monitor::{
     Alarm, Detector, FinishedEpisode, Frame, LiveConfig, MonitorStep, PromptTemplate,
-    RolloutEpisode, VlmExamples, VlmMonitorConfig, VlmReplay, VlmSchedule, VlmSetup,
+    RolloutEpisode, VlmExamples, VlmFileConfig, VlmOverrides, VlmReplay, VlmSetup,
 };
 
 /// The VLM monitor's options (no `--vlm`: no VLM).
@@ -69,15 +69,6 @@ pub struct VlmArgs {
     pub vlm_record: Option<PathBuf>,
 }
 
-#[derive(Debug, Default, serde::Deserialize)]
-#[serde(deny_unknown_fields)]
-struct VlmFile {
-    #[serde(default)]
-    backend: Option<VlmConfig>,
-    #[serde(default)]
-    monitor: Option<VlmMonitorConfig>,
-}
-
 /// A configured VLM ([`VlmSetup`]) and where to record its queries.
 pub struct Vlm {
     /// The backend, monitor settings, examples and frame size.
@@ -91,16 +82,16 @@ impl Vlm {
         if args.vlm.is_none() && args.vlm_config.is_none() {
             return Ok(None);
         }
-        let file: VlmFile = match &args.vlm_config {
+        let file: VlmFileConfig = match &args.vlm_config {
             Some(path) => {
                 let text = std::fs::read_to_string(path)
                     .with_context(|| format!("reading {}", path.display()))?;
                 toml::from_str(&text).with_context(|| format!("parsing {}", path.display()))?
             }
-            None => VlmFile::default(),
+            None => VlmFileConfig::default(),
         };
-        let backend = backend_config(args, file.backend.unwrap_or_default())?;
-        let monitor = monitor_config(args, file.monitor.unwrap_or_default(), &backend)?;
+        let (backend, monitor) = overrides(args)?.apply(file);
+        monitor.validate().context("VLM monitor settings")?;
         let model: Arc<dyn VisionLanguageModel> =
             Arc::from(vigil_models::connect(&backend).context("VLM backend settings")?);
         let examples = match &args.vlm_examples {
@@ -108,17 +99,15 @@ impl Vlm {
                 .with_context(|| format!("--vlm-examples {}", dir.display()))?,
             None => VlmExamples::default(),
         };
+        let (frame_px, record) = (args.vlm_frame_px, args.vlm_record.clone());
         let setup = VlmSetup {
             model,
             backend,
             monitor,
             examples,
-            frame_px: args.vlm_frame_px,
+            frame_px,
         };
-        Ok(Some(Self {
-            setup,
-            record: args.vlm_record.clone(),
-        }))
+        Ok(Some(Self { setup, record }))
     }
 
     /// The VLM over the recorded episodes of `split` ([`VlmSetup::replay`]), with a progress bar; warns
@@ -131,8 +120,7 @@ impl Vlm {
         let px = self.setup.frame_px;
         let bar = crate::util::progress(episodes.len() as u64, &format!("VLM on {split}"));
         let replay =
-            self.setup
-                .replay(split, episodes, |ep| frames(ep, px, period), || bar.inc(1))?;
+            (self.setup).replay(split, episodes, |ep| frames(ep, px, period), || bar.inc(1))?;
         bar.finish_and_clear();
         if replay.faults > 0 || replay.skipped_queries > 0 {
             eprintln!(
@@ -152,64 +140,31 @@ impl Vlm {
     }
 }
 
-/// The backend settings: the file's, with the flags' backend, URL, model, budget and timeout.
-fn backend_config(args: &VlmArgs, mut backend: VlmConfig) -> anyhow::Result<VlmConfig> {
-    if let Some(name) = &args.vlm {
-        let kind: VlmBackend = name.parse().with_context(|| format!("--vlm {name}"))?;
-        if kind != backend.backend {
-            backend = VlmConfig {
-                api_key: None,
-                ..VlmConfig::new(kind)
-            };
-        }
-    }
-    if let Some(url) = &args.vlm_base_url {
-        backend.base_url = Some(url.clone());
-    }
-    if let Some(model) = &args.vlm_model {
-        backend.model.clone_from(model);
-    }
-    if let Some(n) = args.vlm_max_requests {
-        backend.max_requests = Some(n);
-    }
-    if let Some(t) = args.vlm_timeout_secs {
-        backend.timeout_secs = t;
-    }
-    Ok(backend)
-}
-
-/// The monitor settings: the file's, with the flags' templates, schedule and stride.
-fn monitor_config(
-    args: &VlmArgs,
-    mut monitor: VlmMonitorConfig,
-    backend: &VlmConfig,
-) -> anyhow::Result<VlmMonitorConfig> {
-    if let Some(names) = &args.vlm_templates {
-        monitor.templates = names
-            .iter()
-            .map(|n| PromptTemplate::from_name(n).with_context(|| format!("--vlm-templates {n}")))
-            .collect::<anyhow::Result<_>>()?;
-    }
-    if args.vlm_every.is_some() || args.vlm_at.is_some() || args.vlm_no_end {
-        let default_at = if args.vlm_every.is_some() {
-            vec![]
-        } else {
-            vec![0.5]
-        };
-        monitor.schedule = VlmSchedule {
-            every_inference_steps: args.vlm_every,
-            at_fractions: args.vlm_at.clone().unwrap_or(default_at),
-            at_end: !args.vlm_no_end,
-        };
-    }
-    if let Some(nu) = args.vlm_frame_stride {
-        monitor.frame_stride = nu;
-    }
-    monitor.unparseable_as_failure |= args.vlm_unparseable_as_failure;
-    monitor.max_tokens = backend.max_tokens;
-    monitor.temperature = backend.temperature;
-    monitor.validate().context("VLM monitor settings")?;
-    Ok(monitor)
+/// What the flags change in the configuration file's settings.
+fn overrides(args: &VlmArgs) -> anyhow::Result<VlmOverrides> {
+    let backend = args
+        .vlm
+        .as_ref()
+        .map(|name| name.parse().with_context(|| format!("--vlm {name}")));
+    let template =
+        |n: &String| PromptTemplate::from_name(n).with_context(|| format!("--vlm-templates {n}"));
+    Ok(VlmOverrides {
+        backend: backend.transpose()?,
+        base_url: args.vlm_base_url.clone(),
+        model: args.vlm_model.clone(),
+        max_requests: args.vlm_max_requests,
+        timeout_secs: args.vlm_timeout_secs,
+        templates: args
+            .vlm_templates
+            .as_ref()
+            .map(|t| t.iter().map(template).collect())
+            .transpose()?,
+        every_inference_steps: args.vlm_every,
+        at_fractions: args.vlm_at.clone(),
+        end_query: args.vlm_no_end.then_some(false),
+        frame_stride: args.vlm_frame_stride,
+        unparseable_as_failure: args.vlm_unparseable_as_failure,
+    })
 }
 
 /// Re-renders an episode's frames from its recorded `observation.state` (agent x, y, block x, y,
@@ -400,79 +355,4 @@ fn report_alarm(seed: u64, alarm: Alarm, env_step: usize) {
         "seed {seed}: {detector} ALARM at inference step {} (env step {env_step})",
         alarm.inference_step
     );
-}
-
-#[cfg(test)]
-mod tests {
-    use clap::Parser as _;
-
-    use super::*;
-
-    #[derive(clap::Parser)]
-    struct Cli {
-        #[command(flatten)]
-        vlm: VlmArgs,
-    }
-
-    fn vlm(args: &[&str]) -> anyhow::Result<Option<VlmSetup>> {
-        let cli = Cli::try_parse_from(std::iter::once("t").chain(args.iter().copied()))?;
-        Ok(Vlm::from_args(&cli.vlm)?.map(|v| v.setup))
-    }
-
-    #[test]
-    fn a_config_file_sets_backend_and_monitor_and_flags_override_it() {
-        let dir = tempfile::tempdir().unwrap();
-        let path = dir.path().join("vlm.toml");
-        std::fs::write(
-            &path,
-            "[backend]\nbackend = \"anthropic\"\nmodel = \"claude-x\"\nmax_requests = 7\n\n\
-             [monitor]\ntemplates = [\"video-qa\", \"image-qa\", \"video-qa\"]\nframe_stride = 2\n\n\
-             [monitor.schedule]\nevery_inference_steps = 5\nat_fractions = []\nat_end = false\n",
-        )
-        .unwrap();
-        let p = path.to_str().unwrap();
-        let v = vlm(&["--vlm-config", p]).unwrap().unwrap();
-        assert_eq!(v.backend.backend, VlmBackend::Anthropic);
-        assert_eq!(
-            (v.backend.model.as_str(), v.backend.max_requests),
-            ("claude-x", Some(7))
-        );
-        assert_eq!(v.monitor.templates.len(), 3);
-        assert_eq!(v.monitor.frame_stride, 2);
-        assert_eq!(v.monitor.schedule.every_inference_steps, Some(5));
-        assert!(
-            v.row_name().starts_with("vlm:")
-                && v.row_name().ends_with("video-qa+image-qa+video-qa")
-        );
-        let v = vlm(&[
-            "--vlm-config",
-            p,
-            "--vlm-model",
-            "claude-y",
-            "--vlm-every",
-            "3",
-        ])
-        .unwrap()
-        .unwrap();
-        assert_eq!(v.backend.model, "claude-y");
-        assert_eq!(v.monitor.schedule.every_inference_steps, Some(3));
-        assert!(vlm(&[]).unwrap().is_none());
-        std::fs::write(&path, "[backend]\nbackend = \"anthropic\"\nmodle = \"x\"\n").unwrap();
-        let err = format!("{:#}", vlm(&["--vlm-config", p]).err().unwrap());
-        assert!(err.contains("vlm.toml") && err.contains("modle"), "{err}");
-        let err = format!("{:#}", vlm(&["--vlm", "gemini"]).err().unwrap());
-        assert!(err.contains("gemini") && err.contains("openai"), "{err}");
-        let err = format!(
-            "{:#}",
-            vlm(&["--vlm", "openai", "--vlm-templates", "video"])
-                .err()
-                .unwrap()
-        );
-        assert!(err.contains("video-qa-goal-images"), "{err}");
-    }
-
-    #[test]
-    fn pusht_runs_at_10_hz() {
-        assert_eq!(control_period_secs(&PushTConfig::default()), 0.1);
-    }
 }

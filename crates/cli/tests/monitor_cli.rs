@@ -333,6 +333,11 @@ fn eval_with_a_scripted_vlm_adds_vlm_and_sentinel_rows() {
     let vlm = episode["vlm"].as_array().unwrap();
     assert_eq!(vlm.len(), 4, "{episode}");
     assert!(vlm.iter().all(|v| v["failure"] == true));
+    for v in vlm {
+        // PushT's 10 Hz control period: the prompt's time is the frame's environment step / 10.
+        let env_step = v["env_step"].as_u64().unwrap() as f64;
+        assert_eq!(v["elapsed_secs"].as_f64(), Some(env_step * 0.1), "{v}");
+    }
     assert!(episode["alarm"]["detector"].is_string());
     assert_eq!(episode["stac"]["scores"].as_array().unwrap().len(), 38);
     assert!(!text.contains("sk-cli-secret-42"));
@@ -604,4 +609,100 @@ fn monitor_commands_reproduce_the_golden_outputs() {
         "--json",
     ]);
     assert_eq!(splits, golden("splits.json"));
+}
+
+/// The VLM flags over a config file, as `eval` records the settings (a zero request budget: no request
+/// leaves, every answer is an error and never a failure), and errors that name the flag or the file.
+#[test]
+fn vlm_flags_override_a_config_file_and_errors_name_them() {
+    let tmp = tempfile::tempdir().unwrap();
+    let file = tmp.path().join("vlm.toml");
+    std::fs::write(
+        &file,
+        "[backend]\nbackend = \"anthropic\"\nmodel = \"claude-x\"\nmax_requests = 7\n\n\
+         [monitor]\ntemplates = [\"video-qa\", \"image-qa\", \"video-qa\"]\nframe_stride = 2\n\n\
+         [monitor.schedule]\nevery_inference_steps = 5\nat_fractions = []\nat_end = false\n",
+    )
+    .unwrap();
+    let file = file.to_str().unwrap();
+    let cal = format!("{GOLDEN}/cal/stac-mmd.json");
+    let json = vigil_in_monitor(&[
+        "monitor",
+        "eval",
+        "--calibration",
+        &cal,
+        "--rollouts",
+        "tests/fixtures/rollouts/ood",
+        "--vlm-config",
+        file,
+        "--vlm-model",
+        "claude-y",
+        "--vlm-every",
+        "30",
+        "--vlm-max-requests",
+        "0",
+        "--json",
+    ]);
+    let v: serde_json::Value = serde_json::from_str(&json).unwrap();
+    let (backend, monitor) = (&v["vlm"]["backend"], &v["vlm"]["monitor"]);
+    assert_eq!(backend["backend"], "anthropic");
+    assert_eq!(
+        (&backend["model"], &backend["max_requests"]),
+        (&"claude-y".into(), &0.into())
+    );
+    assert_eq!(monitor["templates"].as_array().unwrap().len(), 3);
+    assert_eq!(monitor["frame_stride"], 2);
+    let schedule =
+        serde_json::json!({"every_inference_steps": 30, "at_fractions": [], "at_end": true});
+    assert_eq!(
+        monitor["schedule"], schedule,
+        "the flags replace the file's schedule"
+    );
+    assert_eq!(
+        v["results"][0]["score"],
+        "vlm:anthropic:claude-y:video-qa+image-qa+video-qa"
+    );
+    assert_eq!(
+        v["results"][0]["metrics"]["tp"], 0,
+        "errors are not failures"
+    );
+
+    let error = |args: &[&str]| {
+        let out = tmp.path().join("c.json");
+        let mut all = vec![
+            "monitor",
+            "calibrate",
+            "--rollouts",
+            "tests/fixtures/rollouts/id",
+        ];
+        all.extend([
+            "--rule",
+            "plain",
+            "--episodes",
+            "3",
+            "--out",
+            out.to_str().unwrap(),
+        ]);
+        all.extend(args);
+        let o = std::process::Command::new(env!("CARGO_BIN_EXE_vigil"))
+            .current_dir(monitor_dir())
+            .args(&all)
+            .output()
+            .unwrap();
+        assert!(!o.status.success(), "{args:?}");
+        stderr(&o)
+    };
+    std::fs::write(file, "[backend]\nbackend = \"anthropic\"\nmodle = \"x\"\n").unwrap();
+    let err = error(&["--vlm-config", file]);
+    assert!(err.contains("vlm.toml") && err.contains("modle"), "{err}");
+    let err = error(&["--vlm", "gemini"]);
+    assert!(
+        err.contains("--vlm gemini") && err.contains("openai"),
+        "{err}"
+    );
+    let err = error(&["--vlm", "openai", "--vlm-templates", "video"]);
+    assert!(
+        err.contains("--vlm-templates video") && err.contains("video-qa-goal-images"),
+        "{err}"
+    );
 }

@@ -96,8 +96,8 @@ pub use scores::{
 };
 pub use sentinel::{
     Alarm, AlarmNotice, Detector, EpisodeMonitor, EpisodeRecord, FinishedEpisode, JointCalibration,
-    LiveConfig, LiveSentinel, MonitorStep, Sentinel, SentinelVerdict, VlmExamples, VlmReplay,
-    VlmSetup, alarm_episode, alarm_series, combine_alarms,
+    LiveConfig, LiveSentinel, MonitorStep, Sentinel, SentinelVerdict, VlmExamples, VlmFileConfig,
+    VlmOverrides, VlmReplay, VlmSetup, alarm_episode, alarm_series, combine_alarms,
 };
 pub use stac::{KdeBandwidth, MmdBandwidth, StacConfig, StacScorer, Statistic, stac_distance};
 pub use vlm::{

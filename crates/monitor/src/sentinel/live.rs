@@ -15,10 +15,12 @@ use std::time::Duration;
 
 use serde::{Deserialize, Serialize};
 use vigil_core::BoxError;
-use vigil_models::{VisionLanguageModel, VlmConfig, VlmImage};
+use vigil_models::{VisionLanguageModel, VlmBackend, VlmConfig, VlmImage};
 
 use super::{Alarm, JointCalibration, Sentinel, SentinelVerdict};
-use crate::vlm::{Frame, VlmMonitor, VlmMonitorConfig, VlmVerdict, first_failure};
+use crate::vlm::{
+    Frame, PromptTemplate, VlmMonitor, VlmMonitorConfig, VlmSchedule, VlmVerdict, first_failure,
+};
 use crate::{Calibration, MonitorError, Result, RolloutEpisode, StacDetector};
 
 /// The example images of the ensemble variants: a success video and goal images.
@@ -63,6 +65,95 @@ impl VlmExamples {
             success_video,
             goal_images,
         })
+    }
+}
+
+/// A VLM configuration file (TOML or JSON): a `[backend]` table ([`VlmConfig`]) and a `[monitor]`
+/// table ([`VlmMonitorConfig`]), each optional.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct VlmFileConfig {
+    /// The backend (default [`VlmConfig::default`]).
+    #[serde(default)]
+    pub backend: Option<VlmConfig>,
+    /// The monitor (default [`VlmMonitorConfig::default`]).
+    #[serde(default)]
+    pub monitor: Option<VlmMonitorConfig>,
+}
+
+/// Settings that override a [`VlmFileConfig`] (the CLI's `--vlm-*` flags); `None` keeps the file's.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct VlmOverrides {
+    /// The backend API; a different one than the file's starts from that backend's defaults.
+    pub backend: Option<VlmBackend>,
+    /// The base URL.
+    pub base_url: Option<String>,
+    /// The model name.
+    pub model: Option<String>,
+    /// The request budget.
+    pub max_requests: Option<u64>,
+    /// The per-request timeout, seconds.
+    pub timeout_secs: Option<f64>,
+    /// The prompt ensemble.
+    pub templates: Option<Vec<PromptTemplate>>,
+    /// Query every this many inference steps. Any of the three schedule fields replaces the file's
+    /// schedule: fractions default to none with this, `[0.5]` without; the end query defaults to on.
+    pub every_inference_steps: Option<usize>,
+    /// Query at these fractions of the time limit.
+    pub at_fractions: Option<Vec<f64>>,
+    /// Query at the end of the episode.
+    pub end_query: Option<bool>,
+    /// Keep every this many inference steps' frames.
+    pub frame_stride: Option<usize>,
+    /// Count unparseable answers as failures (true sets it; false keeps the file's).
+    pub unparseable_as_failure: bool,
+}
+
+impl VlmOverrides {
+    /// The backend and monitor settings of `file` with these overrides; the monitor's `max_tokens` and
+    /// `temperature` are the backend's. The result is not validated ([`VlmMonitorConfig::validate`]).
+    pub fn apply(&self, file: VlmFileConfig) -> (VlmConfig, VlmMonitorConfig) {
+        let mut backend = file.backend.unwrap_or_default();
+        if let Some(kind) = self.backend
+            && kind != backend.backend
+        {
+            backend = VlmConfig {
+                api_key: None,
+                ..VlmConfig::new(kind)
+            };
+        }
+        if let Some(url) = &self.base_url {
+            backend.base_url = Some(url.clone());
+        }
+        if let Some(model) = &self.model {
+            backend.model.clone_from(model);
+        }
+        if let Some(n) = self.max_requests {
+            backend.max_requests = Some(n);
+        }
+        if let Some(t) = self.timeout_secs {
+            backend.timeout_secs = t;
+        }
+        let mut monitor = file.monitor.unwrap_or_default();
+        if let Some(templates) = &self.templates {
+            monitor.templates.clone_from(templates);
+        }
+        let every = self.every_inference_steps;
+        if every.is_some() || self.at_fractions.is_some() || self.end_query.is_some() {
+            let default_at = if every.is_some() { vec![] } else { vec![0.5] };
+            monitor.schedule = VlmSchedule {
+                every_inference_steps: every,
+                at_fractions: self.at_fractions.clone().unwrap_or(default_at),
+                at_end: self.end_query.unwrap_or(true),
+            };
+        }
+        if let Some(nu) = self.frame_stride {
+            monitor.frame_stride = nu;
+        }
+        monitor.unparseable_as_failure |= self.unparseable_as_failure;
+        monitor.max_tokens = backend.max_tokens;
+        monitor.temperature = backend.temperature;
+        (backend, monitor)
     }
 }
 
@@ -758,6 +849,63 @@ mod tests {
             matches!(&err, MonitorError::EpisodeFrames { episode: 0, .. }),
             "{err}"
         );
+    }
+
+    #[test]
+    fn a_config_file_sets_backend_and_monitor_and_overrides_replace_parts_of_it() {
+        let file: VlmFileConfig = serde_json::from_value(serde_json::json!({
+            "backend": {"backend": "anthropic", "model": "claude-x", "max_requests": 7},
+            "monitor": {"templates": ["video-qa", "image-qa", "video-qa"], "frame_stride": 2,
+                "schedule": {"every_inference_steps": 5, "at_fractions": [], "at_end": false}},
+        }))
+        .unwrap();
+        let (backend, monitor) = VlmOverrides::default().apply(file.clone());
+        assert_eq!(backend.backend, VlmBackend::Anthropic);
+        assert_eq!(
+            (backend.model.as_str(), backend.max_requests),
+            ("claude-x", Some(7))
+        );
+        assert_eq!((monitor.templates.len(), monitor.frame_stride), (3, 2));
+        assert_eq!(monitor.schedule.every_inference_steps, Some(5));
+        assert!(!monitor.schedule.at_end);
+        assert_eq!(monitor.max_tokens, backend.max_tokens);
+        let overrides = VlmOverrides {
+            model: Some("claude-y".into()),
+            every_inference_steps: Some(3),
+            ..VlmOverrides::default()
+        };
+        let (backend, monitor) = overrides.apply(file.clone());
+        assert_eq!(
+            (backend.model.as_str(), backend.max_requests),
+            ("claude-y", Some(7))
+        );
+        let every_3 = VlmSchedule {
+            every_inference_steps: Some(3),
+            at_fractions: vec![],
+            at_end: true,
+        };
+        assert_eq!(
+            monitor.schedule, every_3,
+            "the flags replace the whole schedule"
+        );
+        // Another backend starts from its defaults; the same one keeps the file's settings.
+        let openai = VlmOverrides {
+            backend: Some(VlmBackend::OpenAi),
+            ..VlmOverrides::default()
+        };
+        let (backend, _) = openai.apply(file.clone());
+        assert_eq!(backend, VlmConfig::new(VlmBackend::OpenAi));
+        let anthropic = VlmOverrides {
+            backend: Some(VlmBackend::Anthropic),
+            end_query: Some(false),
+            ..VlmOverrides::default()
+        };
+        let (backend, monitor) = anthropic.apply(file);
+        assert_eq!(backend.max_requests, Some(7));
+        assert_eq!(monitor.schedule.at_fractions, [0.5]);
+        assert!(!monitor.schedule.at_end);
+        let err = serde_json::from_value::<VlmFileConfig>(serde_json::json!({"backnd": {}}));
+        assert!(err.unwrap_err().to_string().contains("backnd"));
     }
 
     #[test]

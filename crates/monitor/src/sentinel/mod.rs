@@ -45,7 +45,7 @@ use serde::{Deserialize, Serialize};
 
 pub use live::{
     AlarmNotice, EpisodeMonitor, EpisodeRecord, FinishedEpisode, LiveConfig, LiveSentinel,
-    MonitorStep, StacRecord, VlmExamples, VlmReplay, VlmSetup,
+    MonitorStep, StacRecord, VlmExamples, VlmFileConfig, VlmOverrides, VlmReplay, VlmSetup,
 };
 
 use crate::vlm::{Frame, VlmMonitor, VlmVerdict};
