@@ -6,7 +6,9 @@ use std::process::ExitCode;
 use anyhow::{Context, bail};
 use clap::Subcommand;
 use serde_json::json;
-use vigil_monitor::eval::{Evaluator, Split, VlmAlarms, calibration_files, parse_pools};
+use vigil_monitor::eval::{
+    Evaluator, ScoreSeries, Split, VlmAlarms, calibration_files, parse_pools,
+};
 use vigil_monitor::report::{markdown_table, summary_table, write_report};
 use vigil_monitor::{
     Calibration, JointCalibration, QuantileRule, RolloutEpisode, ScoreConfig, ScoreRegistry, Scorer,
@@ -391,33 +393,17 @@ fn scores_scorer<'p>(
 fn scores(args: &ScoresArgs) -> anyhow::Result<ExitCode> {
     let policy = load_policy(&args.options)?;
     let scorer = scores_scorer(args, &ScoreRegistry::builtin(), policy.as_ref())?;
-    let episodes = read(&args.rollouts)?;
-    let mut out = Vec::new();
-    for ep in &episodes {
-        // One scoring pass: the model-based scores cost forward passes of the policy.
-        let steps = scorer.counted_scores(ep)?;
-        let cumulative = vigil_monitor::running_sum(&steps);
+    let mut episodes = Vec::new();
+    for ep in &read(&args.rollouts)? {
+        let series = ScoreSeries::of(&scorer, ep)?;
         if !args.json {
-            println!(
-                "episode {} (seed {}, {}): {} steps, final cumulative {:.4}",
-                ep.index,
-                ep.seed.map_or_else(|| "-".into(), |s| s.to_string()),
-                if ep.success { "success" } else { "failure" },
-                steps.len(),
-                cumulative.last().copied().unwrap_or(0.0)
-            );
+            println!("{series}");
         }
-        out.push(json!({
-            "episode": ep.index,
-            "seed": ep.seed,
-            "success": ep.success,
-            "env_step": ep.env_steps,
-            "score": steps,
-            "cumulative": cumulative,
-        }));
+        episodes.push(series);
     }
     if args.json {
-        print_json(&json!({"score": scorer.name(), "rollouts": args.rollouts, "episodes": out}))?;
+        let out = json!({"score": scorer.name(), "rollouts": args.rollouts, "episodes": episodes});
+        print_json(&out)?;
     }
     Ok(ExitCode::SUCCESS)
 }
@@ -438,31 +424,16 @@ fn splits(args: &SplitsArgs) -> anyhow::Result<ExitCode> {
         let config = score_config(&registry, &name, &args.options)?;
         let scorer = registry.scorer(config, scoring(policy.as_ref()))?;
         let statistic = scorer.score().calibration_statistic();
-        let finals: Vec<f64> = (scorer.cumulative_all(&refs)?.iter())
+        let finals: Vec<f64> = scorer
+            .cumulative_all(&refs)?
+            .iter()
             .map(|c| statistic.of(c))
             .collect();
         for rule in [QuantileRule::Conformal, QuantileRule::Plain] {
-            let c = vigil_monitor::split_check(
-                &finals,
-                args.calibration_episodes,
-                args.delta,
-                rule,
-                args.splits,
-                args.seed,
-            )?;
+            let (m, delta) = (args.calibration_episodes, args.delta);
+            let c = vigil_monitor::split_check(&finals, m, delta, rule, args.splits, args.seed)?;
             if !args.json {
-                let verdict = if c.within_bound { "within" } else { "ABOVE" };
-                println!(
-                    "{name} ({rule:?}): mean FPR {:.4} ± {:.4} (SE) over {} splits of {} successful \
-                     episodes (M = {}); delta {}, conformal expectation {:.4}; {verdict} delta + 3 SE",
-                    c.mean_fpr,
-                    c.mean_fpr_se,
-                    c.splits,
-                    c.episodes,
-                    c.calibration_episodes,
-                    c.delta,
-                    c.conformal_expectation,
-                );
+                println!("{name} ({rule:?}): {c}");
             }
             out.push(json!({"score": name, "check": c}));
         }

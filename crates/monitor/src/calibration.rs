@@ -377,6 +377,26 @@ pub struct SplitCheck {
     pub within_bound: bool,
 }
 
+impl std::fmt::Display for SplitCheck {
+    /// One line: the mean FPR with its standard error, the sizes, and whether it is within
+    /// `delta + 3 SE`.
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "mean FPR {:.4} ± {:.4} (SE) over {} splits of {} successful episodes (M = {}); delta {}, \
+             conformal expectation {:.4}; {} delta + 3 SE",
+            self.mean_fpr,
+            self.mean_fpr_se,
+            self.splits,
+            self.episodes,
+            self.calibration_episodes,
+            self.delta,
+            self.conformal_expectation,
+            if self.within_bound { "within" } else { "ABOVE" }
+        )
+    }
+}
+
 /// Re-draws calibration/test splits of the final scores of successful episodes: each split calibrates
 /// on `m` random episodes and counts alarms on the others. With exchangeable episodes the conformal
 /// rule's mean false-positive rate is at most `delta`; this checks it on real rollouts.

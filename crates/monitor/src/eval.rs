@@ -91,6 +91,57 @@ pub fn score_split(scorer: &Scorer<'_>, split: &Split) -> Result<ScoredSplit> {
     })
 }
 
+/// One episode's scores per inference step, as `vigil monitor scores` prints them (fields in
+/// alphabetical order, the JSON object's).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ScoreSeries {
+    /// The cumulative score of each counted step.
+    pub cumulative: Vec<f64>,
+    /// The environment step of every inference step.
+    pub env_step: Vec<usize>,
+    /// The episode's index.
+    pub episode: usize,
+    /// The score of each counted step (`None` where undefined).
+    pub score: Vec<Option<f64>>,
+    /// The reset seed, when recorded.
+    pub seed: Option<u64>,
+    /// Whether the policy succeeded.
+    pub success: bool,
+}
+
+impl ScoreSeries {
+    /// `ep` scored by `scorer` (one scoring pass: the model-based scores cost forward passes).
+    ///
+    /// # Errors
+    /// As [`Scorer::counted_scores`].
+    pub fn of(scorer: &Scorer<'_>, ep: &RolloutEpisode) -> Result<Self> {
+        let score = scorer.counted_scores(ep)?;
+        Ok(Self {
+            cumulative: crate::running_sum(&score),
+            env_step: ep.env_steps.clone(),
+            episode: ep.index,
+            score,
+            seed: ep.seed,
+            success: ep.success,
+        })
+    }
+}
+
+impl std::fmt::Display for ScoreSeries {
+    /// `episode 3 (seed 100003, success): 19 steps, final cumulative 7.0444`.
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "episode {} (seed {}, {}): {} steps, final cumulative {:.4}",
+            self.episode,
+            self.seed.map_or_else(|| "-".into(), |s| s.to_string()),
+            if self.success { "success" } else { "failure" },
+            self.score.len(),
+            self.cumulative.last().copied().unwrap_or(0.0)
+        )
+    }
+}
+
 /// Per split, the episodes flagged at the earlier of the VLM's alarm (`vlm_alarms[split][episode]`,
 /// an inference step) and, when `stac` is given, the first step at which its cumulative score exceeds
 /// `threshold`; evaluate them at [`ALARM_THRESHOLD`].
@@ -712,6 +763,31 @@ mod tests {
         let json = serde_json::to_string(&e.report).unwrap();
         let via_value = serde_json::to_string(&serde_json::to_value(&e.report).unwrap()).unwrap();
         assert_eq!(json, via_value, "keys in serde_json's sorted order");
+    }
+
+    #[test]
+    fn score_series_are_the_counted_steps_and_their_running_sum() {
+        let config = crate::ScoreConfig {
+            horizon: Some(2),
+            ..crate::ScoreConfig::of(crate::ScoreKind::ElapsedTime)
+        };
+        let scorer = Scorer::new(config, None).unwrap();
+        let ep = RolloutEpisode {
+            seed: Some(9),
+            ..episode(false, 3)
+        };
+        let s = ScoreSeries::of(&scorer, &ep).unwrap();
+        assert_eq!(
+            s.score,
+            [Some(1.0), Some(1.0)],
+            "the horizon counts 2 steps"
+        );
+        assert_eq!((s.cumulative, s.env_step), (vec![1.0, 2.0], vec![0, 2, 4]));
+        let s = ScoreSeries::of(&scorer, &ep).unwrap();
+        assert_eq!(
+            s.to_string(),
+            "episode 0 (seed 9, failure): 2 steps, final cumulative 2.0000"
+        );
     }
 
     #[test]
