@@ -21,7 +21,7 @@ use vigil_monitor::{
 pub struct EndpointSpread;
 
 impl StepScore for EndpointSpread {
-    fn name(&self) -> &str {
+    fn name(&self) -> &'static str {
         "endpoint-spread"
     }
 
@@ -57,6 +57,9 @@ impl StepScore for EndpointSpread {
 }
 
 /// The built-in scores and the endpoint spread.
+///
+/// # Errors
+/// When the name is taken.
 pub fn registry() -> anyhow::Result<ScoreRegistry> {
     let mut registry = ScoreRegistry::builtin();
     registry.register(EndpointSpread)?;
@@ -66,6 +69,9 @@ pub fn registry() -> anyhow::Result<ScoreRegistry> {
 /// Calibrates `stac-mmd` and the endpoint spread on the successes of `id` (conformal, delta 0.25),
 /// writes the calibration files into `out`, reloads them and evaluates both on `id` and `ood`, writing
 /// the report into `out/report`.
+///
+/// # Errors
+/// Reading the rollouts, calibrating, writing the files.
 pub fn run(id: &Path, ood: &Path, out: &Path) -> anyhow::Result<Evaluation> {
     let registry = registry()?;
     let splits = vec![Split::read(id)?, Split::read(ood)?];

@@ -656,7 +656,7 @@ mod tests {
         assert_eq!(s.accuracy.n, 3);
         // Only a failure: no negatives, so no TNR anywhere.
         assert_eq!((s.tnr.mean, s.tnr.std, s.tnr.n), (None, None, 0));
-        let json = serde_json::to_value(&s.tnr).unwrap();
+        let json = serde_json::to_value(s.tnr).unwrap();
         assert_eq!(json, serde_json::json!({"mean": null, "std": null, "n": 0}));
     }
 

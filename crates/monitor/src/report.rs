@@ -217,6 +217,9 @@ fn cumulative_plot(
     Ok(())
 }
 
+/// Whether a chart shows a group.
+type Keeps = fn(crate::ScoreGroup) -> bool;
+
 /// The three balanced-accuracy bar charts (module docs).
 fn balanced_accuracy_charts(
     dir: &Path,
@@ -234,7 +237,7 @@ fn balanced_accuracy_charts(
             )
         })
         .collect();
-    let charts: [(&str, &str, fn(crate::ScoreGroup) -> bool); 3] = [
+    let charts: [(&str, &str, Keeps); 3] = [
         ("balanced-accuracy.png", "all scores", |_| true),
         (
             "balanced-accuracy-baselines.png",

@@ -4,6 +4,7 @@
 //! here every score that needs none, the tables, the cumulative plots and the VLM / Sentinel rows (the
 //! VLM played in process by the rule of `scripted_vlm.py`).
 
+use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
@@ -145,7 +146,10 @@ fn evaluation_tables_and_plots_match_the_golden_ones() {
     for name in SCORES {
         let file = format!("cumulative-{name}.png");
         let digest = Sha256::digest(std::fs::read(dir.path().join(&file)).unwrap());
-        let hex: String = digest.iter().map(|b| format!("{b:02x}")).collect();
+        let hex = digest.iter().fold(String::new(), |mut s, b| {
+            let _ = write!(s, "{b:02x}");
+            s
+        });
         assert!(sums.contains(&format!("{hex}  {file}")), "{file}: {hex}");
     }
     let metrics: EvalReport =

@@ -808,6 +808,7 @@ mod tests {
         }
     }
 
+    #[allow(clippy::unnecessary_wraps)] // the shape of a frame source
     fn frames(ep: &RolloutEpisode) -> std::result::Result<Vec<Frame>, std::io::Error> {
         Ok((0..ep.steps())
             .map(|t| Frame {
