@@ -511,7 +511,10 @@ impl<'a> Scorer<'a> {
                 format!("score {} reads this column", self.name()),
             ));
         }
+        let started = std::time::Instant::now();
         let out = self.score.step_scores(ep, &self.context())?;
+        // Inside the span: `RUST_LOG=debug` prints the score, episode and time of each episode.
+        tracing::debug!(elapsed_secs = started.elapsed().as_secs_f64(), "scored");
         if out.len() != ep.steps() {
             return Err(invalid(
                 "inference steps".to_owned(),
