@@ -399,10 +399,12 @@ impl<'a> Scorer<'a> {
         ScoreRegistry::builtin().scorer(config, policy)
     }
 
-    /// A scorer computing `score` with `config`'s settings.
+    /// A scorer computing `score` with `config`'s settings (`config` names `score`: its kind, or
+    /// [`ScoreKind::Custom`] with its name).
     ///
     /// # Errors
-    /// [`MonitorError::NeedsPolicy`] when the score needs the policy and `policy` is `None`.
+    /// [`MonitorError::InvalidConfig`] when `config` names another score; [`MonitorError::NeedsPolicy`]
+    /// when the score needs the policy and `policy` is `None`.
     pub fn with_score(
         score: Arc<dyn StepScore>,
         config: ScoreConfig,
@@ -416,6 +418,13 @@ impl<'a> Scorer<'a> {
         fitted: FittedScore,
         policy: Option<&'a dyn DiffusionScoring>,
     ) -> Result<Self> {
+        if fitted.score.score_name() != Some(score.name()) {
+            return Err(MonitorError::InvalidConfig {
+                field: "kind",
+                value: format!("{:?}", fitted.score.score_name()),
+                reason: format!("the config of score {} names another score", score.name()),
+            });
+        }
         if score.needs_policy() && policy.is_none() {
             return Err(MonitorError::NeedsPolicy {
                 score: score.name().to_owned(),

@@ -469,6 +469,20 @@ mod tests {
         assert!(err.contains("nope") && err.contains("constant"), "{err}");
         let err = ScoreRegistry::builtin().scorer(ScoreConfig::custom("constant"), None);
         assert!(matches!(err, Err(MonitorError::UnknownScore { .. })));
+        let mismatch = Scorer::with_score(
+            Arc::new(Constant("constant", 1.0)),
+            ScoreConfig::of(ScoreKind::StacMmd),
+            None,
+        );
+        assert!(matches!(
+            mismatch,
+            Err(MonitorError::InvalidConfig { field: "kind", .. })
+        ));
+        let scorer = r.scorer(config, None).unwrap();
+        assert_eq!(
+            (scorer.name(), scorer.kind()),
+            ("constant", ScoreKind::Custom)
+        );
     }
 
     #[test]
