@@ -152,10 +152,12 @@ fn frames_follow_the_stride_and_image_qa_sees_the_last_frame_only() {
         ..VlmMonitorConfig::default()
     };
     let mut monitor = VlmMonitor::new(model, config).unwrap();
+    // A fast answer may come back from the last `observe` already (it polls after issuing).
+    let mut verdicts = Vec::new();
     for j in 0..=5 {
-        monitor.observe(frame(j));
+        verdicts.extend(monitor.observe(frame(j)));
     }
-    let verdicts = monitor.wait(Duration::from_secs(10));
+    verdicts.extend(monitor.wait(Duration::from_secs(10)));
     assert_eq!(verdicts.len(), 1);
     // Stride 2 keeps steps 0, 2, 4, plus the latest (5).
     assert_eq!(verdicts[0].frame_env_steps, vec![0, 16, 32, 40]);
@@ -198,11 +200,13 @@ where
 }
 
 fn one_query(monitor: &mut VlmMonitor) -> vigil_monitor::VlmVerdict {
+    // A fast answer may come back from `finish` already (it returns what has completed).
+    let mut v = Vec::new();
     for j in 0..4 {
-        monitor.observe(frame(j));
+        v.extend(monitor.observe(frame(j)));
     }
-    monitor.finish();
-    let mut v = monitor.wait(Duration::from_secs(10));
+    v.extend(monitor.finish());
+    v.extend(monitor.wait(Duration::from_secs(10)));
     assert_eq!(v.len(), 1);
     v.remove(0)
 }
