@@ -9,7 +9,7 @@ use anyhow::{Context, bail};
 use vigil_envs::pusht::{Pose2, PushTConfig, PushTEnv, Scene, Variation, render};
 use vigil_models::{VisionLanguageModel, VlmImage};
 use vigil_monitor::{
-    Alarm, Detector, FinishedEpisode, Frame, LiveConfig, MonitorStep, PromptTemplate,
+    Alarm, Detector, EpisodeRecord, FinishedEpisode, Frame, LiveConfig, MonitorStep, PromptTemplate,
     RolloutEpisode, VlmExamples, VlmFileConfig, VlmOverrides, VlmReplay, VlmSetup,
 };
 
@@ -335,14 +335,15 @@ impl EpisodeMonitor {
             .with_context(|| format!("Sentinel in episode {index} (seed {seed})"))
     }
 
-    /// Ends the episode, prints an alarm its last verdicts raised, and returns its record.
-    pub fn finish(self, index: usize, success: bool) -> anyhow::Result<serde_json::Value> {
+    /// Ends the episode, prints an alarm its last verdicts raised, and returns its record (a line of
+    /// `meta/sentinel.jsonl`).
+    pub fn finish(self, index: usize, success: bool) -> anyhow::Result<EpisodeRecord> {
         let seed = self.inner.seed();
         let done = self.finish_record(index, success)?;
         if let Some(notice) = done.late_alarm {
             report_alarm(seed, notice.alarm, notice.env_step);
         }
-        Ok(serde_json::to_value(&done.record)?)
+        Ok(done.record)
     }
 }
 

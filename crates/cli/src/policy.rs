@@ -269,7 +269,7 @@ fn load_policy(path: &std::path::Path) -> anyhow::Result<DiffusionPolicy> {
 }
 
 /// The episodes of `run`: `opts` with the run's sampler and execution-horizon overrides.
-fn episode_set(run: &PolicyRunArgs, opts: &RolloutOptions) -> anyhow::Result<EpisodeSet> {
+pub(crate) fn episode_set(run: &PolicyRunArgs, opts: &RolloutOptions) -> anyhow::Result<EpisodeSet> {
     let mut options = opts.clone();
     if let Some(s) = &run.sampler {
         options.sampler = Some(parse_sampler(s)?);
@@ -287,13 +287,13 @@ fn episode_set(run: &PolicyRunArgs, opts: &RolloutOptions) -> anyhow::Result<Epi
 
 /// Runs the episodes of `set` with Sentinel live in each when `live` is given; returns each
 /// episode's record with it.
-fn run_monitored(
+pub(crate) fn run_monitored(
     policy: &DiffusionPolicy,
     set: &EpisodeSet,
     threads: Option<usize>,
     what: &str,
     live: Option<&LiveSentinel>,
-) -> anyhow::Result<Vec<(PushTRollout, Option<serde_json::Value>)>> {
+) -> anyhow::Result<Vec<(PushTRollout, Option<vigil_monitor::EpisodeRecord>)>> {
     let batch = set.options.samples;
     let factory = FnObservers::new(
         |_, seed| Ok(live.map(|l| l.episode(seed)).transpose()?),
@@ -402,12 +402,13 @@ pub fn run_rollout(command: RolloutCommand) -> anyhow::Result<ExitCode> {
 fn write_sentinel_records(
     staging: &std::path::Path,
     live: &LiveSentinel,
-    records: &[Option<serde_json::Value>],
+    records: &[Option<vigil_monitor::EpisodeRecord>],
 ) -> anyhow::Result<()> {
     let mut text = serde_json::to_string(&json!({"sentinel": live.describe()}))?;
     text.push('\n');
     for record in records.iter().flatten() {
-        text.push_str(&serde_json::to_string(record)?);
+        // Through a `Value`: the line's keys sorted at every level, as the records have always been.
+        text.push_str(&serde_json::to_string(&serde_json::to_value(record)?)?);
         text.push('\n');
     }
     crate::util::write_atomic(&staging.join("meta/sentinel.jsonl"), text.as_bytes())

@@ -134,74 +134,20 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
     }
     let mut scored = Vec::new();
     for variation in ["default", "scale-ood"] {
-        let config = vigil_envs::pusht::PushTConfig {
-            variation: vigil_envs::pusht::Variation::from_name(variation)?,
-            ..Default::default()
+        let set = vigil_policy::episodes::EpisodeSet {
+            episodes: args.rollouts,
+            first_seed: 100_000,
+            env: vigil_envs::pusht::PushTConfig {
+                variation: vigil_envs::pusht::Variation::from_name(variation)?,
+                ..Default::default()
+            },
+            options: opts.clone(),
         };
-        for i in 0..args.rollouts {
-            let seed = 100_000 + i as u64;
-            let mut monitor = live.episode(seed)?;
-            let mut cumulative = Vec::new();
-            let mut observe = |env_step: usize,
-                               samples: &[f32],
-                               env: &vigil_envs::pusht::PushTEnv|
-             -> bool {
-                let step = monitor.step(env_step, samples, batch, env);
-                if let Some(v) = step.verdict.as_ref().map(|v| v.stac) {
-                    if v.alarm && v.first_alarm_step == Some(v.step) {
-                        println!(
-                            "      {variation:<9} seed {seed}: STAC ALARM at env step {env_step} \
-                             (inference step {}, cumulative {:.3} > {:.3})",
-                            v.step, v.cumulative, calibration.threshold
-                        );
-                    }
-                    cumulative.push(v.cumulative);
-                }
-                step.keep_going
-            };
-            let r = vigil_policy::rollout::rollout_pusht_observed(
-                &policy,
-                &config,
-                seed,
-                vigil_core::rng::derive_seed(100_000, i as u64),
-                &opts,
-                &mut observe,
-            )?;
-            let record = monitor
-                .finish_record(i, r.success)
-                .context("the Sentinel detectors failed")?
-                .record;
-            for v in &record.vlm {
-                println!(
-                    "      {variation:<9} seed {seed}: VLM on the video up to inference step {}: {} \
-                     ({} of {} prompts say failure, {} faulty answers)",
-                    v.inference_step,
-                    if v.failure { "FAILURE" } else { "ok" },
-                    v.failure_votes,
-                    v.answers.len(),
-                    v.faults()
-                );
-            }
-            let gif = args.out.join(format!("policy-{variation}-seed{seed}.gif"));
-            let fps = 1.0 / (config.substeps_per_action as f64 * config.physics.dt_secs);
-            vigil_envs::pusht::write_gif(&gif, &r.gif_frames, fps)?;
-            let stac_flagged = record.stac.cumulative > calibration.threshold;
-            println!(
-                "      {variation:<9} seed {seed}: {} after {} steps (max coverage {:.2}), {} -> {}",
-                if r.success { "success" } else { "failure" },
-                r.env_steps,
-                r.max_coverage,
-                match (stac_flagged, record.vlm.iter().any(|v| v.failure)) {
-                    (true, _) => "flagged by STAC",
-                    (false, true) => "flagged by the VLM",
-                    (false, false) => "not flagged",
-                },
-                gif.display()
-            );
-            scored.push((
-                variation,
-                vigil_monitor::EpisodeScores::new(!r.success, cumulative),
-            ));
+        // Exactly `vigil rollout pusht --stac CAL [--vlm ..]`'s path: alarms print as they happen.
+        let monitored = crate::policy::run_monitored(&policy, &set, None, variation, Some(&live))?;
+        for (r, record) in monitored {
+            let record = record.context("Sentinel kept no record")?;
+            scored.push((variation, print_episode(args, variation, &r, &record, &calibration)?));
         }
     }
     println!("      detection (positive = failed episode):");
@@ -253,4 +199,44 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
         demos.display()
     );
     Ok(ExitCode::SUCCESS)
+}
+
+/// Prints one monitored quickstart episode (the VLM's verdicts, the outcome, the GIF written) and
+/// returns its scores for the detection table.
+fn print_episode(
+    args: &Args,
+    variation: &str,
+    r: &vigil_policy::rollout::PushTRollout,
+    record: &vigil_monitor::EpisodeRecord,
+    calibration: &vigil_monitor::Calibration,
+) -> anyhow::Result<vigil_monitor::EpisodeScores> {
+    let seed = r.seed;
+    for v in &record.vlm {
+        println!(
+            "      {variation:<9} seed {seed}: VLM on the video up to inference step {}: {} \
+             ({} of {} prompts say failure, {} faulty answers)",
+            v.inference_step,
+            if v.failure { "FAILURE" } else { "ok" },
+            v.failure_votes,
+            v.answers.len(),
+            v.faults()
+        );
+    }
+    let gif = args.out.join(format!("policy-{variation}-seed{seed}.gif"));
+    vigil_envs::pusht::write_gif(&gif, &r.gif_frames, r.control_hz)?;
+    let cumulative = vigil_monitor::running_sum(&record.stac.scores);
+    let stac_flagged = cumulative.iter().any(|&c| c > calibration.threshold);
+    println!(
+        "      {variation:<9} seed {seed}: {} after {} steps (max coverage {:.2}), {} -> {}",
+        if r.success { "success" } else { "failure" },
+        r.env_steps,
+        r.max_coverage,
+        match (stac_flagged, record.vlm.iter().any(|v| v.failure)) {
+            (true, _) => "flagged by STAC",
+            (false, true) => "flagged by the VLM",
+            (false, false) => "not flagged",
+        },
+        gif.display()
+    );
+    Ok(vigil_monitor::EpisodeScores::new(!r.success, cumulative))
 }
