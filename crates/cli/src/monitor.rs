@@ -213,7 +213,8 @@ fn score_names(registry: &ScoreRegistry, names: &[String]) -> anyhow::Result<Vec
 }
 
 fn read(dir: &Path) -> anyhow::Result<Vec<RolloutEpisode>> {
-    vigil_monitor::read_rollouts(dir).with_context(|| format!("reading rollouts {}", dir.display()))
+    // The library's error names the dataset and the file that failed.
+    Ok(vigil_monitor::read_rollouts(dir)?)
 }
 
 /// What counts as success in the rollouts `vigil rollout pusht` records.
@@ -326,7 +327,7 @@ fn eval(args: &EvalArgs) -> anyhow::Result<ExitCode> {
     let splits = args
         .rollouts
         .iter()
-        .map(|d| Split::read(d).with_context(|| format!("reading rollouts {}", d.display())))
+        .map(|d| Ok(Split::read(d)?))
         .collect::<anyhow::Result<Vec<_>>>()?;
     let names: Vec<String> = splits.iter().map(|s| s.name.clone()).collect();
     let pools = parse_pools(&args.pool, &names)?;

@@ -9,8 +9,8 @@ use anyhow::{Context, bail};
 use vigil_envs::pusht::{Pose2, PushTConfig, PushTEnv, Scene, Variation, render};
 use vigil_models::{VisionLanguageModel, VlmImage};
 use vigil_monitor::{
-    Alarm, Detector, EpisodeRecord, FinishedEpisode, Frame, LiveConfig, MonitorStep, PromptTemplate,
-    RolloutEpisode, VlmExamples, VlmFileConfig, VlmOverrides, VlmReplay, VlmSetup,
+    Alarm, Detector, EpisodeRecord, FinishedEpisode, Frame, LiveConfig, MonitorStep,
+    PromptTemplate, RolloutEpisode, VlmExamples, VlmFileConfig, VlmOverrides, VlmReplay, VlmSetup,
 };
 
 /// The VLM monitor's options (no `--vlm`: no VLM).

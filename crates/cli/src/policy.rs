@@ -269,7 +269,10 @@ fn load_policy(path: &std::path::Path) -> anyhow::Result<DiffusionPolicy> {
 }
 
 /// The episodes of `run`: `opts` with the run's sampler and execution-horizon overrides.
-pub(crate) fn episode_set(run: &PolicyRunArgs, opts: &RolloutOptions) -> anyhow::Result<EpisodeSet> {
+pub(crate) fn episode_set(
+    run: &PolicyRunArgs,
+    opts: &RolloutOptions,
+) -> anyhow::Result<EpisodeSet> {
     let mut options = opts.clone();
     if let Some(s) = &run.sampler {
         options.sampler = Some(parse_sampler(s)?);

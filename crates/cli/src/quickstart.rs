@@ -147,7 +147,10 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
         let monitored = crate::policy::run_monitored(&policy, &set, None, variation, Some(&live))?;
         for (r, record) in monitored {
             let record = record.context("Sentinel kept no record")?;
-            scored.push((variation, print_episode(args, variation, &r, &record, &calibration)?));
+            scored.push((
+                variation,
+                print_episode(args, variation, &r, &record, &calibration)?,
+            ));
         }
     }
     println!("      detection (positive = failed episode):");

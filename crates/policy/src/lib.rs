@@ -187,4 +187,3 @@ pub enum PolicyError {
         now: String,
     },
 }
-
