@@ -55,7 +55,8 @@ fn edit(field: &str, value: serde_json::Value) -> (tempfile::TempDir, std::path:
 fn load_errors_name_the_file_and_field() {
     let (_d, path) = edit("threshold", serde_json::Value::Null);
     let e = Calibration::load(&path).unwrap_err();
-    let msg = e.to_string();
+    // The message names the file; its source says what is wrong with it.
+    let msg = vigil_core::ErrorChain(&e).to_string();
     assert!(
         matches!(e, MonitorError::Json { .. }) && msg.contains("cal.json"),
         "{msg}"
@@ -88,7 +89,7 @@ fn load_errors_name_the_file_and_field() {
     );
 
     let (_d, path) = edit("surplus", 1.into());
-    let msg = Calibration::load(&path).unwrap_err().to_string();
+    let msg = vigil_core::ErrorChain(&Calibration::load(&path).unwrap_err()).to_string();
     assert!(msg.contains("unknown field `surplus`"), "{msg}");
 
     let missing = std::env::temp_dir().join("vigil-monitor-no-such-dir/cal.json");
