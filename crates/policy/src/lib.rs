@@ -7,7 +7,7 @@
 //!   module docs.
 //! - [`train::train`] (config [`train::TrainConfig`]): resumable training on a demonstration dataset.
 //!   [`train::write_loss_plot`] draws its `loss.csv`.
-//! - [`bench`]: the diffusion policy's sampling and training throughput against PyTorch (`vigil bench dp`).
+//! - [`mod@bench`]: the diffusion policy's sampling and training throughput against PyTorch (`vigil bench dp`).
 //! - [`runner::run_receding_horizon`]: the receding-horizon runner over any [`vigil_core::Env`] and
 //!   any [`vigil_core::ChunkPolicy`] (the diffusion policy implements it; [`diffusion::WithSampler`]
 //!   overrides its sampler), with an [`runner::EnvAdapter`] for observation features and actions and a
