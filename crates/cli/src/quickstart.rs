@@ -5,7 +5,7 @@
 //! of distribution into GIFs, sample a scene for each table-domain task and render one, print where
 //! everything went. Later systems (STAC, CUPID, STAP, Text2Motion) extend it.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::time::Instant;
 
@@ -40,6 +40,20 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
     let started = Instant::now();
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("creating {}", args.out.display()))?;
+    let demos = collect_demos(args)?;
+    validate_and_replay(args, &demos)?;
+    monitor_policy(args)?;
+    sample_table_scenes(args)?;
+    println!(
+        "done in {:.1} s. Next: `vigil dataset info {}`",
+        started.elapsed().as_secs_f64(),
+        demos.display()
+    );
+    Ok(ExitCode::SUCCESS)
+}
+
+/// Step 1: expert demonstrations with images; returns the dataset's directory.
+fn collect_demos(args: &Args) -> anyhow::Result<PathBuf> {
     let demos = args.out.join("pusht-demos");
     println!(
         "[1/5] collecting {} PushT demonstrations with the scripted expert (seeds {}..{})",
@@ -68,9 +82,13 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
         summaries.len(),
         demos.display()
     );
+    Ok(demos)
+}
 
+/// Steps 2 and 3: validate the demonstrations, replay episode 0 from the dataset into a GIF.
+fn validate_and_replay(args: &Args, demos: &Path) -> anyhow::Result<()> {
     println!("[2/5] validating the dataset");
-    let report = vigil_data::validate(&demos)?;
+    let report = vigil_data::validate(demos)?;
     println!("      {report}");
     if !report.is_valid() {
         bail!("the dataset vigil just wrote does not validate");
@@ -78,14 +96,18 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
 
     println!("[3/5] replaying episode 0 from the dataset (seed + recorded actions) into a GIF");
     let gif = args.out.join("pusht-episode-000000.gif");
-    let replay = vigil_policy::collect::replay_episode_gif(&demos, 0, &gif, 256)?;
+    let replay = vigil_policy::collect::replay_episode_gif(demos, 0, &gif, 256)?;
     println!(
         "      {} ({} steps; the replay reproduces the recorded states to {:.1e} px)",
         gif.display(),
         replay.steps,
         replay.max_state_error
     );
+    Ok(())
+}
 
+/// Step 4: the shipped policy in and out of distribution with Sentinel live, then the detection table.
+fn monitor_policy(args: &Args) -> anyhow::Result<()> {
     let calibration_path = args.policy.join("monitor/stac-mmd.json");
     let calibration = vigil_monitor::Calibration::load(&calibration_path).with_context(|| {
         format!(
@@ -153,6 +175,14 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
             ));
         }
     }
+    print_detection_table(&scored, calibration.threshold)
+}
+
+/// The detection table of step 4 (positive = failed episode), per variation and over both.
+fn print_detection_table(
+    scored: &[(&str, vigil_monitor::EpisodeScores)],
+    threshold: f64,
+) -> anyhow::Result<()> {
     println!("      detection (positive = failed episode):");
     println!("      | split | episodes | failed | TP | FP | TN | FN |");
     for split in ["default", "scale-ood", "both"] {
@@ -161,7 +191,7 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
             .filter(|(v, _)| split == "both" || *v == split)
             .map(|(_, e)| e.clone())
             .collect();
-        let m = vigil_monitor::evaluate(&episodes, calibration.threshold)?;
+        let m = vigil_monitor::evaluate(&episodes, threshold)?;
         println!(
             "      | {split} | {} | {} | {} | {} | {} | {} |",
             m.n_episodes,
@@ -172,7 +202,11 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
             m.fn_
         );
     }
+    Ok(())
+}
 
+/// Step 5: a scene for each table-domain task, the first rendered.
+fn sample_table_scenes(args: &Args) -> anyhow::Result<()> {
     println!(
         "[5/5] sampling a scene for each of the 16 table-domain tasks (STAP, Text2Motion), seed {}",
         args.seed
@@ -196,12 +230,7 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
         vigil_envs::table::predicates::describe(scene).join(", ")
     );
 
-    println!(
-        "done in {:.1} s. Next: `vigil dataset info {}`",
-        started.elapsed().as_secs_f64(),
-        demos.display()
-    );
-    Ok(ExitCode::SUCCESS)
+    Ok(())
 }
 
 /// Prints one monitored quickstart episode (the VLM's verdicts, the outcome, the GIF written) and

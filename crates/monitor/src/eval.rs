@@ -592,24 +592,7 @@ mod tests {
     use super::*;
 
     fn episode(success: bool, steps: usize) -> RolloutEpisode {
-        RolloutEpisode {
-            dataset: "synthetic".into(),
-            index: 0,
-            seed: None,
-            variation: "default".into(),
-            success,
-            horizon: 4,
-            action_dim: 1,
-            batch: 1,
-            window_len: 1,
-            execution_horizon: 2,
-            env_steps: (0..steps).map(|t| 2 * t).collect(),
-            obs_windows: vec![0.0; steps],
-            chunks: vec![0.0; 4 * steps],
-            samples: vec![0.0; 4 * steps],
-            state_dim: 0,
-            states: Vec::new(),
-        }
+        crate::rollouts::synthetic_episode(0, success, steps)
     }
 
     fn split(name: &str, outcomes: &[(bool, usize)]) -> Split {

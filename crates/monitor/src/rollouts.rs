@@ -252,3 +252,27 @@ pub fn read_rollouts(dir: &Path) -> Result<Vec<RolloutEpisode>> {
     }
     Ok(out)
 }
+
+/// A synthetic episode for unit tests: `steps` inference steps two env steps apart, `h = 4`, `A = 1`,
+/// `B = 1`, all values zero.
+#[cfg(test)]
+pub(crate) fn synthetic_episode(index: usize, success: bool, steps: usize) -> RolloutEpisode {
+    RolloutEpisode {
+        dataset: "synthetic".into(),
+        index,
+        seed: None,
+        variation: "default".into(),
+        success,
+        horizon: 4,
+        action_dim: 1,
+        batch: 1,
+        window_len: 1,
+        execution_horizon: 2,
+        env_steps: (0..steps).map(|t| 2 * t).collect(),
+        obs_windows: vec![0.0; steps],
+        chunks: vec![0.0; 4 * steps],
+        samples: vec![0.0; 4 * steps],
+        state_dim: 0,
+        states: Vec::new(),
+    }
+}

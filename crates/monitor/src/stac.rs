@@ -538,18 +538,7 @@ fn logsumexp_neg_scaled(d: &[f64], scale: f64) -> f64 {
 /// The median of `v` (reordered in place), numpy.median's convention: the mean of the two middle values
 /// for an even count. `None` when `v` is empty. Linear time (two selections at most).
 pub(crate) fn median_in_place(v: &mut [f64]) -> Option<f64> {
-    let m = v.len();
-    if m == 0 {
-        return None;
-    }
-    let mid = m / 2;
-    let (lower, &mut upper, _) = v.select_nth_unstable_by(mid, f64::total_cmp);
-    if m % 2 == 1 {
-        return Some(upper);
-    }
-    // After the selection every value left of `mid` is <= `upper`: the lower middle is their maximum.
-    let lower_mid = lower.iter().copied().fold(f64::NEG_INFINITY, f64::max);
-    Some(f64::midpoint(lower_mid, upper))
+    vigil_core::stats::median(v)
 }
 
 fn check_shape(what: &'static str, v: &[f32], batch: usize, h: usize, a: usize) -> Result<()> {
