@@ -1,6 +1,6 @@
 //! `vigil table tasks|sample|execute`.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 use anyhow::{Context as _, bail};
@@ -81,105 +81,123 @@ pub fn sample(task: &Task, seed: u64) -> anyhow::Result<TableState> {
 /// Runs a table command.
 pub fn run(command: Command) -> anyhow::Result<ExitCode> {
     match command {
-        Command::Tasks { json } => {
-            let tasks = builtin_tasks()?;
-            if json {
-                print_json(&json!({ "tasks": tasks }))?;
-            } else {
-                for t in &tasks {
-                    let what = t
-                        .instruction
-                        .clone()
-                        .unwrap_or_else(|| t.description.clone());
-                    let suite = serde_json::to_value(t.suite)?;
-                    println!("{:<24} {:<12} {what}", t.name, suite.as_str().unwrap_or(""));
-                }
-            }
-        }
+        Command::Tasks { json } => tasks(json)?,
         Command::Sample {
             task,
             seed,
             json,
             png,
-        } => {
-            let task = builtin_task(&task)?;
-            let state = sample(&task, seed)?;
-            let predicates = describe(&state);
-            if json {
-                print_json(&json!({
-                    "task": task.name,
-                    "seed": seed,
-                    "objects": state.objects,
-                    "gripper": state.gripper,
-                    "predicates": predicates,
-                }))?;
-            } else {
-                println!("task {} seed {seed}", task.name);
-                for o in &state.objects {
-                    let p = o.pose.position;
-                    println!(
-                        "  {:<12} ({:.3}, {:.3}, {:.3}) yaw {:.3}",
-                        o.name,
-                        p[0],
-                        p[1],
-                        p[2],
-                        o.pose.yaw_rad()
-                    );
-                }
-                println!("  {}", predicates.join(", "));
-            }
-            if let Some(path) = png {
-                let bytes = render(&state, 400).to_png()?;
-                crate::util::write_atomic(&path, &bytes)?;
-            }
-        }
+        } => sample_task(&task, seed, json, png.as_deref())?,
         Command::Execute {
             task,
             seed,
             plan,
             actions,
             gif,
-        } => {
-            let task = builtin_task(&task)?;
-            let steps = parse_plan(&plan)?;
-            let file: ActionsFile = read_json(&actions)?;
-            if file.actions.len() != steps.len() {
-                bail!(
-                    "{}: actions has {} entries, the plan {} steps",
-                    actions.display(),
-                    file.actions.len(),
-                    steps.len()
-                );
-            }
-            let mut env = TableEnv::new(TableConfig::default(), sample(&task, seed)?);
-            let mut frames = vec![render(env.state(), 256)];
-            let mut out = std::io::stdout().lock();
-            for (i, (step, a)) in steps.iter().zip(&file.actions).enumerate() {
-                let action: [f64; 4] = a.as_slice().try_into().map_err(|_| {
-                    anyhow::anyhow!(
-                        "{}: actions[{i}] = {a:?} must have 4 values",
-                        actions.display()
-                    )
-                })?;
-                let r = env.execute(step, &action);
-                let line = json!({
-                    "step": i,
-                    "primitive": step.to_string(),
-                    "action": action,
-                    "reward": r.reward,
-                    "success": r.success,
-                    "failure": r.failure.as_ref().map(ToString::to_string),
-                    "failure_kind": r.failure,
-                    "predicates": describe(&r.state),
-                });
-                serde_json::to_writer(&mut out, &line)?;
-                std::io::Write::write_all(&mut out, b"\n")?;
-                frames.push(render(env.state(), 256));
-            }
-            if let Some(path) = gif {
-                write_gif(&path, &frames, 1.0)?;
-            }
-        }
+        } => execute(&task, seed, &plan, &actions, gif.as_deref())?,
     }
     Ok(ExitCode::SUCCESS)
+}
+
+/// `vigil table tasks`.
+fn tasks(json: bool) -> anyhow::Result<()> {
+    let tasks = builtin_tasks()?;
+    if json {
+        print_json(&json!({ "tasks": tasks }))?;
+    } else {
+        for t in &tasks {
+            let what = t
+                .instruction
+                .clone()
+                .unwrap_or_else(|| t.description.clone());
+            let suite = serde_json::to_value(t.suite)?;
+            println!("{:<24} {:<12} {what}", t.name, suite.as_str().unwrap_or(""));
+        }
+    }
+    Ok(())
+}
+
+/// `vigil table sample`.
+fn sample_task(task: &str, seed: u64, json: bool, png: Option<&Path>) -> anyhow::Result<()> {
+    let task = builtin_task(task)?;
+    let state = sample(&task, seed)?;
+    let predicates = describe(&state);
+    if json {
+        print_json(&json!({
+            "task": task.name,
+            "seed": seed,
+            "objects": state.objects,
+            "gripper": state.gripper,
+            "predicates": predicates,
+        }))?;
+    } else {
+        println!("task {} seed {seed}", task.name);
+        for o in &state.objects {
+            let p = o.pose.position;
+            println!(
+                "  {:<12} ({:.3}, {:.3}, {:.3}) yaw {:.3}",
+                o.name,
+                p[0],
+                p[1],
+                p[2],
+                o.pose.yaw_rad()
+            );
+        }
+        println!("  {}", predicates.join(", "));
+    }
+    if let Some(path) = png {
+        let bytes = render(&state, 400).to_png()?;
+        crate::util::write_atomic(path, &bytes)?;
+    }
+    Ok(())
+}
+
+/// `vigil table execute`: one JSON line per step.
+fn execute(
+    task: &str,
+    seed: u64,
+    plan: &str,
+    actions: &Path,
+    gif: Option<&Path>,
+) -> anyhow::Result<()> {
+    let task = builtin_task(task)?;
+    let steps = parse_plan(plan)?;
+    let file: ActionsFile = read_json(actions)?;
+    if file.actions.len() != steps.len() {
+        bail!(
+            "{}: actions has {} entries, the plan {} steps",
+            actions.display(),
+            file.actions.len(),
+            steps.len()
+        );
+    }
+    let mut env = TableEnv::new(TableConfig::default(), sample(&task, seed)?);
+    let mut frames = vec![render(env.state(), 256)];
+    let mut out = std::io::stdout().lock();
+    for (i, (step, a)) in steps.iter().zip(&file.actions).enumerate() {
+        let action: [f64; 4] = a.as_slice().try_into().map_err(|_| {
+            anyhow::anyhow!(
+                "{}: actions[{i}] = {a:?} must have 4 values",
+                actions.display()
+            )
+        })?;
+        let r = env.execute(step, &action);
+        let line = json!({
+            "step": i,
+            "primitive": step.to_string(),
+            "action": action,
+            "reward": r.reward,
+            "success": r.success,
+            "failure": r.failure.as_ref().map(ToString::to_string),
+            "failure_kind": r.failure,
+            "predicates": describe(&r.state),
+        });
+        serde_json::to_writer(&mut out, &line)?;
+        std::io::Write::write_all(&mut out, b"\n")?;
+        frames.push(render(env.state(), 256));
+    }
+    if let Some(path) = gif {
+        write_gif(path, &frames, 1.0)?;
+    }
+    Ok(())
 }
