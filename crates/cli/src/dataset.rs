@@ -96,6 +96,27 @@ fn info(path: &std::path::Path, as_json: bool) -> anyhow::Result<ExitCode> {
         }))?;
         return Ok(ExitCode::SUCCESS);
     }
+    print_info(
+        path,
+        &ds,
+        success_rate,
+        known.len(),
+        &variations,
+        &qualities,
+    );
+    Ok(ExitCode::SUCCESS)
+}
+
+/// `vigil dataset info`'s text output.
+fn print_info(
+    path: &std::path::Path,
+    ds: &Dataset,
+    success_rate: Option<f64>,
+    with_success_field: usize,
+    variations: &std::collections::BTreeMap<String, usize>,
+    qualities: &std::collections::BTreeMap<String, usize>,
+) {
+    let info = ds.info();
     println!("{}", path.display());
     println!(
         "  codebase {}  robot {}  fps {}",
@@ -111,7 +132,7 @@ fn info(path: &std::path::Path, as_json: bool) -> anyhow::Result<ExitCode> {
         println!(
             "  success {:.1} % ({} of {} episodes report it)",
             100.0 * rate,
-            known.len(),
+            with_success_field,
             info.total_episodes
         );
     }
@@ -128,5 +149,4 @@ fn info(path: &std::path::Path, as_json: bool) -> anyhow::Result<ExitCode> {
     for t in ds.tasks() {
         println!("  task {}: {}", t.task_index, t.task);
     }
-    Ok(ExitCode::SUCCESS)
 }
