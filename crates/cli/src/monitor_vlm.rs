@@ -217,11 +217,6 @@ fn examples(dir: &Path, px: u32) -> anyhow::Result<VlmExamples> {
     })?)
 }
 
-/// PushT's control period: physics substeps per action times the substep.
-fn control_period_secs(config: &PushTConfig) -> f64 {
-    config.substeps_per_action as f64 * config.physics.dt_secs
-}
-
 /// `vigil rollout pusht --stac CAL [--vlm ..]`: Sentinel live in the rollout loop.
 pub struct LiveSentinel {
     inner: vigil_monitor::LiveSentinel,
@@ -240,7 +235,7 @@ impl LiveSentinel {
         // The variations change the scene, not the control rate.
         let config = LiveConfig {
             stop_on_alarm,
-            control_period_secs: control_period_secs(&PushTConfig::default()),
+            control_period_secs: PushTConfig::default().control_period_secs(),
         };
         let inner = match (stac, joint, vlm) {
             (_, Some(joint), None) => {

@@ -152,3 +152,16 @@ fn episode_truncates_at_the_step_limit() {
         "stepping after the end is an error"
     );
 }
+
+#[test]
+fn the_control_rate_follows_the_config() {
+    let default = PushTConfig::default();
+    assert_eq!(default.control_period_secs(), 0.1);
+    assert_eq!(default.control_hz(), 10.0);
+    assert_eq!(PushTEnv::new(default.clone()).control_hz(), 10.0);
+    let coarse = PushTConfig {
+        substeps_per_action: 5,
+        ..default
+    };
+    assert!((PushTEnv::new(coarse).control_hz() - 20.0).abs() < 1e-9);
+}

@@ -108,7 +108,7 @@ pub fn bench_stac(
         };
         let mut scorer = StacScorer::new(config)?;
         let value = scorer.distance(&prev, batch, &curr, batch)?;
-        let mut ns: Vec<f64> = (0..repeats)
+        let ns: Vec<f64> = (0..repeats)
             .map(|_| {
                 let t0 = Instant::now();
                 let v = scorer.distance(&prev, batch, &curr, batch);
@@ -118,13 +118,12 @@ pub fn bench_stac(
                 dt
             })
             .collect();
-        ns.sort_by(f64::total_cmp);
-        let median_ns = crate::stac::median_in_place(&mut ns).unwrap_or(f64::NAN);
+        let ns = vigil_core::stats::Summary::of(&ns);
         timings.push(StatTiming {
             statistic: statistic.label(),
-            median_ns,
-            min_ns: ns.iter().copied().fold(f64::INFINITY, f64::min),
-            max_ns: ns.iter().copied().fold(f64::NEG_INFINITY, f64::max),
+            median_ns: ns.median,
+            min_ns: ns.min,
+            max_ns: ns.max,
             value,
         });
     }

@@ -158,16 +158,11 @@ pub fn time_sampling(policy: &DiffusionPolicy, chunks: usize, repeats: usize) ->
     let pc = policy.config();
     let window = vec![0.0_f32; pc.n_obs_steps * pc.obs_dim];
     let mut rng = vigil_core::rng::seeded(0);
-    policy.sample(&window, chunks, &mut rng)?;
-    let mut times = (0..repeats.max(1))
-        .map(|_| {
-            let start = Instant::now();
-            policy
-                .sample(&window, chunks, &mut rng)
-                .map(|_| start.elapsed().as_secs_f64())
-        })
-        .collect::<Result<Vec<f64>>>()?;
-    Ok(median(&mut times).unwrap_or(f64::NAN))
+    median_of(repeats.max(1), || {
+        let start = Instant::now();
+        policy.sample(&window, chunks, &mut rng)?;
+        Ok(start.elapsed().as_secs_f64())
+    })
 }
 
 fn parse_sampler(name: &str) -> Result<Sampler> {
@@ -178,6 +173,7 @@ fn parse_sampler(name: &str) -> Result<Sampler> {
     })
 }
 
+/// The median of `repeats` timings by `time`, after one untimed warm-up call.
 fn median_of<F: FnMut() -> Result<f64>>(repeats: usize, mut time: F) -> Result<f64> {
     time()?; // warm-up
     let mut times = (0..repeats).map(|_| time()).collect::<Result<Vec<f64>>>()?;

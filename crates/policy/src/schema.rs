@@ -2,9 +2,8 @@
 //! policy rollouts (one row per inference step). Column names come from [`vigil_data::columns`]; the
 //! frame rate is the environment's control frequency ([`vigil_core::Env::control_hz`]).
 
-use vigil_core::Env as _;
 use vigil_data::{DType, DatasetSpec, FeatureSpec, columns};
-use vigil_envs::pusht::{PushTConfig, PushTEnv};
+use vigil_envs::pusht::PushTConfig;
 
 use crate::diffusion::DiffusionPolicy;
 use crate::rollout::RolloutOptions;
@@ -20,7 +19,7 @@ pub const PUSHT_IMAGE_PX: usize = 96;
 
 /// The frame rate of a PushT dataset: the environment's control frequency, rounded (10 Hz).
 pub fn pusht_fps(env_config: &PushTConfig) -> u32 {
-    PushTEnv::new(env_config.clone()).control_hz().round() as u32
+    env_config.control_hz().round() as u32
 }
 
 fn names(n: &[&str]) -> serde_json::Value {

@@ -81,6 +81,16 @@ impl Default for PushTConfig {
 }
 
 impl PushTConfig {
+    /// Seconds of one control step: `substeps_per_action` physics substeps of `physics.dt_secs` (0.1 s).
+    pub fn control_period_secs(&self) -> f64 {
+        self.substeps_per_action as f64 * self.physics.dt_secs
+    }
+
+    /// Control steps per second, the inverse of [`PushTConfig::control_period_secs`] (10 Hz).
+    pub fn control_hz(&self) -> f64 {
+        1.0 / self.control_period_secs()
+    }
+
     /// Checks ranges.
     ///
     /// # Errors
@@ -440,5 +450,9 @@ impl Env for PushTEnv {
 
     fn elapsed_steps(&self) -> usize {
         self.elapsed
+    }
+
+    fn control_hz(&self) -> f64 {
+        self.config.control_hz()
     }
 }
