@@ -113,14 +113,9 @@ impl Vlm {
     /// The VLM over the recorded episodes of `split` ([`VlmSetup::replay`]), with a progress bar; warns
     /// about faults and writes the records when asked.
     pub fn run(&self, split: &str, episodes: &[&RolloutEpisode]) -> anyhow::Result<VlmReplay> {
-        let period = match episodes.first() {
-            Some(ep) => vigil_monitor::rollouts::control_period_secs(&ep.dataset)?,
-            None => 0.0,
-        };
         let px = self.setup.frame_px;
         let bar = crate::util::progress(episodes.len() as u64, &format!("VLM on {split}"));
-        let replay =
-            (self.setup).replay(split, episodes, |ep| frames(ep, px, period), || bar.inc(1))?;
+        let replay = (self.setup).replay(split, episodes, |ep| frames(ep, px), || bar.inc(1))?;
         bar.finish_and_clear();
         if replay.faults > 0 || replay.skipped_queries > 0 {
             eprintln!(
@@ -169,8 +164,8 @@ fn overrides(args: &VlmArgs) -> anyhow::Result<VlmOverrides> {
 
 /// Re-renders an episode's frames from its recorded `observation.state` (agent x, y, block x, y,
 /// angle) with the T's shape and goal of its variation and seed; the recording's control period
-/// `period_secs` times the environment step is the frame's time.
-pub fn frames(ep: &RolloutEpisode, px: u32, period_secs: f64) -> anyhow::Result<Vec<Frame>> {
+/// times the environment step is the frame's time.
+pub fn frames(ep: &RolloutEpisode, px: u32) -> anyhow::Result<Vec<Frame>> {
     let what = || format!("{} episode {}", ep.dataset.display(), ep.index);
     if ep.state_dim != 5 {
         bail!(
@@ -201,7 +196,7 @@ pub fn frames(ep: &RolloutEpisode, px: u32, period_secs: f64) -> anyhow::Result<
             Ok(Frame {
                 inference_step: t,
                 env_step: ep.env_steps[t],
-                elapsed_secs: ep.env_steps[t] as f64 * period_secs,
+                elapsed_secs: ep.env_steps[t] as f64 * ep.control_period_secs,
                 image: VlmImage::png(render(&scene, px).to_png()?),
             })
         })
@@ -211,10 +206,7 @@ pub fn frames(ep: &RolloutEpisode, px: u32, period_secs: f64) -> anyhow::Result<
 /// The ensemble variants' examples from the successful episodes in `dir` ([`VlmExamples`]).
 fn examples(dir: &Path, px: u32) -> anyhow::Result<VlmExamples> {
     let episodes = vigil_monitor::read_rollouts(dir)?;
-    let period = vigil_monitor::rollouts::control_period_secs(dir)?;
-    Ok(VlmExamples::from_episodes(&episodes, |ep| {
-        frames(ep, px, period)
-    })?)
+    Ok(VlmExamples::from_episodes(&episodes, |ep| frames(ep, px))?)
 }
 
 /// `vigil rollout pusht --stac CAL [--vlm ..]`: Sentinel live in the rollout loop.

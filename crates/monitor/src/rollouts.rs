@@ -20,6 +20,9 @@ pub struct RolloutEpisode {
     pub dataset: PathBuf,
     /// Episode index in the dataset.
     pub index: usize,
+    /// Seconds per environment step of the recording: `1 / fps` of the dataset (the environment's
+    /// control period; `env_step * control_period_secs` is the time of an inference step).
+    pub control_period_secs: f64,
     /// Reset seed (episode metadata `seed`), when recorded.
     pub seed: Option<u64>,
     /// Variation name (episode metadata `variation`).
@@ -94,19 +97,6 @@ impl RolloutEpisode {
     }
 }
 
-/// The control period of a rollout dataset's recording, seconds: `1 / fps` (the environment's control
-/// rate; `env_step * period` is the time of an inference step).
-///
-/// # Errors
-/// [`MonitorError::Data`] when the dataset cannot be opened.
-pub fn control_period_secs(dir: &Path) -> Result<f64> {
-    let dataset = vigil_data::Dataset::open(dir).map_err(|e| MonitorError::Data {
-        path: dir.to_owned(),
-        source: Box::new(e),
-    })?;
-    Ok(1.0 / f64::from(dataset.info().fps))
-}
-
 fn invalid(dataset: &Path, field: &str, reason: impl Into<String>) -> MonitorError {
     MonitorError::InvalidRollouts {
         path: dataset.to_owned(),
@@ -126,6 +116,7 @@ pub fn read_rollouts(dir: &Path) -> Result<Vec<RolloutEpisode>> {
         path: dir.to_owned(),
         source: Box::new(e),
     })?;
+    let control_period_secs = 1.0 / f64::from(dataset.info().fps);
     let features = &dataset.info().features;
     let shape = |name: &str| -> Result<Vec<usize>> {
         features.get(name).map(|f| f.shape.clone()).ok_or_else(|| {
@@ -200,6 +191,7 @@ pub fn read_rollouts(dir: &Path) -> Result<Vec<RolloutEpisode>> {
         let episode = RolloutEpisode {
             dataset: dir.to_owned(),
             index,
+            control_period_secs,
             seed: meta.extra.get("seed").and_then(serde_json::Value::as_u64),
             variation: meta
                 .extra
@@ -260,6 +252,7 @@ pub(crate) fn synthetic_episode(index: usize, success: bool, steps: usize) -> Ro
     RolloutEpisode {
         dataset: "synthetic".into(),
         index,
+        control_period_secs: 0.1,
         seed: None,
         variation: "default".into(),
         success,

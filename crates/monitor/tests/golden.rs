@@ -203,8 +203,9 @@ fn scripted_setup() -> VlmSetup {
 }
 
 /// The recorded frames with a placeholder image: the scripted VLM reads only the prompt's time.
+#[allow(clippy::unnecessary_wraps)] // the frame source `VlmSetup::replay` takes is fallible
 fn frames(ep: &vigil_monitor::RolloutEpisode) -> anyhow::Result<Vec<Frame>> {
-    let period = vigil_monitor::rollouts::control_period_secs(&ep.dataset)?;
+    let period = ep.control_period_secs;
     Ok((0..ep.steps())
         .map(|t| Frame {
             inference_step: t,

@@ -41,6 +41,7 @@ fn episode(
     RolloutEpisode {
         dataset: "synthetic".into(),
         index: 0,
+        control_period_secs: 0.1,
         seed: Some(7),
         variation: "default".into(),
         success,
