@@ -64,6 +64,9 @@ pub struct CollectArgs {
     /// Replace an existing dataset at --out.
     #[arg(long)]
     pub overwrite: bool,
+    /// Dataset layout: v3.0 (LeRobot 0.4 and later) or v2.1 (older LeRobot readers).
+    #[arg(long, value_name = "VERSION", default_value = "v3.0")]
+    pub dataset_version: vigil_data::Version,
     /// Write at most N new episodes in this run, then stop with the collection still staged: a later
     /// `--resume` completes it (spreads a long collection over several sessions).
     #[arg(long, value_name = "N")]
@@ -108,6 +111,7 @@ pub fn collect(args: &CollectArgs, command_line: &str) -> anyhow::Result<Vec<Col
         overwrite: args.overwrite,
         stop_after: args.stop_after,
         threads: args.episodes.threads,
+        dataset_version: args.dataset_version,
     };
     let bar = progress(run.episodes as u64, "collecting");
     let report = vigil_policy::collect::collect(&args.out, &run, &opts, command_line, &mut |p| {

@@ -1,4 +1,4 @@
-//! `vigil dataset info|validate`.
+//! `vigil dataset info|validate|convert|dump`.
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -6,7 +6,7 @@ use std::process::ExitCode;
 use anyhow::Context as _;
 use clap::Subcommand;
 use serde_json::json;
-use vigil_data::{Dataset, validate};
+use vigil_data::{ConvertOptions, Dataset, Version, convert, validate};
 
 use crate::util::print_json;
 
@@ -29,12 +29,100 @@ pub enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Print every value of a dataset as vigil reads it, one JSON line per episode: `episode_index`, `length`,
+    /// `tasks`, `columns` (flat row-major values per column; strings as they are) and `images` (the sha256 of
+    /// each frame's PNG bytes). For comparing with other readers.
+    Dump {
+        /// The dataset directory (v2.1 or v3.0).
+        path: PathBuf,
+    },
+    /// Convert a dataset between LeRobot layouts (v2.1 <-> v3.0), offline. Nothing appears at OUTPUT until
+    /// the whole dataset is written; an interrupted conversion continues with --resume.
+    Convert {
+        /// The dataset to read (v2.1 or v3.0).
+        input: PathBuf,
+        /// Where to write the converted dataset (must not exist, unless --overwrite).
+        output: PathBuf,
+        /// The layout to write: v3.0 (LeRobot 0.4 and later) or v2.1.
+        #[arg(long = "to", value_name = "VERSION", default_value = "v3.0")]
+        to: Version,
+        /// Replace an existing dataset at OUTPUT (atomically, once the new one is complete).
+        #[arg(long)]
+        overwrite: bool,
+        /// Continue an interrupted conversion to OUTPUT after its last complete episode.
+        #[arg(long)]
+        resume: bool,
+        /// v3.0: start a new data file when one would pass this size (MiB, LeRobot's default 100).
+        #[arg(long, value_name = "MIB", default_value_t = vigil_data::DEFAULT_DATA_FILE_SIZE_IN_MB)]
+        data_file_size_mb: f64,
+        /// Print JSON instead of text.
+        #[arg(long)]
+        json: bool,
+    },
 }
 
 /// Runs a dataset command.
 pub fn run(command: Command) -> anyhow::Result<ExitCode> {
     match command {
         Command::Info { path, json } => info(&path, json),
+        Command::Dump { path } => dump(&path),
+        Command::Convert {
+            input,
+            output,
+            to,
+            overwrite,
+            resume,
+            data_file_size_mb,
+            json,
+        } => {
+            let options = ConvertOptions {
+                version: to,
+                overwrite,
+                resume,
+                data_files_size_in_mb: data_file_size_mb,
+            };
+            let report = convert(&input, &output, options).with_context(|| {
+                format!(
+                    "converting {} to {to} at {}",
+                    input.display(),
+                    output.display()
+                )
+            })?;
+            if json {
+                print_json(&json!({
+                    "input": input,
+                    "output": report.output,
+                    "from": report.from.as_str(),
+                    "to": report.to.as_str(),
+                    "episodes": report.episodes,
+                    "resumed_episodes": report.resumed_episodes,
+                    "frames": report.frames,
+                    "dropped_columns": report.dropped_columns,
+                }))?;
+            } else {
+                println!(
+                    "{} ({}) -> {} ({}): {} episodes, {} frames{}",
+                    input.display(),
+                    report.from,
+                    report.output.display(),
+                    report.to,
+                    report.episodes,
+                    report.frames,
+                    if report.resumed_episodes > 0 {
+                        format!(" ({} already written, resumed)", report.resumed_episodes)
+                    } else {
+                        String::new()
+                    }
+                );
+                if !report.dropped_columns.is_empty() {
+                    println!(
+                        "  left out columns not declared in meta/info.json: {}",
+                        report.dropped_columns.join(", ")
+                    );
+                }
+            }
+            Ok(ExitCode::SUCCESS)
+        }
         Command::Validate { path, json } => {
             let report =
                 validate(&path).with_context(|| format!("validating {}", path.display()))?;
@@ -58,6 +146,47 @@ pub fn run(command: Command) -> anyhow::Result<ExitCode> {
             })
         }
     }
+}
+
+fn dump(path: &std::path::Path) -> anyhow::Result<ExitCode> {
+    use sha2::Digest as _;
+    use std::io::Write as _;
+    use vigil_data::ColumnData;
+    let ds = Dataset::open(path).with_context(|| format!("opening dataset {}", path.display()))?;
+    let mut out = std::io::BufWriter::new(std::io::stdout().lock());
+    for meta in ds.episodes() {
+        let episode = ds.read_episode(meta.episode_index)?;
+        let mut columns = serde_json::Map::new();
+        let mut images = serde_json::Map::new();
+        for (name, column) in episode.columns() {
+            let value = match column.data() {
+                ColumnData::F32(v) => json!(v),
+                ColumnData::F64(v) => json!(v),
+                ColumnData::I64(v) => json!(v),
+                ColumnData::Bool(v) => json!(v),
+                ColumnData::String(v) => json!(v),
+                ColumnData::Image(pngs) => {
+                    let hashes: Vec<String> = pngs
+                        .iter()
+                        .map(|png| format!("{:x}", sha2::Sha256::digest(png)))
+                        .collect();
+                    images.insert(name.clone(), json!(hashes));
+                    continue;
+                }
+            };
+            columns.insert(name.clone(), value);
+        }
+        let line = json!({
+            "episode_index": meta.episode_index,
+            "length": episode.len(),
+            "tasks": meta.tasks,
+            "columns": columns,
+            "images": images,
+        });
+        writeln!(out, "{line}")?;
+    }
+    out.flush()?;
+    Ok(ExitCode::SUCCESS)
 }
 
 fn info(path: &std::path::Path, as_json: bool) -> anyhow::Result<ExitCode> {

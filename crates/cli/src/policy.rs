@@ -227,6 +227,9 @@ pub struct RolloutArgs {
     /// Replace an existing dataset at --out.
     #[arg(long)]
     pub overwrite: bool,
+    /// Dataset layout: v3.0 (LeRobot 0.4 and later) or v2.1 (older LeRobot readers).
+    #[arg(long, value_name = "VERSION", default_value = "v3.0")]
+    pub dataset_version: vigil_data::Version,
     /// Also write one GIF per episode into this directory.
     #[arg(long)]
     pub gif_dir: Option<PathBuf>,
@@ -365,7 +368,11 @@ pub fn run_rollout(command: RolloutCommand) -> anyhow::Result<ExitCode> {
         &policy,
         &set.env,
         &opts,
-        args.overwrite,
+        vigil_data::WriteOptions {
+            overwrite: args.overwrite,
+            version: args.dataset_version,
+            ..vigil_data::WriteOptions::default()
+        },
     )?;
     let live = LiveSentinel::from_args(
         args.stac.as_deref(),

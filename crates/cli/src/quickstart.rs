@@ -74,6 +74,7 @@ fn collect_demos(args: &Args) -> anyhow::Result<PathBuf> {
         resume: false,
         overwrite: true,
         stop_after: None,
+        dataset_version: vigil_data::Version::default(),
     };
     let summaries = collect(&collect_args, "vigil quickstart")?;
     let successes = summaries.iter().filter(|s| s.success).count();

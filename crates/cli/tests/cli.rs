@@ -201,25 +201,21 @@ fn collect_validate_info_and_broken_dataset_exit_codes() {
     assert!(stderr(&o).contains("demos"), "{}", stderr(&o));
 
     // ... and a broken data file makes validate exit 3 naming the file.
-    let parquet = out.join("data/chunk-000/episode_000001.parquet");
+    let parquet = out.join("data/chunk-000/file-000.parquet");
     let bytes = std::fs::read(&parquet).unwrap();
     std::fs::write(&parquet, &bytes[..bytes.len() / 2]).unwrap();
     let o = vigil(&["dataset", "validate", &out_s]);
     assert_eq!(o.status.code(), Some(3));
-    assert!(
-        stdout(&o).contains("episode_000001.parquet"),
-        "{}",
-        stdout(&o)
-    );
+    assert!(stdout(&o).contains("file-000.parquet"), "{}", stdout(&o));
 
     // A missing meta file: validate exits 3, info exits 1; both name the file.
-    std::fs::remove_file(out.join("meta/tasks.jsonl")).unwrap();
+    std::fs::remove_file(out.join("meta/tasks.parquet")).unwrap();
     let o = vigil(&["dataset", "validate", &out_s]);
     assert_eq!(o.status.code(), Some(3));
-    assert!(stdout(&o).contains("tasks.jsonl"), "{}", stdout(&o));
+    assert!(stdout(&o).contains("tasks.parquet"), "{}", stdout(&o));
     let o = vigil(&["dataset", "info", &out_s]);
     assert_eq!(o.status.code(), Some(1));
-    assert!(stderr(&o).contains("tasks.jsonl"), "{}", stderr(&o));
+    assert!(stderr(&o).contains("tasks.parquet"), "{}", stderr(&o));
 }
 
 #[test]
@@ -403,7 +399,17 @@ fn issue_13_outputs_are_byte_identical_to_v0() {
         stdout(&o)
     };
     let dp = ["--policy", "models/pusht-dp"];
-    let rollout = ["rollout", "pusht", "--seed", "7", "--batch", "2"];
+    // The v0 fixtures are v2.1 datasets (recorded before v3.0 became the default).
+    let rollout = [
+        "rollout",
+        "pusht",
+        "--seed",
+        "7",
+        "--batch",
+        "2",
+        "--dataset-version",
+        "v2.1",
+    ];
     let (a, a_gifs) = (t("rollout-v0"), t("rollout-v0-gifs"));
     run(&[
         &rollout[..],
@@ -439,10 +445,19 @@ fn issue_13_outputs_are_byte_identical_to_v0() {
         "2",
         "--seed",
         "3",
+        "--dataset-version",
+        "v2.1",
         "--out",
         &t("collect-v0"),
     ]);
-    let medium = ["--quality", "medium", "--images", "--out"];
+    let medium = [
+        "--quality",
+        "medium",
+        "--images",
+        "--dataset-version",
+        "v2.1",
+        "--out",
+    ];
     run(&[
         &["collect", "pusht", "--episodes", "1", "--seed", "5"][..],
         &medium,

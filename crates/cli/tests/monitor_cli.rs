@@ -367,6 +367,40 @@ fn golden(name: &str) -> String {
     std::fs::read_to_string(monitor_dir().join(GOLDEN).join(name)).unwrap()
 }
 
+/// Compares an output with its golden file: JSON numbers to a relative 1e-6 (the policy's sums go through
+/// `gemm`, whose kernels depend on the CPU: the goldens were recorded with AVX-512), everything else exactly.
+fn assert_golden(got: &str, name: &str) {
+    let want = golden(name);
+    if let (Ok(g), Ok(w)) = (
+        serde_json::from_str::<serde_json::Value>(got),
+        serde_json::from_str::<serde_json::Value>(&want),
+    ) {
+        assert!(
+            close(&g, &w),
+            "{name}: {got}\n differs from the golden file:\n{want}"
+        );
+    } else {
+        assert_eq!(got, want, "{name}");
+    }
+}
+
+fn close(a: &serde_json::Value, b: &serde_json::Value) -> bool {
+    use serde_json::Value;
+    match (a, b) {
+        (Value::Number(x), Value::Number(y)) => {
+            let (x, y) = (x.as_f64().unwrap(), y.as_f64().unwrap());
+            (x - y).abs() <= 1e-6 * x.abs().max(y.abs()).max(1e-12)
+        }
+        (Value::Array(x), Value::Array(y)) => {
+            x.len() == y.len() && x.iter().zip(y).all(|(x, y)| close(x, y))
+        }
+        (Value::Object(x), Value::Object(y)) => {
+            x.len() == y.len() && x.iter().all(|(k, v)| y.get(k).is_some_and(|w| close(v, w)))
+        }
+        _ => a == b,
+    }
+}
+
 /// `scripted_vlm.py` in the test: an OpenAI-compatible endpoint that answers `failure` when the
 /// prompt's elapsed time is at least 15 s and `ok` otherwise. Returns its base URL.
 fn scripted_vlm() -> String {
@@ -451,7 +485,7 @@ fn monitor_commands_reproduce_the_golden_outputs() {
         let path = entry.unwrap().path();
         let name = path.file_name().unwrap().to_string_lossy().into_owned();
         let got = std::fs::read_to_string(&path).unwrap();
-        assert_eq!(got, golden(&format!("cal/{name}")), "{name}");
+        assert_golden(&got, &format!("cal/{name}"));
         names += 1;
     }
     assert_eq!(names, 11, "every built-in score");
@@ -473,10 +507,10 @@ fn monitor_commands_reproduce_the_golden_outputs() {
         &t("report"),
         "--json",
     ]);
-    assert_eq!(json, golden("eval.json"));
+    assert_golden(&json, "eval.json");
     for file in ["metrics.json", "report.md"] {
         let got = std::fs::read_to_string(tmp.path().join("report").join(file)).unwrap();
-        assert_eq!(got, golden(&format!("report/{file}")), "{file}");
+        assert_golden(&got, &format!("report/{file}"));
     }
     assert_eq!(golden("eval.txt"), golden("report/report.md") + "\n");
     let text = vigil_in_monitor(&[

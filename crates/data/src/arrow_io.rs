@@ -11,7 +11,7 @@
 
 use std::fs::File;
 use std::panic::{AssertUnwindSafe, catch_unwind};
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
 use arrow_array::cast::AsArray as _;
@@ -25,7 +25,7 @@ use arrow_array::{
 };
 use arrow_schema::{ArrowError, DataType, Field, Fields, Schema, SchemaRef};
 use parquet::arrow::ArrowWriter;
-use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
+use parquet::arrow::arrow_reader::{ParquetRecordBatchReaderBuilder, RowSelection, RowSelector};
 use parquet::basic::Compression;
 use parquet::errors::ParquetError;
 use parquet::file::properties::WriterProperties;
@@ -135,46 +135,206 @@ pub(crate) fn write_parquet_atomic(path: &Path, batch: &RecordBatch) -> Result<(
 /// [`DataError::Parquet`]. A panic inside the parquet decoder on a corrupt file is caught and reported the same
 /// way, so that no input makes the caller panic.
 pub(crate) fn read_parquet(path: &Path) -> Result<(SchemaRef, Vec<RecordBatch>)> {
-    let file = match File::open(path) {
-        Ok(file) => file,
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
-            return Err(DataError::MissingFile {
-                path: path.to_owned(),
-            });
-        }
-        Err(e) => return Err(DataError::io(path, e)),
-    };
+    read_parquet_rows(path, None).map(|(schema, batches, _)| (schema, batches))
+}
+
+/// Reads the rows `rows` (all rows if `None`) of a parquet file; returns the schema, the batches of those rows
+/// and the file's total row count. Only the row groups that overlap `rows` are decoded, so reading one
+/// episode of a many-episode v3.0 file is cheap. Errors as [`read_parquet`]; a range past the end of the file
+/// gives the rows that exist (the caller compares counts).
+pub(crate) fn read_parquet_rows(
+    path: &Path,
+    rows: Option<std::ops::Range<usize>>,
+) -> Result<(SchemaRef, Vec<RecordBatch>, usize)> {
+    let file = open_for_read(path)?;
     let size = file.metadata().map_err(|e| DataError::io(path, e))?.len();
     let parquet_err = |source: ParquetError| DataError::Parquet {
         path: path.to_owned(),
         size,
         source,
     };
+    type Read = (SchemaRef, Vec<RecordBatch>, usize);
     let read = catch_unwind(AssertUnwindSafe(
-        || -> std::result::Result<(SchemaRef, Vec<RecordBatch>), ParquetError> {
+        || -> std::result::Result<Read, ParquetError> {
             let builder =
                 ParquetRecordBatchReaderBuilder::try_new(file)?.with_batch_size(READ_BATCH_ROWS);
             let schema = builder.schema().clone();
+            let group_rows: Vec<usize> = builder
+                .metadata()
+                .row_groups()
+                .iter()
+                .map(|g| usize::try_from(g.num_rows()).unwrap_or(0))
+                .collect();
+            let total: usize = group_rows.iter().sum();
+            let builder = match rows {
+                None => builder,
+                Some(range) => {
+                    // The row groups overlapping `range`, and a selection within them.
+                    let mut groups = Vec::new();
+                    let mut first_row = None;
+                    let mut start = 0;
+                    for (g, &n) in group_rows.iter().enumerate() {
+                        let end = start + n;
+                        if end > range.start && start < range.end {
+                            groups.push(g);
+                            first_row.get_or_insert(start);
+                        }
+                        start = end;
+                    }
+                    let first_row = first_row.unwrap_or(total);
+                    let selected_rows: usize = groups.iter().map(|&g| group_rows[g]).sum();
+                    let skip = range.start.saturating_sub(first_row).min(selected_rows);
+                    let take = range.len().min(selected_rows - skip);
+                    let selection = RowSelection::from(vec![
+                        RowSelector::skip(skip),
+                        RowSelector::select(take),
+                        RowSelector::skip(selected_rows - skip - take),
+                    ]);
+                    builder
+                        .with_row_groups(groups)
+                        .with_row_selection(selection)
+                }
+            };
             let batches = builder
                 .build()?
                 .map(|batch| batch.map_err(|e| ParquetError::ArrowError(e.to_string())))
                 .collect::<std::result::Result<_, _>>()?;
-            Ok((schema, batches))
+            Ok((schema, batches, total))
         },
     ));
     match read {
-        Ok(batches) => batches.map_err(parquet_err),
-        Err(panic) => {
-            let message = panic
-                .downcast_ref::<&str>()
-                .map(|s| (*s).to_owned())
-                .or_else(|| panic.downcast_ref::<String>().cloned())
-                .unwrap_or_else(|| "decoder panicked".to_owned());
-            Err(parquet_err(ParquetError::General(format!(
-                "corrupt file: {message}"
-            ))))
-        }
+        Ok(read) => read.map_err(parquet_err),
+        Err(panic) => Err(parquet_err(ParquetError::General(format!(
+            "corrupt file: {}",
+            panic_message(&panic)
+        )))),
     }
+}
+
+fn open_for_read(path: &Path) -> Result<File> {
+    match File::open(path) {
+        Ok(file) => Ok(file),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Err(DataError::MissingFile {
+            path: path.to_owned(),
+        }),
+        Err(e) => Err(DataError::io(path, e)),
+    }
+}
+
+fn panic_message(panic: &Box<dyn std::any::Any + Send>) -> String {
+    panic
+        .downcast_ref::<&str>()
+        .map(|s| (*s).to_owned())
+        .or_else(|| panic.downcast_ref::<String>().cloned())
+        .unwrap_or_else(|| "decoder panicked".to_owned())
+}
+
+/// A parquet file written batch by batch into `<path>.tmp` (snappy, as pyarrow) and published by
+/// [`ParquetFileWriter::finish`] with fsync + rename, so that `path` is either absent or complete.
+pub(crate) struct ParquetFileWriter {
+    path: PathBuf,
+    writer: ArrowWriter<File>,
+}
+
+impl ParquetFileWriter {
+    /// Creates `<path>.tmp` for a file of `schema`.
+    pub(crate) fn create(path: &Path, schema: SchemaRef) -> Result<Self> {
+        let tmp = fsutil::tmp_path(path);
+        let file = File::create(&tmp).map_err(|e| DataError::io(&tmp, e))?;
+        let props = WriterProperties::builder()
+            .set_compression(Compression::SNAPPY)
+            .build();
+        let writer = ArrowWriter::try_new(file, schema, Some(props)).map_err(|source| {
+            DataError::ParquetWrite {
+                path: path.to_owned(),
+                source,
+            }
+        })?;
+        Ok(Self {
+            path: path.to_owned(),
+            writer,
+        })
+    }
+
+    /// Writes `batches` as one row group of their own.
+    pub(crate) fn write_row_group(&mut self, batches: &[RecordBatch]) -> Result<()> {
+        let write_err = |source: ParquetError| DataError::ParquetWrite {
+            path: self.path.clone(),
+            source,
+        };
+        for batch in batches {
+            self.writer.write(batch).map_err(write_err)?;
+        }
+        self.writer.flush().map_err(write_err)
+    }
+
+    /// Bytes written so far (complete row groups).
+    pub(crate) fn bytes_written(&self) -> usize {
+        self.writer.bytes_written()
+    }
+
+    /// Writes the footer, fsyncs and renames the file into place.
+    pub(crate) fn finish(self) -> Result<()> {
+        let path = self.path;
+        let file = self
+            .writer
+            .into_inner()
+            .map_err(|source| DataError::ParquetWrite {
+                path: path.clone(),
+                source,
+            })?;
+        let tmp = fsutil::tmp_path(&path);
+        file.sync_all().map_err(|e| DataError::io(&tmp, e))?;
+        drop(file);
+        fsutil::rename_synced(&tmp, &path)
+    }
+}
+
+/// One value of an arrow array as JSON, for metadata tables (`meta/episodes/*.parquet`,
+/// `meta/tasks.parquet`): booleans, integers, floats (non-finite as null), strings, binary (as null), lists
+/// of any kind, structs and nulls. `Err` names the arrow type that has no JSON form here.
+pub(crate) fn json_value(array: &dyn Array, row: usize) -> std::result::Result<Value, String> {
+    if array.is_null(row) {
+        return Ok(Value::Null);
+    }
+    let float = |v: f64| serde_json::Number::from_f64(v).map_or(Value::Null, Value::Number);
+    let list = |values: ArrayRef| -> std::result::Result<Value, String> {
+        (0..values.len())
+            .map(|i| json_value(values.as_ref(), i))
+            .collect::<std::result::Result<Vec<_>, _>>()
+            .map(Value::Array)
+    };
+    Ok(match array.data_type() {
+        DataType::Null => Value::Null,
+        DataType::Boolean => Value::Bool(array.as_boolean().value(row)),
+        DataType::Int8 => array.as_primitive::<Int8Type>().value(row).into(),
+        DataType::Int16 => array.as_primitive::<Int16Type>().value(row).into(),
+        DataType::Int32 => array.as_primitive::<Int32Type>().value(row).into(),
+        DataType::Int64 => array.as_primitive::<Int64Type>().value(row).into(),
+        DataType::UInt8 => array.as_primitive::<UInt8Type>().value(row).into(),
+        DataType::UInt16 => array.as_primitive::<UInt16Type>().value(row).into(),
+        DataType::UInt32 => array.as_primitive::<UInt32Type>().value(row).into(),
+        DataType::UInt64 => array.as_primitive::<UInt64Type>().value(row).into(),
+        DataType::Float16 => float(f64::from(array.as_primitive::<Float16Type>().value(row))),
+        DataType::Float32 => float(f64::from(array.as_primitive::<Float32Type>().value(row))),
+        DataType::Float64 => float(array.as_primitive::<Float64Type>().value(row)),
+        DataType::Utf8 => array.as_string::<i32>().value(row).into(),
+        DataType::LargeUtf8 => array.as_string::<i64>().value(row).into(),
+        DataType::Utf8View => array.as_string_view().value(row).into(),
+        DataType::Binary | DataType::LargeBinary | DataType::BinaryView => Value::Null,
+        DataType::List(_) => list(array.as_list::<i32>().value(row))?,
+        DataType::LargeList(_) => list(array.as_list::<i64>().value(row))?,
+        DataType::FixedSizeList(..) => list(array.as_fixed_size_list().value(row))?,
+        DataType::Struct(fields) => {
+            let strukt = array.as_struct();
+            let mut map = serde_json::Map::new();
+            for (field, column) in fields.iter().zip(strukt.columns()) {
+                map.insert(field.name().clone(), json_value(column.as_ref(), row)?);
+            }
+            Value::Object(map)
+        }
+        other => return Err(other.to_string()),
+    })
 }
 
 /// A decoded column: flat values, the per-row list dimensions (`[]` for a scalar column) and the leaf type.

@@ -149,6 +149,25 @@ pub enum DataError {
         found: usize,
     },
 
+    /// A v3.0 episode's rows (from `dataset_from_index` / `length` in the episode table) reach past the end of
+    /// its data file.
+    #[error(
+        "{}: episode {episode} needs rows {}..{} of this file but it has {file_rows} rows",
+        path.display(),
+        rows.start,
+        rows.end
+    )]
+    PastEnd {
+        /// The data file.
+        path: PathBuf,
+        /// The episode.
+        episode: usize,
+        /// The rows of the file the episode table gives it.
+        rows: std::ops::Range<usize>,
+        /// The rows in the file.
+        file_rows: usize,
+    },
+
     /// A float value is NaN or infinite.
     #[error("{}: column `{column}` row {row}{element} is {value} ({count} non-finite value(s) in this column)", path.display())]
     NonFinite {
@@ -280,6 +299,7 @@ impl DataError {
             | Self::ColumnType { path, .. }
             | Self::ShapeMismatch { path, .. }
             | Self::RowCount { path, .. }
+            | Self::PastEnd { path, .. }
             | Self::NonFinite { path, .. }
             | Self::NullValue { path, .. }
             | Self::Inconsistent { path, .. }

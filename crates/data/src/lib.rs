@@ -64,29 +64,37 @@
 mod arrow_io;
 mod buffer;
 pub mod columns;
+mod convert;
 mod error;
 mod fsutil;
 mod reader;
 mod spec;
 mod stats;
+mod v30;
 mod validate;
 mod writer;
 
 pub use buffer::{ColumnData, EpisodeBuffer};
+pub use convert::{ConvertOptions, ConvertReport, convert};
 pub use error::{DataError, Result};
 pub use reader::{Column, Dataset, Episode};
 pub use spec::{
     CODEBASE_VERSION, DEFAULT_CHUNKS_SIZE, DEFAULT_DATA_PATH, DEFAULT_FEATURES, DType, DatasetSpec,
-    EpisodeMeta, EpisodeStats, FeatureSpec, FeatureStats, Info, TaskMeta, default_features,
+    EpisodeMeta, EpisodeStats, FeatureSpec, FeatureStats, Info, TaskMeta, Version,
+    default_features,
+};
+pub use v30::{
+    DATA_PATH_V30, DEFAULT_DATA_FILE_SIZE_IN_MB, DEFAULT_VIDEO_FILE_SIZE_IN_MB, EPISODES_DIR,
+    STATS_JSON_PATH, TASKS_PARQUET_PATH, VIDEO_PATH_V30,
 };
 pub use validate::{ValidationReport, validate};
 pub use writer::{DatasetWriter, WriteOptions, staging_dir};
 
 /// `meta/info.json`, relative to the dataset directory.
 pub const INFO_PATH: &str = "meta/info.json";
-/// `meta/episodes.jsonl`, relative to the dataset directory.
+/// `meta/episodes.jsonl` (v2.1), relative to the dataset directory.
 pub const EPISODES_PATH: &str = "meta/episodes.jsonl";
-/// `meta/tasks.jsonl`, relative to the dataset directory.
+/// `meta/tasks.jsonl` (v2.1), relative to the dataset directory.
 pub const TASKS_PATH: &str = "meta/tasks.jsonl";
-/// `meta/episodes_stats.jsonl`, relative to the dataset directory.
+/// `meta/episodes_stats.jsonl` (v2.1), relative to the dataset directory.
 pub const STATS_PATH: &str = "meta/episodes_stats.jsonl";

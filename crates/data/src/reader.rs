@@ -9,11 +9,14 @@ use arrow_schema::{DataType, Field};
 use serde::de::DeserializeOwned;
 use serde_json::Value;
 
-use crate::arrow_io::{DecodeError, Decoded, decode_column, read_parquet};
+use crate::arrow_io::{DecodeError, Decoded, decode_column, read_parquet_rows};
 use crate::buffer::ColumnData;
 use crate::error::{DataError, Result};
 use crate::fsutil;
-use crate::spec::{DType, EpisodeMeta, EpisodeStats, FeatureSpec, FeatureStats, Info, TaskMeta};
+use crate::spec::{
+    DType, EpisodeMeta, EpisodeStats, FeatureSpec, FeatureStats, Info, TaskMeta, Version,
+};
+use crate::v30::{self, Location};
 use crate::writer::staging_dir;
 use crate::{EPISODES_PATH, INFO_PATH, STATS_PATH, TASKS_PATH};
 
@@ -43,23 +46,50 @@ use crate::{EPISODES_PATH, INFO_PATH, STATS_PATH, TASKS_PATH};
 pub struct Dataset {
     root: PathBuf,
     info: Info,
+    version: Version,
     episodes: Vec<EpisodeMeta>,
+    locations: Vec<Location>,
     tasks: Vec<TaskMeta>,
     stats: Vec<EpisodeStats>,
+    dataset_stats: Option<BTreeMap<String, FeatureStats>>,
 }
 
 impl Dataset {
-    /// Reads `meta/info.json`, `meta/episodes.jsonl`, `meta/tasks.jsonl` and, if present,
-    /// `meta/episodes_stats.jsonl`. Data files are read by [`Dataset::read_episode`].
+    /// Opens a dataset of either layout ([`Version`], from `codebase_version`):
+    ///
+    /// * v2.1: reads `meta/info.json`, `meta/episodes.jsonl`, `meta/tasks.jsonl` and, if present,
+    ///   `meta/episodes_stats.jsonl`;
+    /// * v3.0: reads `meta/info.json`, `meta/episodes/*/*.parquet`, `meta/tasks.parquet` and, if present,
+    ///   `meta/stats.json`.
+    ///
+    /// Data files are read by [`Dataset::read_episode`].
     ///
     /// # Errors
     /// [`DataError::NotFinished`] if `dir` does not exist but its staging directory does;
-    /// [`DataError::MissingFile`], [`DataError::Json`], [`DataError::Io`]; [`DataError::Inconsistent`] if the
-    /// lines of `meta/episodes.jsonl` are not episodes `0..N-1` in order.
+    /// [`DataError::MissingFile`], [`DataError::Json`], [`DataError::Parquet`], [`DataError::Io`];
+    /// [`DataError::Invalid`] for an unknown `codebase_version` or an ill-typed metadata value;
+    /// [`DataError::Inconsistent`] if the episodes are not `0..N-1` in order.
     pub fn open(dir: impl AsRef<Path>) -> Result<Self> {
         let root = dir.as_ref().to_owned();
         check_root(&root)?;
-        let info: Info = read_json(&root.join(INFO_PATH))?;
+        let info_path = root.join(INFO_PATH);
+        let info: Info = read_json(&info_path)?;
+        let version = info.version(&info_path)?;
+        if version == Version::V3_0 {
+            let table = v30::read_episode_table(&root, &info, &info_path)?;
+            let tasks = v30::read_tasks(&root.join(v30::TASKS_PARQUET_PATH))?;
+            let dataset_stats = v30::read_dataset_stats(&root.join(v30::STATS_JSON_PATH))?;
+            return Ok(Self {
+                root,
+                info,
+                version,
+                episodes: table.episodes,
+                locations: table.locations,
+                tasks,
+                stats: table.stats,
+                dataset_stats,
+            });
+        }
         let episodes_path = root.join(EPISODES_PATH);
         let episodes: Vec<EpisodeMeta> = read_jsonl(&episodes_path)?;
         for (i, episode) in episodes.iter().enumerate() {
@@ -79,13 +109,28 @@ impl Dataset {
         } else {
             Vec::new()
         };
+        let locations = v21_locations(&info, &info_path, episodes.len())?;
         Ok(Self {
             root,
             info,
+            version,
             episodes,
+            locations,
             tasks,
             stats,
+            dataset_stats: None,
         })
+    }
+
+    /// The layout of the dataset.
+    pub fn version(&self) -> Version {
+        self.version
+    }
+
+    /// v3.0: `meta/stats.json`, the statistics over the whole dataset by feature (`None` in v2.1 datasets, or
+    /// when the file is absent).
+    pub fn dataset_stats(&self) -> Option<&BTreeMap<String, FeatureStats>> {
+        self.dataset_stats.as_ref()
     }
 
     /// The dataset directory.
@@ -98,17 +143,19 @@ impl Dataset {
         &self.info
     }
 
-    /// `meta/episodes.jsonl`, indexed by episode.
+    /// The episodes' metadata (`meta/episodes.jsonl` in v2.1, `meta/episodes/*/*.parquet` in v3.0), indexed
+    /// by episode.
     pub fn episodes(&self) -> &[EpisodeMeta] {
         &self.episodes
     }
 
-    /// `meta/tasks.jsonl`.
+    /// The tasks (`meta/tasks.jsonl` in v2.1, `meta/tasks.parquet` in v3.0).
     pub fn tasks(&self) -> &[TaskMeta] {
         &self.tasks
     }
 
-    /// `meta/episodes_stats.jsonl` (empty if the file is absent, as in `LeRobot` v2.0 datasets).
+    /// Each episode's statistics (`meta/episodes_stats.jsonl` in v2.1, empty if the file is absent as in
+    /// `LeRobot` v2.0 datasets; the `stats/*` columns of the episode table in v3.0).
     pub fn stats(&self) -> &[EpisodeStats] {
         &self.stats
     }
@@ -118,16 +165,13 @@ impl Dataset {
         self.episodes.len()
     }
 
-    /// The path of episode `index`'s parquet file.
+    /// The path of the parquet file that holds episode `index` (in v3.0 shared with other episodes).
     ///
     /// # Errors
-    /// [`DataError::UnknownEpisode`]; [`DataError::Invalid`] for a bad `data_path` template.
+    /// [`DataError::UnknownEpisode`].
     pub fn episode_path(&self, index: usize) -> Result<PathBuf> {
         self.episode_meta(index)?;
-        let rel = self
-            .info
-            .episode_data_path(&self.root.join(INFO_PATH), index)?;
-        Ok(self.root.join(rel))
+        Ok(self.root.join(&self.locations[index].rel_path))
     }
 
     /// Reads episode `index`, checking each column against `meta/info.json`.
@@ -140,7 +184,13 @@ impl Dataset {
     pub fn read_episode(&self, index: usize) -> Result<Episode> {
         let meta = self.episode_meta(index)?;
         let mut problems = Vec::new();
-        let episode = load_episode(&self.root, &self.info, meta, &mut problems);
+        let episode = load_episode(
+            &self.root,
+            &self.info,
+            meta,
+            &self.locations[index],
+            &mut problems,
+        );
         match (problems.into_iter().next(), episode) {
             (Some(problem), _) => Err(problem),
             (None, Some(episode)) => Ok(episode),
@@ -186,6 +236,7 @@ impl Column {
 pub struct Episode {
     index: usize,
     len: usize,
+    first_row: usize,
     path: PathBuf,
     columns: BTreeMap<String, Column>,
     skipped: BTreeMap<String, String>,
@@ -226,6 +277,12 @@ impl Episode {
     /// The parquet file it was read from.
     pub fn path(&self) -> &Path {
         &self.path
+    }
+
+    /// The row of that file that holds the episode's first frame (0 in v2.1, where each episode has its
+    /// own file). Row numbers in error messages are rows of the file.
+    pub fn first_row(&self) -> usize {
+        self.first_row
     }
 
     /// The column `name`.
@@ -405,23 +462,33 @@ fn expected_dims(feature: &FeatureSpec) -> Option<Vec<usize>> {
     }
 }
 
-/// Reads and checks one episode's data file, pushing every structural problem to `problems`. Returns the
-/// episode (with the columns that decoded) unless the file itself could not be read.
+/// The v2.1 location of each episode: its own file, all of it.
+pub(crate) fn v21_locations(
+    info: &Info,
+    info_path: &Path,
+    episodes: usize,
+) -> Result<Vec<Location>> {
+    (0..episodes)
+        .map(|i| {
+            Ok(Location {
+                rel_path: info.episode_data_path(info_path, i)?,
+                rows: None,
+            })
+        })
+        .collect()
+}
+
+/// Reads and checks one episode's rows of its data file, pushing every structural problem to `problems`.
+/// Returns the episode (with the columns that decoded) unless the file itself could not be read.
 pub(crate) fn load_episode(
     root: &Path,
     info: &Info,
     meta: &EpisodeMeta,
+    location: &Location,
     problems: &mut Vec<DataError>,
 ) -> Option<Episode> {
-    let rel = match info.episode_data_path(&root.join(INFO_PATH), meta.episode_index) {
-        Ok(rel) => rel,
-        Err(e) => {
-            problems.push(e);
-            return None;
-        }
-    };
-    let path = root.join(rel);
-    let (schema, batches) = match read_parquet(&path) {
+    let path = root.join(&location.rel_path);
+    let (schema, batches, file_rows) = match read_parquet_rows(&path, location.rows.clone()) {
         Ok(read) => read,
         Err(e) => {
             problems.push(e);
@@ -429,19 +496,27 @@ pub(crate) fn load_episode(
         }
     };
     let rows: usize = batches.iter().map(RecordBatch::num_rows).sum();
-    if rows != meta.length {
-        problems.push(DataError::RowCount {
+    let first_row = location.rows.as_ref().map_or(0, |r| r.start);
+    match &location.rows {
+        Some(range) if range.end > file_rows => problems.push(DataError::PastEnd {
+            path: path.clone(),
+            episode: meta.episode_index,
+            rows: range.clone(),
+            file_rows,
+        }),
+        _ if rows != meta.length => problems.push(DataError::RowCount {
             path: path.clone(),
             episode: meta.episode_index,
             expected: meta.length,
             found: rows,
-        });
+        }),
+        _ => {}
     }
     let mut columns = BTreeMap::new();
     let mut skipped = BTreeMap::new();
     for (index, field) in schema.fields().iter().enumerate() {
         let declared = info.features.get(field.name());
-        match load_column(&path, field, index, &batches, declared) {
+        match load_column(&path, field, index, &batches, declared, first_row) {
             Loaded::Column(column) => {
                 columns.insert(field.name().clone(), column);
             }
@@ -463,6 +538,7 @@ pub(crate) fn load_episode(
     Some(Episode {
         index: meta.episode_index,
         len: rows,
+        first_row,
         path,
         columns,
         skipped,
@@ -488,6 +564,7 @@ fn load_column(
     index: usize,
     batches: &[RecordBatch],
     declared: Option<&FeatureSpec>,
+    first_row: usize,
 ) -> Loaded {
     let name = field.name();
     if declared.is_some_and(|f| f.dtype == DType::Video) {
@@ -505,7 +582,7 @@ fn load_column(
     };
     let mut expected = declared.and_then(expected_dims);
     let mut decoded: Option<Decoded> = None;
-    let mut row_offset = 0;
+    let mut row_offset = first_row;
     for batch in batches {
         let Some(array) = batch.columns().get(index) else {
             return Loaded::Skipped(format!(

@@ -9,13 +9,71 @@ use serde_json::{Map, Value};
 
 use crate::error::{DataError, Result};
 
-/// The `LeRobot` codebase version this crate writes.
-pub const CODEBASE_VERSION: &str = "v2.1";
-/// Episodes per `data/chunk-XXX/` directory, as `LeRobot`.
+/// The `LeRobot` codebase version this crate writes by default ([`Version::default`]).
+pub const CODEBASE_VERSION: &str = "v3.0";
+/// Episodes per `data/chunk-XXX/` directory (v2.1), or data files per chunk directory (v3.0), as `LeRobot`.
 pub const DEFAULT_CHUNKS_SIZE: usize = 1000;
-/// `LeRobot`'s `data_path` template.
+/// `LeRobot` v2.1's `data_path` template (one file per episode).
 pub const DEFAULT_DATA_PATH: &str =
     "data/chunk-{episode_chunk:03d}/episode_{episode_index:06d}.parquet";
+
+/// The `LeRobot` dataset layouts vigil reads and writes (`codebase_version` of `meta/info.json`).
+///
+/// * `v2.1`: one parquet file per episode, episode metadata in `meta/*.jsonl`.
+/// * `v3.0` (the default, `LeRobot` 0.4 and later): many episodes per size-capped data file
+///   (`data/chunk-XXX/file-XXX.parquet`), episode metadata in `meta/episodes/chunk-XXX/file-XXX.parquet`,
+///   `meta/tasks.parquet`, `meta/stats.json`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, Serialize, Deserialize)]
+pub enum Version {
+    /// `"v2.1"` (also read for `"v2.0"` datasets, whose layout is the same but for the statistics file).
+    #[serde(rename = "v2.1")]
+    V2_1,
+    /// `"v3.0"`.
+    #[default]
+    #[serde(rename = "v3.0")]
+    V3_0,
+}
+
+impl Version {
+    /// The `codebase_version` string written to `meta/info.json`.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::V2_1 => "v2.1",
+            Self::V3_0 => "v3.0",
+        }
+    }
+
+    /// The layout of a dataset whose `meta/info.json` says `codebase_version`: `v2.0` and `v2.1` are the
+    /// v2 layout, `v3.0` the v3 one; anything else is `None`.
+    pub fn from_codebase_version(codebase_version: &str) -> Option<Self> {
+        match codebase_version {
+            "v2.0" | "v2.1" => Some(Self::V2_1),
+            "v3.0" => Some(Self::V3_0),
+            _ => None,
+        }
+    }
+}
+
+impl fmt::Display for Version {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+impl std::str::FromStr for Version {
+    type Err = String;
+
+    /// Parses `v2.1` / `2.1` / `v3.0` / `3.0`.
+    fn from_str(s: &str) -> std::result::Result<Self, Self::Err> {
+        match s {
+            "v2.1" | "2.1" => Ok(Self::V2_1),
+            "v3.0" | "3.0" => Ok(Self::V3_0),
+            other => Err(format!(
+                "unknown dataset version `{other}` (vigil writes v2.1 and v3.0)"
+            )),
+        }
+    }
+}
 /// The default per-frame features, always present, in `LeRobot`'s column order.
 pub const DEFAULT_FEATURES: [&str; 5] = [
     "timestamp",
@@ -283,7 +341,7 @@ impl DatasetSpec {
 /// `meta/info.json`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Info {
-    /// `"v2.1"` for datasets written by this crate.
+    /// `"v3.0"` or `"v2.1"` for datasets written by this crate (see [`Version`]).
     pub codebase_version: String,
     /// The robot, e.g. `"pusht"`; may be null in `LeRobot` datasets.
     #[serde(default)]
@@ -297,13 +355,13 @@ pub struct Info {
     /// Number of distinct tasks.
     #[serde(default)]
     pub total_tasks: usize,
-    /// Number of video files (0 for vigil datasets).
-    #[serde(default)]
-    pub total_videos: usize,
-    /// Number of chunk directories.
-    #[serde(default)]
-    pub total_chunks: usize,
-    /// Episodes per chunk.
+    /// Number of video files (v2.1 only; 0 for vigil datasets; v3.0 has no such key).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub total_videos: Option<usize>,
+    /// Number of chunk directories (v2.1 only; v3.0 has no such key).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub total_chunks: Option<usize>,
+    /// Episodes per chunk (v2.1), or data files per chunk (v3.0).
     #[serde(default = "default_chunks_size")]
     pub chunks_size: usize,
     /// Frames per second (an integer-valued float such as `30.0` is accepted when reading).
@@ -368,18 +426,32 @@ impl Info {
         let chunk = episode_index
             .checked_div(self.chunks_size)
             .ok_or_else(|| invalid("chunks_size", "0".to_owned(), "must be positive".to_owned()))?;
-        format_path_template(&self.data_path, chunk, episode_index)
-            .map_err(|reason| invalid("data_path", format!("{:?}", self.data_path), reason))
+        format_path_template(
+            &self.data_path,
+            &[("episode_chunk", chunk), ("episode_index", episode_index)],
+        )
+        .map_err(|reason| invalid("data_path", format!("{:?}", self.data_path), reason))
+    }
+
+    /// The layout version (from `codebase_version`); the error names the file, key and value.
+    pub(crate) fn version(&self, info_path: &std::path::Path) -> Result<Version> {
+        Version::from_codebase_version(&self.codebase_version).ok_or_else(|| DataError::Invalid {
+            path: info_path.to_owned(),
+            field: "key `codebase_version`".to_owned(),
+            value: format!("{:?}", self.codebase_version),
+            reason: "vigil reads LeRobot datasets of versions v2.0, v2.1 and v3.0".to_owned(),
+        })
     }
 }
 
-/// Fills a Python format-string template such as `data/chunk-{episode_chunk:03d}/episode_{episode_index:06d}.parquet`.
+/// Fills a Python format-string template such as `data/chunk-{episode_chunk:03d}/episode_{episode_index:06d}.parquet`
+/// or `data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet`.
 ///
-/// Knows the keys `episode_chunk` and `episode_index`, with an optional `:0Nd` / `:Nd` / `:d` spec.
+/// Knows the placeholders named in `values`, each with an optional `:0Nd` / `:Nd` / `:d` spec; any other
+/// placeholder is an error.
 pub(crate) fn format_path_template(
     template: &str,
-    episode_chunk: usize,
-    episode_index: usize,
+    values: &[(&str, usize)],
 ) -> std::result::Result<String, String> {
     let mut out = String::with_capacity(template.len() + 8);
     let mut rest = template;
@@ -391,10 +463,8 @@ pub(crate) fn format_path_template(
             .ok_or_else(|| format!("unclosed `{{` at byte {open}"))?;
         let field = &after[..close];
         let (key, spec) = field.split_once(':').unwrap_or((field, ""));
-        let value = match key {
-            "episode_chunk" => episode_chunk,
-            "episode_index" => episode_index,
-            other => return Err(format!("unknown placeholder `{{{other}}}`")),
+        let Some(&(_, value)) = values.iter().find(|(name, _)| *name == key) else {
+            return Err(format!("unknown placeholder `{{{key}}}`"));
         };
         let digits = spec.strip_suffix('d').unwrap_or(spec);
         let (zero, width) = match digits.strip_prefix('0') {
@@ -462,6 +532,9 @@ pub struct FeatureStats {
     pub std: Vec<f64>,
     /// Number of frames.
     pub count: u64,
+    /// Per-element quantiles by `LeRobot`'s key (`q01`, `q10`, `q50`, `q90`, `q99`); vigil writes them in
+    /// v3.0 datasets (exact, numpy's linear interpolation), `LeRobot` 0.4 from histograms. Empty when absent.
+    pub quantiles: BTreeMap<String, Vec<f64>>,
 }
 
 impl FeatureStats {
@@ -474,7 +547,16 @@ impl FeatureStats {
         map.insert("mean".to_owned(), nest(&self.mean, shape));
         map.insert("std".to_owned(), nest(&self.std, shape));
         map.insert("count".to_owned(), Value::from(vec![self.count]));
+        for (key, values) in &self.quantiles {
+            map.insert(key.clone(), nest(values, shape));
+        }
         Value::Object(map)
+    }
+
+    /// Whether `key` names a quantile statistic (`q` and two or more digits, as `LeRobot`'s `q01`).
+    pub(crate) fn is_quantile_key(key: &str) -> bool {
+        key.strip_prefix('q')
+            .is_some_and(|digits| digits.len() >= 2 && digits.bytes().all(|b| b.is_ascii_digit()))
     }
 
     /// Reads the JSON form leniently: any nesting is flattened, booleans count as 0/1 (numpy's min of a bool
@@ -489,12 +571,19 @@ impl FeatureStats {
             [c] if *c >= 0.0 && c.fract() == 0.0 => *c as u64,
             _ => return None,
         };
+        let quantiles = value
+            .as_object()?
+            .keys()
+            .filter(|key| Self::is_quantile_key(key))
+            .filter_map(|key| Some((key.clone(), get(key)?)))
+            .collect();
         Some(Self {
             min: get("min")?,
             max: get("max")?,
             mean: get("mean")?,
             std: get("std")?,
             count,
+            quantiles,
         })
     }
 }
@@ -594,25 +683,34 @@ mod tests {
 
     #[test]
     fn path_template_formats_like_python() {
+        let v2 = |chunk, index| [("episode_chunk", chunk), ("episode_index", index)];
         assert_eq!(
-            format_path_template(DEFAULT_DATA_PATH, 1, 1234).unwrap(),
+            format_path_template(DEFAULT_DATA_PATH, &v2(1, 1234)).unwrap(),
             "data/chunk-001/episode_001234.parquet"
         );
         assert_eq!(
-            format_path_template("x/{episode_index}.p", 0, 7).unwrap(),
+            format_path_template(
+                "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet",
+                &[("chunk_index", 2), ("file_index", 17)]
+            )
+            .unwrap(),
+            "data/chunk-002/file-017.parquet"
+        );
+        assert_eq!(
+            format_path_template("x/{episode_index}.p", &v2(0, 7)).unwrap(),
             "x/7.p"
         );
         assert_eq!(
-            format_path_template("{episode_index:4d}", 0, 7).unwrap(),
+            format_path_template("{episode_index:4d}", &v2(0, 7)).unwrap(),
             "   7"
         );
         assert!(
-            format_path_template("{video_key}/x", 0, 0)
+            format_path_template("{video_key}/x", &v2(0, 0))
                 .unwrap_err()
                 .contains("video_key")
         );
-        assert!(format_path_template("{episode_index", 0, 0).is_err());
-        assert!(format_path_template("{episode_index:0xd}", 0, 0).is_err());
+        assert!(format_path_template("{episode_index", &v2(0, 0)).is_err());
+        assert!(format_path_template("{episode_index:0xd}", &v2(0, 0)).is_err());
     }
 
     #[test]
@@ -623,6 +721,7 @@ mod tests {
             mean: vec![0.5; 6],
             std: vec![0.0; 6],
             count: 4,
+            quantiles: BTreeMap::new(),
         };
         let json = stats.to_json(&[3, 2]);
         assert_eq!(

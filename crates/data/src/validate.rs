@@ -5,8 +5,11 @@ use std::path::{Path, PathBuf};
 
 use crate::buffer::ColumnData;
 use crate::error::{DataError, Result, element_label};
-use crate::reader::{Episode, check_root, load_episode, read_json, read_jsonl, read_stats};
-use crate::spec::{CODEBASE_VERSION, DEFAULT_FEATURES, DType, EpisodeMeta, Info, TaskMeta};
+use crate::reader::{
+    Episode, check_root, load_episode, read_json, read_jsonl, read_stats, v21_locations,
+};
+use crate::spec::{DEFAULT_FEATURES, DType, EpisodeMeta, Info, TaskMeta, Version};
+use crate::v30;
 use crate::{EPISODES_PATH, INFO_PATH, STATS_PATH, TASKS_PATH};
 
 /// `LeRobot`'s tolerance when checking that timestamps advance by `1 / fps` (`tolerance_s`).
@@ -87,9 +90,27 @@ pub fn validate(dir: impl AsRef<Path>) -> Result<ValidationReport> {
     check_root(&root)?;
     let mut problems = Vec::new();
 
-    let info: Option<Info> = read_json(&root.join(INFO_PATH))
-        .map_err(|e| problems.push(e))
-        .ok();
+    let info_path = root.join(INFO_PATH);
+    let info: Option<Info> = read_json(&info_path).map_err(|e| problems.push(e)).ok();
+    // A version other than v2.1 / v3.0 is a problem (v2.0 too: its statistics file differs, though
+    // `Dataset::open` reads it); the rest is then checked as v2.1, the layout of older datasets.
+    let version = info.as_ref().and_then(|info| {
+        match Version::from_codebase_version(&info.codebase_version) {
+            Some(v) if v.as_str() == info.codebase_version => Some(v),
+            _ => {
+                problems.push(DataError::Invalid {
+                    path: info_path.clone(),
+                    field: "key `codebase_version`".to_owned(),
+                    value: format!("{:?}", info.codebase_version),
+                    reason: "vigil validates the LeRobot layouts v2.1 and v3.0".to_owned(),
+                });
+                None
+            }
+        }
+    });
+    if let (Some(Version::V3_0), Some(info)) = (version, info.as_ref()) {
+        return Ok(validate_v30(root, info, problems));
+    }
     let episodes_path = root.join(EPISODES_PATH);
     let episodes: Option<Vec<EpisodeMeta>> = read_jsonl(&episodes_path)
         .map_err(|e| problems.push(e))
@@ -134,16 +155,7 @@ pub fn validate(dir: impl AsRef<Path>) -> Result<ValidationReport> {
         }
     }
     if let Some(tasks) = &tasks {
-        for (i, task) in tasks.iter().enumerate() {
-            if task.task_index != i {
-                problems.push(inconsistent(
-                    &tasks_path,
-                    format!("line {} key `task_index`", i + 1),
-                    &task.task_index,
-                    &i,
-                ));
-            }
-        }
+        check_task_indices(&tasks_path, tasks, "line", &mut problems);
     }
     if let (Some(stats), Some(episodes)) = (&stats, &episodes) {
         if stats.len() != episodes.len() {
@@ -180,15 +192,25 @@ pub fn validate(dir: impl AsRef<Path>) -> Result<ValidationReport> {
         &info,
         episodes.as_deref(),
         tasks.as_deref(),
+        Version::V2_1,
         &mut report.problems,
     );
     let Some(episodes) = episodes.filter(|_| info.chunks_size > 0) else {
         // Without the episode list (or with chunks_size 0) the data files cannot be located.
         return Ok(report);
     };
+    let locations = match v21_locations(&info, &report.root.join(INFO_PATH), episodes.len()) {
+        Ok(locations) => locations,
+        Err(e) => {
+            report.problems.push(e);
+            return Ok(report);
+        }
+    };
     let mut first_frame = 0_usize;
-    for meta in &episodes {
-        if let Some(episode) = load_episode(&report.root, &info, meta, &mut report.problems) {
+    for (meta, location) in episodes.iter().zip(&locations) {
+        if let Some(episode) =
+            load_episode(&report.root, &info, meta, location, &mut report.problems)
+        {
             report.episodes_checked += 1;
             report.frames_checked += episode.len();
             check_values(
@@ -205,12 +227,147 @@ pub fn validate(dir: impl AsRef<Path>) -> Result<ValidationReport> {
     Ok(report)
 }
 
+/// The v3.0 checks: the episode table (order, row ranges, tasks), `meta/tasks.parquet`, `meta/stats.json`,
+/// the totals of `meta/info.json`, every data file's row count, then every episode's rows as in v2.1.
+fn validate_v30(root: PathBuf, info: &Info, mut problems: Vec<DataError>) -> ValidationReport {
+    let info_path = root.join(INFO_PATH);
+    let table = v30::read_episode_table(&root, info, &info_path)
+        .map_err(|e| problems.push(e))
+        .ok();
+    let tasks_path = root.join(v30::TASKS_PARQUET_PATH);
+    let tasks = v30::read_tasks(&tasks_path)
+        .map_err(|e| problems.push(e))
+        .ok();
+    if let Err(e) = v30::read_dataset_stats(&root.join(v30::STATS_JSON_PATH)) {
+        problems.push(e);
+    }
+    if let Some(tasks) = &tasks {
+        check_task_indices(&tasks_path, tasks, "row", &mut problems);
+    }
+    if let Some(table) = &table {
+        let mut next_row = 0_usize;
+        for (i, episode) in table.episodes.iter().enumerate() {
+            let (path, row) = &table.sources[i];
+            let range = &table.global_rows[i];
+            let inconsistent =
+                |column: &str, found: usize, expected: String| DataError::Inconsistent {
+                    path: path.clone(),
+                    field: format!("row {row} column `{column}`"),
+                    found: found.to_string(),
+                    expected,
+                };
+            if range.start != next_row {
+                problems.push(inconsistent(
+                    "dataset_from_index",
+                    range.start,
+                    format!("{next_row} (the frames of the episodes before)"),
+                ));
+            }
+            if range.end != range.start.saturating_add(episode.length) {
+                problems.push(inconsistent(
+                    "dataset_to_index",
+                    range.end,
+                    format!(
+                        "{} (dataset_from_index + length)",
+                        range.start + episode.length
+                    ),
+                ));
+            }
+            next_row = next_row.saturating_add(episode.length);
+            if let Some(tasks) = &tasks {
+                for task in &episode.tasks {
+                    if !tasks.iter().any(|t| t.task == *task) {
+                        problems.push(DataError::Invalid {
+                            path: path.clone(),
+                            field: format!("row {row} column `tasks`"),
+                            value: format!("{task:?}"),
+                            reason: "task is not in meta/tasks.parquet".to_owned(),
+                        });
+                    }
+                }
+            }
+        }
+        // Every data file holds exactly the rows of its episodes.
+        for (rel, rows) in v30::data_file_rows(&root, &table.locations) {
+            let expected: usize = table
+                .locations
+                .iter()
+                .zip(&table.episodes)
+                .filter(|(l, _)| l.rel_path == rel)
+                .map(|(_, e)| e.length)
+                .sum();
+            if rows != expected {
+                problems.push(DataError::Inconsistent {
+                    path: root.join(&rel),
+                    field: "number of rows".to_owned(),
+                    found: rows.to_string(),
+                    expected: format!("{expected} (the lengths of the episodes in this file)"),
+                });
+            }
+        }
+    }
+    let mut report = ValidationReport {
+        root,
+        problems,
+        episodes_checked: 0,
+        frames_checked: 0,
+    };
+    check_info(
+        &report.root,
+        info,
+        table.as_ref().map(|t| t.episodes.as_slice()),
+        tasks.as_deref(),
+        Version::V3_0,
+        &mut report.problems,
+    );
+    let Some(table) = table else {
+        return report;
+    };
+    let mut first_frame = 0_usize;
+    for (meta, location) in table.episodes.iter().zip(&table.locations) {
+        if let Some(episode) =
+            load_episode(&report.root, info, meta, location, &mut report.problems)
+        {
+            report.episodes_checked += 1;
+            report.frames_checked += episode.len();
+            check_values(
+                &episode,
+                meta,
+                first_frame,
+                info,
+                tasks.as_deref(),
+                &mut report.problems,
+            );
+        }
+        first_frame = first_frame.saturating_add(meta.length);
+    }
+    report
+}
+
+/// Task indices must be `0..T-1` in order.
+fn check_task_indices(path: &Path, tasks: &[TaskMeta], unit: &str, problems: &mut Vec<DataError>) {
+    for (i, task) in tasks.iter().enumerate() {
+        if task.task_index != i {
+            problems.push(DataError::Inconsistent {
+                path: path.to_owned(),
+                field: match unit {
+                    "line" => format!("line {} key `task_index`", i + 1),
+                    _ => format!("row {i} column `task_index`"),
+                },
+                found: task.task_index.to_string(),
+                expected: i.to_string(),
+            });
+        }
+    }
+}
+
 /// Checks `meta/info.json` against itself and the other meta files.
 fn check_info(
     root: &Path,
     info: &Info,
     episodes: Option<&[EpisodeMeta]>,
     tasks: Option<&[TaskMeta]>,
+    version: Version,
     problems: &mut Vec<DataError>,
 ) {
     let path = root.join(INFO_PATH);
@@ -220,13 +377,6 @@ fn check_info(
         value,
         reason: reason.to_owned(),
     };
-    if info.codebase_version != CODEBASE_VERSION {
-        problems.push(invalid(
-            "key `codebase_version`".to_owned(),
-            format!("{:?}", info.codebase_version),
-            "vigil reads and writes the LeRobot v2.1 layout",
-        ));
-    }
     if info.chunks_size == 0 {
         problems.push(invalid(
             "key `chunks_size`".to_owned(),
@@ -264,6 +414,10 @@ fn check_info(
             });
         }
     };
+    let (episode_file, task_file) = match version {
+        Version::V2_1 => ("meta/episodes.jsonl", "meta/tasks.jsonl"),
+        Version::V3_0 => ("meta/episodes/*.parquet", "meta/tasks.parquet"),
+    };
     if let Some(episodes) = episodes {
         let frames = episodes
             .iter()
@@ -272,19 +426,21 @@ fn check_info(
             "total_episodes",
             info.total_episodes,
             episodes.len(),
-            "lines of meta/episodes.jsonl",
+            &format!("episodes in {episode_file}"),
         );
         total(
             "total_frames",
             info.total_frames,
             frames,
-            "sum of meta/episodes.jsonl lengths",
+            &format!("sum of {episode_file} lengths"),
         );
-        if let Some(chunks) = episodes.len().checked_div(info.chunks_size) {
+        if version == Version::V2_1
+            && let Some(chunks) = episodes.len().checked_div(info.chunks_size)
+        {
             let chunks = chunks + usize::from(episodes.len() % info.chunks_size != 0);
             total(
                 "total_chunks",
-                info.total_chunks,
+                info.total_chunks.unwrap_or(0),
                 chunks,
                 "episodes / chunks_size, rounded up",
             );
@@ -295,7 +451,7 @@ fn check_info(
             "total_tasks",
             info.total_tasks,
             tasks.len(),
-            "lines of meta/tasks.jsonl",
+            &format!("tasks in {task_file}"),
         );
     }
 }
@@ -310,6 +466,8 @@ fn check_values(
     problems: &mut Vec<DataError>,
 ) {
     let path = episode.path();
+    // Rows in messages are rows of the file (in v3.0 it holds other episodes before this one).
+    let base = episode.first_row();
     for (name, column) in episode.columns() {
         let per_frame = column.shape().iter().product::<usize>().max(1);
         let non_finite = |values: &mut dyn Iterator<Item = f64>| {
@@ -324,7 +482,7 @@ fn check_values(
             first.map(|(i, value)| DataError::NonFinite {
                 path: path.to_owned(),
                 column: name.clone(),
-                row: i / per_frame,
+                row: base + i / per_frame,
                 element: element_label(i % per_frame, column.shape()),
                 value,
                 count,
@@ -353,7 +511,7 @@ fn check_values(
         {
             problems.push(DataError::Inconsistent {
                 path: path.to_owned(),
-                field: format!("column `{name}` row {row}"),
+                field: format!("column `{name}` row {}", base + row),
                 found: found.to_string(),
                 expected: expected(row).to_string(),
             });
@@ -375,7 +533,7 @@ fn check_values(
     {
         problems.push(DataError::Inconsistent {
             path: path.to_owned(),
-            field: format!("column `task_index` row {row}"),
+            field: format!("column `task_index` row {}", base + row),
             found: found.to_string(),
             expected: format!(
                 "the task_index of one of the episode's tasks {:?}",
@@ -395,11 +553,12 @@ fn check_values(
         if let Some((row, w)) = off {
             problems.push(DataError::Inconsistent {
                 path: path.to_owned(),
-                field: format!("column `timestamp` row {}", row + 1),
+                field: format!("column `timestamp` row {}", base + row + 1),
                 found: format!(
-                    "{} (step {} s after row {row})",
+                    "{} (step {} s after row {})",
                     w[1],
-                    f64::from(w[1]) - f64::from(w[0])
+                    f64::from(w[1]) - f64::from(w[0]),
+                    base + row
                 ),
                 expected: format!(
                     "a step of 1/fps = {period} s (tolerance {TIMESTAMP_TOLERANCE_S} s)"

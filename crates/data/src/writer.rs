@@ -15,10 +15,11 @@ use crate::buffer::{ColumnData, EpisodeBuffer};
 use crate::error::{DataError, Result, element_label};
 use crate::fsutil::{self, write_atomic};
 use crate::spec::{
-    CODEBASE_VERSION, DEFAULT_DATA_PATH, DEFAULT_FEATURES, DType, DatasetSpec, EpisodeMeta,
-    FeatureSpec, Info, RESERVED_EPISODE_KEYS, TaskMeta,
+    DEFAULT_DATA_PATH, DEFAULT_FEATURES, DType, DatasetSpec, EpisodeMeta, FeatureSpec, Info,
+    RESERVED_EPISODE_KEYS, TaskMeta, Version,
 };
 use crate::stats;
+use crate::v30::{self, DEFAULT_DATA_FILE_SIZE_IN_MB};
 use crate::{EPISODES_PATH, INFO_PATH, STATS_PATH, TASKS_PATH};
 
 /// Suffix of the staging directory.
@@ -33,11 +34,26 @@ const JOURNAL: &str = ".vigil/journal.jsonl";
 const STAGING_FORMAT: u32 = 1;
 
 /// Options of [`DatasetWriter::create_with`].
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub struct WriteOptions {
     /// Replace an existing dataset at the final directory (atomically, at `finish`), and discard a stale
     /// staging directory at `create`. Default `false`: both are errors.
     pub overwrite: bool,
+    /// The layout to write. Default [`Version::V3_0`], what `LeRobot` 0.4 and later read.
+    pub version: Version,
+    /// v3.0: a new data file is started when the current one would pass this size (MiB; `LeRobot`'s
+    /// `data_files_size_in_mb`, default [`DEFAULT_DATA_FILE_SIZE_IN_MB`] = 100).
+    pub data_files_size_in_mb: f64,
+}
+
+impl Default for WriteOptions {
+    fn default() -> Self {
+        Self {
+            overwrite: false,
+            version: Version::default(),
+            data_files_size_in_mb: DEFAULT_DATA_FILE_SIZE_IN_MB,
+        }
+    }
 }
 
 #[derive(Debug, Serialize, Deserialize)]
@@ -45,7 +61,23 @@ struct Manifest {
     format: u32,
     spec: DatasetSpec,
     overwrite: bool,
+    /// Absent in manifests of writers from before v3.0 support, which wrote v2.1.
+    #[serde(default = "legacy_version")]
+    version: Version,
+    #[serde(default = "default_file_size")]
+    data_files_size_in_mb: f64,
 }
+
+fn legacy_version() -> Version {
+    Version::V2_1
+}
+
+fn default_file_size() -> f64 {
+    DEFAULT_DATA_FILE_SIZE_IN_MB
+}
+
+/// Where a v3.0 writer stages its episodes (one file each, v2.1-style) until `finish` packs them.
+const STAGED_DIR: &str = ".vigil/staged";
 
 #[derive(Debug, Serialize, Deserialize)]
 struct JournalEntry {
@@ -99,6 +131,8 @@ pub struct DatasetWriter {
     spec: DatasetSpec,
     features: BTreeMap<String, FeatureSpec>,
     overwrite: bool,
+    version: Version,
+    data_files_size_in_mb: f64,
     entries: Vec<JournalEntry>,
     tasks: Vec<String>,
     total_frames: usize,
@@ -170,10 +204,21 @@ impl DatasetWriter {
             _ => DataError::io(&staging, e),
         })?;
         fsutil::create_dir_all(&staging.join(VIGIL_DIR))?;
+        if !(options.data_files_size_in_mb.is_finite() && options.data_files_size_in_mb > 0.0) {
+            return Err(DataError::Spec {
+                feature: "data_files_size_in_mb".to_owned(),
+                reason: format!(
+                    "{} is not a positive size in MiB",
+                    options.data_files_size_in_mb
+                ),
+            });
+        }
         let manifest = Manifest {
             format: STAGING_FORMAT,
             spec: spec.clone(),
             overwrite: options.overwrite,
+            version: options.version,
+            data_files_size_in_mb: options.data_files_size_in_mb,
         };
         write_atomic(&staging.join(MANIFEST), &to_json_bytes(&manifest))?;
         let journal_path = staging.join(JOURNAL);
@@ -185,6 +230,8 @@ impl DatasetWriter {
             spec,
             features,
             overwrite: options.overwrite,
+            version: options.version,
+            data_files_size_in_mb: options.data_files_size_in_mb,
             entries: Vec::new(),
             tasks: Vec::new(),
             total_frames: 0,
@@ -225,6 +272,8 @@ impl DatasetWriter {
             spec: manifest.spec,
             features,
             overwrite: manifest.overwrite,
+            version: manifest.version,
+            data_files_size_in_mb: manifest.data_files_size_in_mb,
             entries: Vec::new(),
             tasks: Vec::new(),
             total_frames: 0,
@@ -296,6 +345,11 @@ impl DatasetWriter {
         &self.spec
     }
 
+    /// The layout being written.
+    pub fn version(&self) -> Version {
+        self.version
+    }
+
     /// Complete episodes so far.
     pub fn num_episodes(&self) -> usize {
         self.entries.len()
@@ -350,8 +404,15 @@ impl DatasetWriter {
                 })?,
             );
             let per_frame = feature.values_per_frame().unwrap_or(1);
-            if let Some(s) = stats::compute(data, per_frame) {
-                stats.insert(name.to_owned(), s.to_json(&feature.normalized_shape()));
+            let (computed, shape) = match self.version {
+                Version::V2_1 => (stats::compute(data, per_frame), feature.normalized_shape()),
+                Version::V3_0 => (
+                    stats::compute_v30(data, feature),
+                    stats::stats_shape_v30(feature),
+                ),
+            };
+            if let Some(s) = computed {
+                stats.insert(name.to_owned(), s.to_json(&shape));
             }
         }
         let schema = schema_for(
@@ -392,16 +453,25 @@ impl DatasetWriter {
     /// [`DataError::AlreadyExists`] if the final directory appeared meanwhile and `overwrite` is off (the
     /// staging directory is kept, so the work is not lost); [`DataError::Io`].
     pub fn finish(self) -> Result<PathBuf> {
+        match self.version {
+            Version::V2_1 => self.write_meta_v21()?,
+            Version::V3_0 => self.write_v30()?,
+        }
+        fsutil::sync_dir(&self.staging)?;
+        self.publish()
+    }
+
+    /// `meta/info.json` with the totals so far, in the v2.1 form.
+    fn info_v21(&self) -> Info {
         let total_episodes = self.entries.len();
-        let features = self.features.clone();
-        let info = Info {
-            codebase_version: CODEBASE_VERSION.to_owned(),
+        Info {
+            codebase_version: Version::V2_1.as_str().to_owned(),
             robot_type: Some(self.spec.robot_type.clone()),
             total_episodes,
             total_frames: self.total_frames,
             total_tasks: self.tasks.len(),
-            total_videos: 0,
-            total_chunks: total_episodes.div_ceil(self.spec.chunks_size),
+            total_videos: Some(0),
+            total_chunks: Some(total_episodes.div_ceil(self.spec.chunks_size)),
             chunks_size: self.spec.chunks_size,
             fps: self.spec.fps,
             splits: [("train".to_owned(), format!("0:{total_episodes}"))]
@@ -409,9 +479,35 @@ impl DatasetWriter {
                 .collect(),
             data_path: DEFAULT_DATA_PATH.to_owned(),
             video_path: None,
-            features,
+            features: self.features.clone(),
             extra: Map::new(),
-        };
+        }
+    }
+
+    /// Packs the staged episodes and writes the v3.0 metadata (see [`crate::v30`]).
+    fn write_v30(&self) -> Result<()> {
+        let staged = (0..self.entries.len())
+            .map(|i| self.data_path(i).map(|p| self.staging.join(p)))
+            .collect::<Result<Vec<_>>>()?;
+        v30::write(v30::WriteInput {
+            staging: &self.staging,
+            staged,
+            episodes: self
+                .entries
+                .iter()
+                .map(|e| (&e.episode, &e.stats))
+                .collect(),
+            tasks: &self.tasks,
+            features: &self.features,
+            info: self.info_v21(),
+            chunks_size: self.spec.chunks_size,
+            data_files_size_in_mb: self.data_files_size_in_mb,
+        })
+    }
+
+    /// Writes the four v2.1 `meta/` files.
+    fn write_meta_v21(&self) -> Result<()> {
+        let info = self.info_v21();
         let meta = self.staging.join("meta");
         fsutil::create_dir_all(&meta)?;
         write_atomic(&self.staging.join(INFO_PATH), &to_pretty_json_bytes(&info))?;
@@ -437,9 +533,12 @@ impl DatasetWriter {
                 |e| serde_json::json!({"episode_index": e.episode.episode_index, "stats": e.stats}),
             )
             .collect();
-        write_atomic(&self.staging.join(STATS_PATH), &to_jsonl_bytes(&stats))?;
-        fsutil::sync_dir(&self.staging)?;
+        write_atomic(&self.staging.join(STATS_PATH), &to_jsonl_bytes(&stats))
+    }
 
+    /// Renames the staging directory to the final one (replacing an old dataset with `overwrite`) and
+    /// removes the writer's own files.
+    fn publish(self) -> Result<PathBuf> {
         if fsutil::exists(&self.final_dir) {
             if !self.overwrite {
                 return Err(DataError::AlreadyExists {
@@ -462,15 +561,26 @@ impl DatasetWriter {
         Ok(self.final_dir)
     }
 
-    /// The relative data path of an episode.
+    /// The relative path of an episode's own parquet file: its final place in v2.1, its staged place in v3.0.
     fn data_path(&self, episode_index: usize) -> Result<PathBuf> {
         let chunk = episode_index / self.spec.chunks_size.max(1);
-        crate::spec::format_path_template(DEFAULT_DATA_PATH, chunk, episode_index)
-            .map(PathBuf::from)
-            .map_err(|reason| DataError::Spec {
-                feature: "data_path".to_owned(),
-                reason,
-            })
+        let rel = crate::spec::format_path_template(
+            DEFAULT_DATA_PATH,
+            &[("episode_chunk", chunk), ("episode_index", episode_index)],
+        )
+        .map_err(|reason| DataError::Spec {
+            feature: "data_path".to_owned(),
+            reason,
+        })?;
+        Ok(self.staged_root().join(rel))
+    }
+
+    /// The directory under which episode files are written (relative to the staging directory).
+    fn staged_root(&self) -> PathBuf {
+        match self.version {
+            Version::V2_1 => PathBuf::new(),
+            Version::V3_0 => PathBuf::from(STAGED_DIR),
+        }
     }
 
     /// Adds a journaled episode to the in-memory state.
@@ -507,7 +617,7 @@ impl DatasetWriter {
         let expected: BTreeSet<PathBuf> = (0..self.entries.len())
             .map(|i| self.data_path(i).map(|p| self.staging.join(p)))
             .collect::<Result<_>>()?;
-        let data = self.staging.join("data");
+        let data = self.staging.join(self.staged_root()).join("data");
         let Ok(chunks) = fs::read_dir(&data) else {
             return Ok(());
         };
@@ -707,7 +817,7 @@ fn to_json_bytes<T: Serialize>(value: &T) -> Vec<u8> {
 }
 
 /// JSON with 4-space indentation and a final newline, as `LeRobot` writes `info.json`.
-fn to_pretty_json_bytes<T: Serialize>(value: &T) -> Vec<u8> {
+pub(crate) fn to_pretty_json_bytes<T: Serialize>(value: &T) -> Vec<u8> {
     let mut out = Vec::new();
     let formatter = serde_json::ser::PrettyFormatter::with_indent(b"    ");
     let mut serializer = serde_json::Serializer::with_formatter(&mut out, formatter);

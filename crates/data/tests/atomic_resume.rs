@@ -13,7 +13,7 @@ use vigil_data::{DataError, Dataset, DatasetWriter, WriteOptions, staging_dir, v
 fn dropped_writer_leaves_no_final_dir_and_open_fails_cleanly() {
     let tmp = tempfile::tempdir().unwrap();
     let root = tmp.path().join("ds");
-    let mut writer = DatasetWriter::create(&root, sample_spec()).unwrap();
+    let mut writer = DatasetWriter::create_with(&root, sample_spec(), common::v21()).unwrap();
     writer.add_episode(&sample_episode(0, 5)).unwrap();
     writer.add_episode(&sample_episode(1, 4)).unwrap();
     assert_eq!(writer.staging_dir(), tmp.path().join("ds.partial"));
@@ -52,7 +52,7 @@ fn dropped_writer_leaves_no_final_dir_and_open_fails_cleanly() {
 fn resume_continues_after_the_last_complete_episode() {
     let tmp = tempfile::tempdir().unwrap();
     let root = tmp.path().join("ds");
-    let mut writer = DatasetWriter::create(&root, sample_spec()).unwrap();
+    let mut writer = DatasetWriter::create_with(&root, sample_spec(), common::v21()).unwrap();
     writer.add_episode(&sample_episode(0, 5)).unwrap();
     writer.add_episode(&sample_episode(1, 4)).unwrap();
     drop(writer);
@@ -97,7 +97,7 @@ fn resume_continues_after_the_last_complete_episode() {
 fn resume_drops_a_torn_journal_line_and_orphan_files() {
     let tmp = tempfile::tempdir().unwrap();
     let root = tmp.path().join("ds");
-    let mut writer = DatasetWriter::create(&root, sample_spec()).unwrap();
+    let mut writer = DatasetWriter::create_with(&root, sample_spec(), common::v21()).unwrap();
     writer.add_episode(&sample_episode(0, 5)).unwrap();
     writer.add_episode(&sample_episode(1, 4)).unwrap();
     drop(writer);
@@ -150,7 +150,7 @@ fn resume_drops_a_torn_journal_line_and_orphan_files() {
 fn resume_refuses_a_journal_damaged_before_its_last_line() {
     let tmp = tempfile::tempdir().unwrap();
     let root = tmp.path().join("ds");
-    let mut writer = DatasetWriter::create(&root, sample_spec()).unwrap();
+    let mut writer = DatasetWriter::create_with(&root, sample_spec(), common::v21()).unwrap();
     for episode in 0..3 {
         writer.add_episode(&sample_episode(episode, 2)).unwrap();
     }
@@ -169,7 +169,7 @@ fn resume_refuses_a_journal_damaged_before_its_last_line() {
     // A journaled episode whose data file is gone.
     let tmp = tempfile::tempdir().unwrap();
     let root = tmp.path().join("ds");
-    let mut writer = DatasetWriter::create(&root, sample_spec()).unwrap();
+    let mut writer = DatasetWriter::create_with(&root, sample_spec(), common::v21()).unwrap();
     writer.add_episode(&sample_episode(0, 2)).unwrap();
     drop(writer);
     fs::remove_file(episode_file(&staging_dir(&root).unwrap(), 0)).unwrap();
@@ -184,14 +184,14 @@ fn resume_refuses_a_journal_damaged_before_its_last_line() {
 fn create_refuses_existing_datasets_and_staging_dirs() {
     let tmp = tempfile::tempdir().unwrap();
     let root = write_sample(&tmp.path().join("ds"), &[2]);
-    let err = DatasetWriter::create(&root, sample_spec()).unwrap_err();
+    let err = DatasetWriter::create_with(&root, sample_spec(), common::v21()).unwrap_err();
     assert!(matches!(err, DataError::AlreadyExists { .. }), "{err}");
     assert!(err.to_string().contains("overwrite"));
 
     let other = tmp.path().join("other");
-    let writer = DatasetWriter::create(&other, sample_spec()).unwrap();
+    let writer = DatasetWriter::create_with(&other, sample_spec(), common::v21()).unwrap();
     drop(writer);
-    let err = DatasetWriter::create(&other, sample_spec()).unwrap_err();
+    let err = DatasetWriter::create_with(&other, sample_spec(), common::v21()).unwrap_err();
     assert!(matches!(err, DataError::StagingExists { .. }), "{err}");
     assert!(err.to_string().contains("other.partial"));
 
@@ -200,9 +200,15 @@ fn create_refuses_existing_datasets_and_staging_dirs() {
     assert!(err.to_string().contains("never.partial"));
 
     // Overwrite discards a stale staging directory.
-    let mut writer =
-        DatasetWriter::create_with(&other, sample_spec(), WriteOptions { overwrite: true })
-            .unwrap();
+    let mut writer = DatasetWriter::create_with(
+        &other,
+        sample_spec(),
+        WriteOptions {
+            overwrite: true,
+            ..common::v21()
+        },
+    )
+    .unwrap();
     assert_eq!(writer.num_episodes(), 0);
     writer.add_episode(&sample_episode(0, 2)).unwrap();
     writer.finish().unwrap();
@@ -213,8 +219,15 @@ fn create_refuses_existing_datasets_and_staging_dirs() {
 fn overwrite_replaces_the_old_dataset_only_at_finish() {
     let tmp = tempfile::tempdir().unwrap();
     let root = write_sample(&tmp.path().join("ds"), &[4, 4]);
-    let mut writer =
-        DatasetWriter::create_with(&root, sample_spec(), WriteOptions { overwrite: true }).unwrap();
+    let mut writer = DatasetWriter::create_with(
+        &root,
+        sample_spec(),
+        WriteOptions {
+            overwrite: true,
+            ..common::v21()
+        },
+    )
+    .unwrap();
     writer.add_episode(&sample_episode(0, 7)).unwrap();
     // Until finish, readers see the complete old dataset.
     let old = Dataset::open(&root).unwrap();
@@ -240,7 +253,7 @@ fn overwrite_replaces_the_old_dataset_only_at_finish() {
 
     // Without overwrite, a dataset that appeared meanwhile is not clobbered, and the staged work is kept.
     let late = tmp.path().join("late");
-    let mut writer = DatasetWriter::create(&late, sample_spec()).unwrap();
+    let mut writer = DatasetWriter::create_with(&late, sample_spec(), common::v21()).unwrap();
     writer.add_episode(&sample_episode(0, 2)).unwrap();
     write_sample_at(&late);
     let err = writer.finish().unwrap_err();

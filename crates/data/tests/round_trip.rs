@@ -8,7 +8,8 @@ use common::{
     SAMPLES_SHAPE, action, sample_episode, sample_png, sample_spec, samples, state, write_sample,
 };
 use vigil_data::{
-    ColumnData, DType, Dataset, DatasetSpec, DatasetWriter, EpisodeBuffer, FeatureSpec, validate,
+    ColumnData, DType, Dataset, DatasetSpec, DatasetWriter, EpisodeBuffer, FeatureSpec,
+    WriteOptions, validate,
 };
 
 #[test]
@@ -241,7 +242,7 @@ fn episodes_are_grouped_in_chunks_of_chunks_size() {
     let root = tmp.path().join("ds");
     let mut spec = sample_spec();
     spec.chunks_size = 2;
-    let mut writer = DatasetWriter::create(&root, spec).unwrap();
+    let mut writer = DatasetWriter::create_with(&root, spec, common::v21()).unwrap();
     for episode in 0..5 {
         writer.add_episode(&sample_episode(episode, 2)).unwrap();
     }
@@ -255,7 +256,7 @@ fn episodes_are_grouped_in_chunks_of_chunks_size() {
         );
     }
     let dataset = Dataset::open(&root).unwrap();
-    assert_eq!(dataset.info().total_chunks, 3);
+    assert_eq!(dataset.info().total_chunks, Some(3));
     assert_eq!(dataset.info().chunks_size, 2);
     assert!(
         dataset
@@ -420,18 +421,20 @@ fn empty_like(episode: &EpisodeBuffer, name: &str) -> ColumnData {
 
 #[test]
 fn a_dataset_without_episodes_is_valid() {
-    let tmp = tempfile::tempdir().unwrap();
-    let root = DatasetWriter::create(tmp.path().join("empty"), sample_spec())
-        .unwrap()
-        .finish()
-        .unwrap();
-    let report = validate(&root).unwrap();
-    assert!(report.is_valid(), "{report}");
-    let dataset = Dataset::open(&root).unwrap();
-    assert_eq!(
-        (dataset.num_episodes(), dataset.info().total_chunks),
-        (0, 0)
-    );
-    assert_eq!(dataset.info().splits["train"], "0:0");
-    assert!(dataset.tasks().is_empty() && dataset.stats().is_empty());
+    for (options, chunks) in [(common::v21(), Some(0)), (WriteOptions::default(), None)] {
+        let tmp = tempfile::tempdir().unwrap();
+        let root = DatasetWriter::create_with(tmp.path().join("empty"), sample_spec(), options)
+            .unwrap()
+            .finish()
+            .unwrap();
+        let report = validate(&root).unwrap();
+        assert!(report.is_valid(), "{report}");
+        let dataset = Dataset::open(&root).unwrap();
+        assert_eq!(
+            (dataset.num_episodes(), dataset.info().total_chunks),
+            (0, chunks)
+        );
+        assert_eq!(dataset.info().splits["train"], "0:0");
+        assert!(dataset.tasks().is_empty() && dataset.stats().is_empty());
+    }
 }

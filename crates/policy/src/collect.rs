@@ -55,6 +55,9 @@ pub struct CollectOptions {
     pub stop_after: Option<usize>,
     /// Worker threads (default: one per core).
     pub threads: Option<usize>,
+    /// The dataset layout to write (default v3.0; v2.1 for older `LeRobot` readers).
+    #[serde(default)]
+    pub dataset_version: vigil_data::Version,
 }
 
 /// The resolved settings of a collection run, saved beside its outputs (`meta/vigil_run.json`).
@@ -265,6 +268,8 @@ fn open_writer(
             pusht_spec(&run.env),
             vigil_data::WriteOptions {
                 overwrite: opts.overwrite,
+                version: opts.dataset_version,
+                ..vigil_data::WriteOptions::default()
             },
         )?
     })

@@ -525,20 +525,16 @@ pub fn write_rollout_gif(dir: &Path, r: &PushTRollout) -> Result<PathBuf, Policy
 /// `env_config` at `out` ([`rollout_spec`]); add episodes with [`write_rollouts`].
 ///
 /// # Errors
-/// Dataset errors (e.g. `out` exists and `overwrite` is not set), naming the path.
+/// Dataset errors (e.g. `out` exists and `write.overwrite` is not set), naming the path.
 pub fn create_rollout_dataset(
     out: &Path,
     policy: &DiffusionPolicy,
     env_config: &PushTConfig,
     opts: &RolloutOptions,
-    overwrite: bool,
+    write: WriteOptions,
 ) -> Result<DatasetWriter, PolicyError> {
     let spec = rollout_spec(policy, env_config, opts);
-    Ok(DatasetWriter::create_with(
-        out,
-        spec,
-        WriteOptions { overwrite },
-    )?)
+    Ok(DatasetWriter::create_with(out, spec, write)?)
 }
 
 /// Appends `rollouts` to `writer` as episodes ([`rollout_buffer`]), and writes each one's GIF into

@@ -75,7 +75,12 @@ fn issue_13_collected_demonstrations_are_byte_identical_to_v0() {
         ("collect-v0-images", run(1, 5, Quality::Medium, true)),
     ] {
         let out = tmp.path().join(name);
-        collect_quietly(&out, &run, &CollectOptions::default()).unwrap();
+        // The v0 fixtures are v2.1 datasets (recorded before v3.0 became the default).
+        let v21 = CollectOptions {
+            dataset_version: vigil_data::Version::V2_1,
+            ..CollectOptions::default()
+        };
+        collect_quietly(&out, &run, &v21).unwrap();
         let mut checked = 0;
         for (expected, rel) in sums.lines().filter_map(|l| l.split_once("  ")) {
             if let Some(rel) = rel.strip_prefix(&format!("{name}/")) {
@@ -179,11 +184,16 @@ fn a_collection_resumes_to_the_same_dataset_and_refuses_another_run() {
     let report = collect(&resumed, &low, &resume, "test", &mut |_| {}).unwrap();
     assert!(report.finished);
     assert_eq!(report.written.len(), 2, "only the missing episodes");
-    for i in 0..3 {
-        let rel = format!("data/chunk-000/episode_{i:06}.parquet");
+    for rel in [
+        "data/chunk-000/file-000.parquet",
+        "meta/episodes/chunk-000/file-000.parquet",
+        "meta/tasks.parquet",
+        "meta/stats.json",
+        "meta/info.json",
+    ] {
         assert_eq!(
-            std::fs::read(straight.join(&rel)).unwrap(),
-            std::fs::read(resumed.join(&rel)).unwrap(),
+            std::fs::read(straight.join(rel)).unwrap(),
+            std::fs::read(resumed.join(rel)).unwrap(),
             "{rel}"
         );
     }

@@ -46,7 +46,12 @@ fn record(
     threads: Option<usize>,
 ) {
     let policy = shipped_policy();
-    let mut writer = create_rollout_dataset(out, &policy, &set.env, opts, false).unwrap();
+    // The v0 fixtures are v2.1 datasets (recorded before v3.0 became the default).
+    let write = vigil_data::WriteOptions {
+        version: vigil_data::Version::V2_1,
+        ..vigil_data::WriteOptions::default()
+    };
+    let mut writer = create_rollout_dataset(out, &policy, &set.env, opts, write).unwrap();
     let rollouts: Vec<_> = run_episodes(&policy, set, threads, &Unobserved, &|_| {})
         .unwrap()
         .into_iter()

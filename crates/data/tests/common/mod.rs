@@ -12,7 +12,9 @@ use arrow_array::{Array, ArrayRef, RecordBatch};
 use arrow_schema::{Field, Schema};
 use parquet::arrow::ArrowWriter;
 use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
-use vigil_data::{DType, DatasetSpec, DatasetWriter, EpisodeBuffer, FeatureSpec};
+use vigil_data::{
+    DType, DatasetSpec, DatasetWriter, EpisodeBuffer, FeatureSpec, Version, WriteOptions,
+};
 
 /// CRC-32 (IEEE), as PNG chunks use.
 pub fn crc32(data: &[u8]) -> u32 {
@@ -207,9 +209,22 @@ pub fn sample_episode(episode: usize, frames: usize) -> EpisodeBuffer {
     buffer
 }
 
-/// Writes and finishes the sample dataset with episodes of the given lengths at `dir`.
+/// Write options for the v2.1 layout (the layout the v2.1 tests edit by hand).
+pub fn v21() -> WriteOptions {
+    WriteOptions {
+        version: Version::V2_1,
+        ..WriteOptions::default()
+    }
+}
+
+/// Writes and finishes the sample dataset in the v2.1 layout with episodes of the given lengths at `dir`.
 pub fn write_sample(dir: &Path, lengths: &[usize]) -> PathBuf {
-    let mut writer = DatasetWriter::create(dir, sample_spec()).unwrap();
+    write_sample_with(dir, lengths, v21())
+}
+
+/// Writes and finishes the sample dataset with `options` (e.g. the default v3.0 layout).
+pub fn write_sample_with(dir: &Path, lengths: &[usize], options: WriteOptions) -> PathBuf {
+    let mut writer = DatasetWriter::create_with(dir, sample_spec(), options).unwrap();
     for (episode, &frames) in lengths.iter().enumerate() {
         assert_eq!(
             writer

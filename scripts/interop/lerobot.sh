@@ -1,0 +1,84 @@
+#!/usr/bin/env bash
+# Proof against LeRobot's own client (lerobot==0.4.4, offline): LeRobot opens vigil-written v3.0 datasets
+# (demonstrations with images, and rollout recordings with the (B, h, A) batch of sampled chunks), iterates
+# every frame and compares every value with vigil's reader; LeRobot writes a dataset that vigil reads,
+# validates and trains on; then the policy checks (scripts/interop/lerobot_policy.py) when present.
+# Writes results/lerobot-interop.md. Not run by CI (LeRobot pulls PyTorch, ~5 GB); the v3.0 layout is tested
+# in CI with pyarrow and with the committed fixture LeRobot wrote (crates/data/tests/fixtures/lerobot_v30_tiny).
+#
+# Usage: bash scripts/interop/lerobot.sh     (env PYTHON=python3.11 picks the interpreter for the venv)
+set -euo pipefail
+root="$(cd "$(dirname "${BASH_SOURCE[0]}")/../.." && pwd)"
+cd "$root"
+venv="$root/.venv-lerobot"
+py="${PYTHON:-python3.11}"
+if ! "$venv/bin/python" -c "import lerobot, importlib.metadata as m; assert m.version('lerobot') == '0.4.4'" 2>/dev/null; then
+    echo "lerobot.sh: installing lerobot==0.4.4 into $venv (PyTorch and its CUDA wheels: several GB)"
+    "$py" -m venv "$venv"
+    "$venv/bin/python" -m pip install --quiet --upgrade pip
+    "$venv/bin/python" -m pip install --quiet -r scripts/interop/requirements-lerobot.txt
+fi
+LPY="$venv/bin/python"
+export HF_HUB_OFFLINE=1 HF_DATASETS_OFFLINE=1
+
+cargo build --release --locked -q -p vigil
+V="$root/target/release/vigil"
+out="$root/target/interop"
+rm -rf "$out"; mkdir -p "$out"
+log="$out/log.jsonl"
+
+echo "== vigil writes v3.0, LeRobot reads"
+"$V" collect pusht --episodes 4 --seed 11 --images --out "$out/demos" >/dev/null
+"$V" rollout pusht --policy models/pusht-dp --episodes 2 --seed 7 --batch 4 --frames --out "$out/rollouts" >/dev/null
+for ds in demos rollouts; do
+    "$V" dataset dump "$out/$ds" > "$out/$ds.dump.jsonl"
+    "$LPY" scripts/interop/lerobot_dataset.py read "$out/$ds" "$out/$ds.dump.jsonl" 2>"$out/$ds.stderr" | tee -a "$log"
+done
+
+echo "== vigil converts v3.0 -> v2.1 -> v3.0; LeRobot reads the result"
+"$V" dataset convert --to v2.1 "$out/demos" "$out/demos-v21" >/dev/null
+"$V" dataset convert --to v3.0 "$out/demos-v21" "$out/demos-v30-again" >/dev/null
+"$V" dataset dump "$out/demos-v30-again" > "$out/demos-v30-again.dump.jsonl"
+"$LPY" scripts/interop/lerobot_dataset.py read "$out/demos-v30-again" "$out/demos-v30-again.dump.jsonl" 2>/dev/null | tee -a "$log"
+
+echo "== LeRobot writes, vigil reads, validates and trains"
+"$LPY" scripts/interop/lerobot_dataset.py write "$out/demos" "$out/lerobot-written" 2>"$out/write.stderr" | tee -a "$log"
+"$V" dataset validate "$out/lerobot-written" | tee "$out/validate.txt"
+"$V" dataset dump "$out/lerobot-written" > "$out/lerobot-written.dump.jsonl"
+"$LPY" scripts/interop/lerobot_dataset.py read "$out/lerobot-written" "$out/lerobot-written.dump.jsonl" 2>/dev/null | tee -a "$log"
+"$V" train pusht-dp --data "$out/lerobot-written" --out "$out/policy-from-lerobot-data" --steps 30 --batch-size 16 \
+    --checkpoint-every 30 > "$out/train.txt" 2>&1
+tail -n 3 "$out/train.txt"
+
+if [ -f scripts/interop/lerobot_policy.py ]; then
+    echo "== policies both ways"
+    "$LPY" scripts/interop/lerobot_policy.py "$V" "$out/policy" 2>"$out/policy.stderr" | tee -a "$log"
+fi
+
+"$LPY" - "$log" "$out" <<'PY' > results/lerobot-interop.md
+import datetime, importlib.metadata as md, json, subprocess, sys
+log, out = sys.argv[1], sys.argv[2]
+lines = [json.loads(l) for l in open(log) if l.strip()]
+rustc = subprocess.run(["rustc", "--version"], capture_output=True, text=True).stdout.strip()
+print("# LeRobot interop (`bash scripts/interop/lerobot.sh`)\n")
+print(f"Date: {datetime.date.today()}. lerobot {md.version('lerobot')}, datasets {md.version('datasets')}, "
+      f"pyarrow {md.version('pyarrow')}, torch {md.version('torch')} (CPU), {rustc}. Offline "
+      "(`HF_HUB_OFFLINE=1`); seeds: collect 11, rollout 7.\n")
+print("Every line below is one check the script made; any mismatch stops it with a non-zero exit.\n")
+print("| check | dataset | episodes | frames | values compared | features |\n| --- | --- | --- | --- | --- | --- |")
+for l in lines:
+    if "dataset" in l:
+        name = l["dataset"].replace(out + "/", "")
+        print(f"| LeRobotDataset opens it, every frame equals vigil's reader | `{name}` | {l['episodes']} | "
+              f"{l['frames']} | {l['values_compared']} | {', '.join(l['features'])} |")
+    elif "written" in l:
+        print(f"| LeRobot writes it (create/add_frame/save_episode) | `{l['written'].replace(out + '/', '')}` | "
+              f"{l['episodes']} | {l['frames']} | - | {', '.join(l['features'])} |")
+    else:
+        print(f"| {l.get('check', 'policy')} | {l.get('what', '')} | | | | {json.dumps({k: v for k, v in l.items() if k not in ('check', 'what')})} |")
+print()
+print("vigil on the LeRobot-written dataset: `" + open(out + "/validate.txt").read().strip() + "`; "
+      "`vigil train pusht-dp` ran 30 steps on it:\n")
+print("```text\n" + "".join(open(out + "/train.txt").readlines()[-3:]) + "```")
+PY
+echo "lerobot.sh: wrote results/lerobot-interop.md"
