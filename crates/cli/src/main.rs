@@ -7,6 +7,7 @@ mod bench;
 mod bench_dp;
 mod collect;
 mod dataset;
+mod lerobot;
 mod llm;
 mod monitor;
 mod monitor_vlm;
@@ -74,6 +75,12 @@ enum Command {
     /// Benchmarks that print ratios against a baseline measured in the same run.
     #[command(subcommand)]
     Bench(bench::Command),
+    /// Write policies for other tools (LeRobot).
+    #[command(subcommand)]
+    Export(lerobot::ExportCommand),
+    /// Read policies of other tools (LeRobot).
+    #[command(subcommand)]
+    Import(lerobot::ImportCommand),
 }
 
 fn main() -> ExitCode {
@@ -105,6 +112,8 @@ fn run(command: Command) -> anyhow::Result<ExitCode> {
         Command::Llm(c) => llm::run(c),
         Command::Monitor(c) => monitor::run(c),
         Command::Bench(c) => bench::run(c),
+        Command::Export(c) => lerobot::run_export(c),
+        Command::Import(c) => lerobot::run_import(c),
     }
 }
 

@@ -264,6 +264,61 @@ impl DiffusionPolicy {
         Ok(ChunkBatch::new(x, batch, h, a)?)
     }
 
+    /// Denoises given initial noise (`[B, h, A]`, normalised units, what [`Self::sample_with`] would
+    /// draw) with `sampler`, conditioned on one observation window (raw units), and returns the chunks
+    /// in normalised units. With DDIM this is deterministic, which is what comparing against another
+    /// implementation needs; `rng` is read only by DDPM.
+    ///
+    /// # Errors
+    /// [`PolicyError::Shape`] if the window or the noise has the wrong length.
+    pub fn denoise_from_noise(
+        &self,
+        obs_window: &[f32],
+        noise: &[f32],
+        batch: usize,
+        sampler: Sampler,
+        rng: &mut impl rand::Rng,
+    ) -> Result<Vec<f32>, PolicyError> {
+        let cond = self.embed_observation(obs_window)?;
+        let expected = batch * self.config.horizon * self.config.action_dim;
+        if noise.len() != expected {
+            return Err(PolicyError::Shape {
+                what: "initial noise [B, h, A]".into(),
+                expected,
+                actual: noise.len(),
+            });
+        }
+        let mut x = noise.to_vec();
+        let start = self.schedule.len() - 1;
+        self.denoise(&mut x, &cond, batch, sampler, start, rng)?;
+        Ok(x)
+    }
+
+    /// The network's noise prediction for normalised chunks `x` (`[B, h, A]`) at diffusion timestep
+    /// `t`, conditioned on one observation window (raw units).
+    ///
+    /// # Errors
+    /// [`PolicyError::Shape`] if the window or `x` has the wrong length.
+    pub fn predict_noise(
+        &self,
+        obs_window: &[f32],
+        x: &[f32],
+        t: usize,
+        batch: usize,
+    ) -> Result<Vec<f32>, PolicyError> {
+        let cond = self.embed_observation(obs_window)?;
+        let global: Vec<f32> = cond
+            .iter()
+            .copied()
+            .cycle()
+            .take(batch * cond.len())
+            .collect();
+        let ts = vec![t as f32; batch];
+        Ok(self
+            .net
+            .forward(&self.params, x, &ts, &global, batch, self.config.horizon)?)
+    }
+
     /// Runs the reverse process in place on normalised chunks `x` (`[B, h, A]`) from timestep `start`
     /// (inclusive) down to 0, conditioned on one normalised conditioning vector.
     fn denoise(

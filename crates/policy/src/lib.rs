@@ -23,6 +23,9 @@
 //!   ([`collect::collect`]), the expert's evaluation, replaying a recorded episode into a GIF.
 //! - [`schema`]: the PushT dataset schemas (demonstrations, rollouts) with the column names of
 //!   [`vigil_data::columns`].
+//! - [`lerobot`]: the diffusion policy both ways with LeRobot 0.4.4: [`lerobot::export_lerobot`] writes
+//!   a LeRobot `pretrained_model` folder, [`lerobot::import_lerobot`] reads a state-based LeRobot
+//!   diffusion policy (the tensor-name map, the observation split, the normaliser conversion).
 //! - [`modes`]: the policy's multimodality at a mirror-symmetric state, open and closed loop.
 //! - [`PolicyError`] is the one error enum of this crate.
 //!
@@ -44,6 +47,7 @@ pub mod bench;
 pub mod collect;
 pub mod diffusion;
 pub mod episodes;
+pub mod lerobot;
 pub mod modes;
 pub mod rollout;
 pub mod runner;
@@ -112,6 +116,43 @@ pub enum PolicyError {
         step: u64,
         /// The loss.
         loss: f32,
+    },
+    /// A LeRobot policy file holds a value vigil cannot take (policy type, image features, sampler,
+    /// normalisation, ...).
+    #[error("{path}: {field} = {value}: {reason}")]
+    LeRobotField {
+        /// The file.
+        path: PathBuf,
+        /// The field (a JSON path such as `input_features.observation.image`).
+        field: String,
+        /// Its value.
+        value: String,
+        /// What vigil needs instead.
+        reason: String,
+    },
+    /// A LeRobot weights or statistics file lacks a tensor, has an unexpected one, or one of the
+    /// wrong shape.
+    #[error("{path}: tensor {name}: expected {expected}, found {actual}")]
+    LeRobotTensor {
+        /// The file.
+        path: PathBuf,
+        /// The tensor (LeRobot's name).
+        name: String,
+        /// What was expected (a shape).
+        expected: String,
+        /// What was found (a shape, `missing`, `unexpected`).
+        actual: String,
+    },
+    /// A split of the observation into LeRobot's `observation.state` and
+    /// `observation.environment_state` that does not fit.
+    #[error("observation split: state dimensions {state:?} of a {obs_dim}-D observation: {reason}")]
+    ObsSplit {
+        /// The observation dimension.
+        obs_dim: usize,
+        /// The state dimensions asked for.
+        state: Vec<usize>,
+        /// What is wrong.
+        reason: String,
     },
     /// A network or checkpoint error.
     #[error(transparent)]
