@@ -95,11 +95,21 @@ def lerobot_side(policy, pre, post, window: np.ndarray, noise: np.ndarray, times
     }
 
 
+def f32list(a: np.ndarray) -> list[float]:
+    return np.asarray(a, dtype=np.float32).reshape(-1).astype(np.float64).tolist()
+
+
+def f32(values) -> np.ndarray:
+    """vigil's JSON floats (shortest f32 representations) back to the float32 values they are."""
+    return np.asarray(values, dtype=np.float32).astype(np.float64)
+
+
 def vigil_side(vigil: str, policy_dir: Path, window, noise, timesteps, work: Path, name: str):
     req = {
-        "obs_window": window.reshape(-1).astype(float).tolist(),
+        # float32 values written exactly (vigil reads f32; LeRobot gets the same float32 tensors).
+        "obs_window": f32list(window),
         "batch": int(noise.shape[0]),
-        "noise": noise.reshape(-1).astype(float).tolist(),
+        "noise": f32list(noise),
         "timesteps": timesteps,
     }
     req_path, resp_path = work / f"{name}-request.json", work / f"{name}-response.json"
@@ -112,17 +122,19 @@ def compare(lr, vg, window_shape, noise_shape, n_obs, n_action):
     b, h, a = noise_shape
     n, d = window_shape
     # vigil's cond is [n_obs, 20] in keypoint order; LeRobot's is [n_obs, state(2) + env(18)].
-    vc = np.asarray(vg["cond"], dtype=np.float64).reshape(n, d)
+    vc = f32(vg["cond"]).reshape(n, d)
     vc_lr = np.concatenate([vc[:, 18:20], vc[:, 0:18]], axis=1).reshape(-1)
     out = {"cond": float(np.abs(vc_lr - lr["cond"]).max())}
     for e in vg["eps"]:
         t = e["t"]
-        out[f"eps_t{t}"] = float(np.abs(np.asarray(e["eps"]).reshape(b, h, a) - lr["eps"][t]).max())
-    vchunk = np.asarray(vg["chunk_normalized"]).reshape(b, h, a)
+        out[f"eps_t{t}"] = float(np.abs(f32(e["eps"]).reshape(b, h, a) - lr["eps"][t]).max())
+    vchunk = f32(vg["chunk_normalized"]).reshape(b, h, a)
     out["chunk_normalized"] = float(np.abs(vchunk - lr["chunk_normalized"]).max())
-    vraw = np.asarray(vg["chunk"]).reshape(b, h, a)[:, n_obs - 1 : n_obs - 1 + n_action]
+    vraw = f32(vg["chunk"]).reshape(b, h, a)[:, n_obs - 1 : n_obs - 1 + n_action]
+    # Raw units (pixels, up to ~500): float32's spacing there is 3e-5 to 6e-5, so this one is
+    # compared relative to the largest value.
     out["executed_raw"] = float(np.abs(vraw - lr["executed"]).max())
-    out["executed_raw_scale"] = float(np.abs(lr["executed"]).max())
+    out["executed_raw_relative"] = out["executed_raw"] / float(np.abs(lr["executed"]).max())
     return out
 
 
@@ -235,9 +247,15 @@ def main() -> int:
     print(text)
     if args.json:
         Path(args.json).write_text(text + "\n")
-    worst = max(
-        v for k, v in {**summary["export_diff"], **summary["import_diff"]}.items() if not k.endswith("_scale")
-    )
+    # The criterion: normalised quantities (conditioning, noise predictions, denoised chunk) to 1e-4
+    # absolute, raw actions to 1e-4 relative.
+    diffs = [
+        v
+        for d in (summary["export_diff"], summary["import_diff"])
+        for k, v in d.items()
+        if k != "executed_raw"
+    ]
+    worst = max(diffs)
     ok = worst <= TOL
     print(f"largest difference {worst:.3g} ({'within' if ok else 'above'} {TOL})", file=sys.stderr)
     return 0 if ok else 1
@@ -269,9 +287,9 @@ def write_fixtures(policy_dir: Path, timesteps, work: Path):
     lr = lerobot_side(policy, pre, post, window, noise, timesteps)
     expected = {
         "made_by": f"scripts/interop/lerobot_policy.py --fixtures-only (lerobot {lerobot.__version__}, torch {torch.__version__})",
-        "obs_window": window.reshape(-1).astype(float).tolist(),
+        "obs_window": f32list(window),
         "batch": 2,
-        "noise": noise.reshape(-1).astype(float).tolist(),
+        "noise": f32list(noise),
         "timesteps": timesteps,
         "lerobot_cond": lr["cond"].reshape(-1).astype(float).tolist(),
         "lerobot_eps": {str(t): v.reshape(-1).astype(float).tolist() for t, v in lr["eps"].items()},
