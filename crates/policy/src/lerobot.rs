@@ -556,6 +556,9 @@ pub fn lerobot_config(
     })
 }
 
+/// A named tensor in PyTorch layout: name, shape, values.
+pub type NamedTensor = (String, Vec<usize>, Vec<f32>);
+
 /// Column permutation of the global-conditioning inputs: `perm[lerobot column] = vigil column`,
 /// over `n_obs` steps of `order.len()` values.
 fn cond_permutation(order: &[usize], n_obs: usize) -> Vec<usize> {
@@ -577,7 +580,7 @@ fn is_cond_encoder_weight(vigil_name: &str) -> bool {
 pub fn lerobot_tensors(
     policy: &DiffusionPolicy,
     split: &ObsSplit,
-) -> Result<Vec<(String, Vec<usize>, Vec<f32>)>, PolicyError> {
+) -> Result<Vec<NamedTensor>, PolicyError> {
     let config = policy.config();
     if split.obs_dim != config.obs_dim {
         return Err(PolicyError::ObsSplit {
@@ -851,11 +854,27 @@ pub fn read_lerobot_config(path: &Path) -> Result<LeRobotDiffusionConfig, Policy
             "vigil imports LeRobot diffusion policies only",
         ));
     }
-    let c: LeRobotDiffusionConfig =
-        serde_json::from_value(value).map_err(|e| PolicyError::Parse {
-            path: path.to_path_buf(),
-            message: e.to_string(),
-        })?;
+    let c: LeRobotDiffusionConfig = match serde_json::from_value(value.clone()) {
+        Ok(c) => c,
+        Err(e) => {
+            // serde_json's message names the type, not the field: find the field that fails alone.
+            let field = value.as_object().and_then(|o| {
+                o.iter().find_map(|(k, v)| {
+                    let one = Value::Object([(k.clone(), v.clone())].into_iter().collect());
+                    serde_json::from_value::<LeRobotDiffusionConfig>(one)
+                        .is_err()
+                        .then(|| (k.clone(), v.clone()))
+                })
+            });
+            return Err(match field {
+                Some((k, v)) => field_err(path, &k, v, &e.to_string()),
+                None => PolicyError::Parse {
+                    path: path.to_path_buf(),
+                    message: e.to_string(),
+                },
+            });
+        }
+    };
     for (key, f) in &c.input_features.0 {
         let field = format!("input_features.{key}");
         if f.kind == "VISUAL" || key.starts_with("observation.image") {

@@ -170,7 +170,7 @@ fn export_writes_the_files_lerobot_writes_with_its_fields() {
         let a: BTreeSet<_> = a.keys().collect();
         let mm: BTreeSet<_> = b
             .keys()
-            .filter(|k| k.ends_with(".min") || k.ends_with(".max"))
+            .filter(|k| matches!(k.rsplit_once('.'), Some((_, "min" | "max"))))
             .collect();
         assert_eq!(a, mm, "{file}");
     }
@@ -431,7 +431,7 @@ fn image_policies_are_refused_naming_the_feature() {
 fn unsupported_sampler_settings_are_refused_naming_the_field() {
     for (field, value) in [
         ("prediction_type", Value::from("sample")),
-        ("clip_sample_range", Value::from(2.0)),
+        ("clip_sample_range", Value::from(2.5)),
         ("noise_scheduler_type", Value::from("DPM")),
         ("beta_schedule", Value::from("scaled_linear")),
     ] {
@@ -527,7 +527,7 @@ fn broken_or_pre_0_4_folders_are_errors_not_panics() {
     .unwrap();
     let (_, text) = import_err(dir.path());
     assert!(
-        text.contains("config.json") && text.contains("horizon") || text.contains("invalid type"),
+        text.contains("config.json: horizon = \"x\"") && text.contains("invalid type"),
         "{text}"
     );
     // Statistics without what the mode needs.
