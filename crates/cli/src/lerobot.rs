@@ -29,7 +29,7 @@ pub enum ExportCommand {
 pub enum ImportCommand {
     /// Turn a state-based LeRobot diffusion policy folder (LeRobot 0.4 layout) into a vigil policy
     /// directory that `vigil eval pusht` and `vigil rollout pusht` run (PushT-shaped policies:
-    /// observation.state [2] + observation.environment_state [18]).
+    /// observation.state of 2 values + observation.environment_state of 18).
     Lerobot(ImportArgs),
 }
 
@@ -43,7 +43,7 @@ pub struct ExportArgs {
     #[arg(long)]
     out: PathBuf,
     /// Observation dimensions that become LeRobot's observation.state (the rest, in order,
-    /// observation.environment_state). Default for observation.keypoints [20]: 18,19 (the agent).
+    /// observation.environment_state). Default for observation.keypoints (20 values): 18,19 (the agent).
     #[arg(long, value_delimiter = ',')]
     state_dims: Option<Vec<usize>>,
     /// Replace a folder that already holds a config.json.
