@@ -51,7 +51,10 @@ use vigil_nn::scheduler::{BetaSchedule, Sampler, ScheduleConfig};
 use vigil_nn::unet::{ConditionalUnet1D, UnetConfig};
 
 use crate::PolicyError;
-use crate::diffusion::{DiffusionPolicy, DiffusionPolicyConfig, save_policy};
+use crate::diffusion::{
+    CONFIG_FILE as POLICY_CONFIG_FILE, DiffusionPolicy, DiffusionPolicyConfig, WEIGHTS_FILE,
+    save_policy,
+};
 
 /// The LeRobot release whose layout is written and read.
 pub const LEROBOT_VERSION: &str = "0.4.4";
@@ -677,18 +680,15 @@ pub fn export_lerobot(
     check_normalizer(&config.action_normalizer, "action_normalizer")?;
     let tensors = lerobot_tensors(policy, split)?;
 
-    std::fs::create_dir_all(out).map_err(|source| PolicyError::Io {
-        path: out.to_path_buf(),
-        source,
-    })?;
+    let staging = staging_dir(out)?;
     let write_json = |name: &str, value: &dyn erased_json::Json| -> Result<(), PolicyError> {
         let text = value
             .to_pretty(if name == CONFIG_FILE { 4 } else { 2 })
             .map_err(|e| PolicyError::Config(format!("{name}: {e}")))?;
-        vigil_nn::write_atomic(&out.join(name), text.as_bytes())?;
+        vigil_nn::write_atomic(&staging.join(name), text.as_bytes())?;
         Ok(())
     };
-    write_safetensors(&out.join(MODEL_FILE), &tensors, None)?;
+    write_safetensors(&staging.join(MODEL_FILE), &tensors, None)?;
     write_json(CONFIG_FILE, &lr_config)?;
 
     let (state_min, state_max) = min_max(&config.obs_normalizer, &split.state);
@@ -706,8 +706,8 @@ pub fn export_lerobot(
     .into_iter()
     .map(|(k, v)| (k, vec![v.len()], v))
     .collect::<Vec<_>>();
-    write_safetensors(&out.join(PREPROCESSOR_STATE_FILE), &stats, None)?;
-    write_safetensors(&out.join(POSTPROCESSOR_STATE_FILE), &stats, None)?;
+    write_safetensors(&staging.join(PREPROCESSOR_STATE_FILE), &stats, None)?;
+    write_safetensors(&staging.join(POSTPROCESSOR_STATE_FILE), &stats, None)?;
 
     let mut all_features = lr_config.input_features.clone();
     all_features.0.extend(lr_config.output_features.0.clone());
@@ -758,6 +758,18 @@ pub fn export_lerobot(
     };
     write_json(PREPROCESSOR_FILE, &pre)?;
     write_json(POSTPROCESSOR_FILE, &post)?;
+    commit_staged(
+        &staging,
+        out,
+        &[
+            MODEL_FILE,
+            PREPROCESSOR_STATE_FILE,
+            POSTPROCESSOR_STATE_FILE,
+            PREPROCESSOR_FILE,
+            POSTPROCESSOR_FILE,
+        ],
+        CONFIG_FILE,
+    )?;
     Ok(ExportSummary {
         dir: out.to_path_buf(),
         tensors: tensors.len(),
@@ -774,6 +786,46 @@ pub fn export_lerobot(
         .map(String::from)
         .to_vec(),
     })
+}
+
+const STAGING: &str = ".vigil-staging";
+
+fn io_err(path: &Path) -> impl FnOnce(std::io::Error) -> PolicyError + '_ {
+    move |source| PolicyError::Io {
+        path: path.to_path_buf(),
+        source,
+    }
+}
+
+/// A fresh staging directory inside `out` (same file system, so the final renames are atomic).
+fn staging_dir(out: &Path) -> Result<PathBuf, PolicyError> {
+    let staging = out.join(STAGING);
+    if staging.exists() {
+        std::fs::remove_dir_all(&staging).map_err(io_err(&staging))?;
+    }
+    std::fs::create_dir_all(&staging).map_err(io_err(&staging))?;
+    Ok(staging)
+}
+
+/// Moves the staged files into `out`: the config (`last`) is removed first and renamed in last, so an
+/// interrupted write leaves a folder without a config (refused by both loaders), never new weights
+/// under an old config or the other way round.
+fn commit_staged(
+    staging: &Path,
+    out: &Path,
+    files: &[&str],
+    last: &str,
+) -> Result<(), PolicyError> {
+    let target = out.join(last);
+    if target.exists() {
+        std::fs::remove_file(&target).map_err(io_err(&target))?;
+    }
+    for name in files.iter().chain(std::iter::once(&last)) {
+        let to = out.join(name);
+        std::fs::rename(staging.join(name), &to).map_err(io_err(&to))?;
+    }
+    std::fs::remove_dir(staging).map_err(io_err(staging))?;
+    Ok(())
 }
 
 /// Pretty JSON with a chosen indent (LeRobot writes `config.json` with 4 spaces, the pipelines with 2).
@@ -1527,7 +1579,9 @@ fn read_lerobot_weights(
 /// As [`import_lerobot`]; [`PolicyError::Io`] naming the output.
 pub fn import_lerobot_to(dir: &Path, out: &Path) -> Result<ImportSummary, PolicyError> {
     let (policy, summary) = import_lerobot(dir)?;
-    save_policy(out, policy.config(), policy.params())?;
+    let staging = staging_dir(out)?;
+    save_policy(&staging, policy.config(), policy.params())?;
+    commit_staged(&staging, out, &[WEIGHTS_FILE], POLICY_CONFIG_FILE)?;
     Ok(summary)
 }
 

@@ -573,3 +573,40 @@ fn observation_splits_are_checked() {
         .to_string();
     assert!(err.contains("20 dimensions"), "{err}");
 }
+
+#[test]
+fn writing_over_a_folder_replaces_the_policy_files_only_and_leaves_no_staging() {
+    let dir = tempfile::tempdir().unwrap();
+    // A stale staging directory of an interrupted run and a file of the user's.
+    std::fs::create_dir_all(dir.path().join(".vigil-staging")).unwrap();
+    std::fs::write(dir.path().join(".vigil-staging/model.safetensors"), b"half").unwrap();
+    std::fs::write(dir.path().join("README.md"), b"mine").unwrap();
+    std::fs::write(dir.path().join(CONFIG_FILE), b"{\"old\": true}").unwrap();
+    exported(dir.path());
+    assert!(!dir.path().join(".vigil-staging").exists());
+    assert_eq!(
+        std::fs::read(dir.path().join("README.md")).unwrap(),
+        b"mine"
+    );
+    assert_eq!(json(&dir.path().join(CONFIG_FILE))["type"], "diffusion");
+    import_lerobot(dir.path()).unwrap();
+    // Import into a directory: policy.json and model.safetensors, nothing else.
+    let out = tempfile::tempdir().unwrap();
+    lerobot::import_lerobot_to(dir.path(), out.path()).unwrap();
+    let names: BTreeSet<String> = std::fs::read_dir(out.path())
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    assert_eq!(
+        names,
+        BTreeSet::from(["model.safetensors".to_string(), "policy.json".to_string()])
+    );
+    // A refused import writes nothing.
+    let bad = tiny_copy();
+    edit_config(bad.path(), |c| {
+        c.insert("type".into(), "act".into());
+    });
+    let out = tempfile::tempdir().unwrap();
+    assert!(lerobot::import_lerobot_to(bad.path(), out.path()).is_err());
+    assert_eq!(std::fs::read_dir(out.path()).unwrap().count(), 0);
+}
