@@ -50,10 +50,10 @@ echo "== LeRobot writes, vigil reads, validates and trains"
     --checkpoint-every 30 > "$out/train.txt" 2>&1
 tail -n 3 "$out/train.txt"
 
-if [ -f scripts/interop/lerobot_policy.py ]; then
-    echo "== policies both ways"
-    "$LPY" scripts/interop/lerobot_policy.py "$V" "$out/policy" 2>"$out/policy.stderr" | tee -a "$log"
-fi
+echo "== policies both ways (results/lerobot-policy-interop.json; its figures: results/lerobot-policy-interop.md)"
+"$LPY" scripts/interop/lerobot_policy.py --vigil "$V" --work "$out/policy" \
+    --json results/lerobot-policy-interop.json > "$out/policy.json" 2>"$out/policy.stderr"
+tail -n 1 "$out/policy.stderr"
 
 "$LPY" - "$log" "$out" <<'PY' > results/lerobot-interop.md
 import datetime, importlib.metadata as md, json, subprocess, sys
@@ -74,11 +74,11 @@ for l in lines:
     elif "written" in l:
         print(f"| LeRobot writes it (create/add_frame/save_episode) | `{l['written'].replace(out + '/', '')}` | "
               f"{l['episodes']} | {l['frames']} | - | {', '.join(l['features'])} |")
-    else:
-        print(f"| {l.get('check', 'policy')} | {l.get('what', '')} | | | | {json.dumps({k: v for k, v in l.items() if k not in ('check', 'what')})} |")
 print()
-print("vigil on the LeRobot-written dataset: `" + open(out + "/validate.txt").read().strip() + "`; "
+print("vigil on the LeRobot-written dataset: `" + open(out + "/validate.txt").read().strip().replace(out + "/", "") + "`; "
       "`vigil train pusht-dp` ran 30 steps on it:\n")
-print("```text\n" + "".join(open(out + "/train.txt").readlines()[-3:]) + "```")
+print("```text\n" + "".join(open(out + "/train.txt").readlines()[-3:]) + "```\n")
+print("Policies both ways (same run): " + open(out + "/policy.stderr").read().strip().splitlines()[-1]
+      + "; the figures are in results/lerobot-policy-interop.md and .json.")
 PY
 echo "lerobot.sh: wrote results/lerobot-interop.md"

@@ -47,26 +47,31 @@ impl RgbImage {
         }
     }
 
-    /// Encodes the image as PNG bytes.
+    /// Encodes the image as an 8-bit RGB PNG (three channels, as the datasets declare `(h, w, 3)` and as
+    /// `LeRobot` decodes it).
     ///
     /// # Errors
-    /// [`EnvError::Encode`] if the encoder fails.
+    /// [`EnvError::Encode`] if the image is empty or the encoder fails.
     pub fn to_png(&self) -> Result<Vec<u8>> {
-        let mut pixmap = Pixmap::new(self.width, self.height).ok_or(EnvError::Encode {
+        let encode_err = |reason: String| EnvError::Encode {
             what: "png",
-            reason: "zero-sized image".into(),
-        })?;
-        for (dst, src) in pixmap
-            .data_mut()
-            .chunks_exact_mut(4)
-            .zip(self.data.chunks_exact(3))
-        {
-            dst.copy_from_slice(&[src[0], src[1], src[2], 255]);
+            reason,
+        };
+        if self.width == 0 || self.height == 0 {
+            return Err(encode_err("zero-sized image".into()));
         }
-        pixmap.encode_png().map_err(|e| EnvError::Encode {
-            what: "png",
-            reason: e.to_string(),
-        })
+        let mut out = Vec::new();
+        let mut encoder = png::Encoder::new(&mut out, self.width, self.height);
+        encoder.set_color(png::ColorType::Rgb);
+        encoder.set_depth(png::BitDepth::Eight);
+        let mut writer = encoder
+            .write_header()
+            .map_err(|e| encode_err(e.to_string()))?;
+        writer
+            .write_image_data(&self.data)
+            .map_err(|e| encode_err(e.to_string()))?;
+        writer.finish().map_err(|e| encode_err(e.to_string()))?;
+        Ok(out)
     }
 }
 
@@ -249,6 +254,13 @@ mod tests {
         assert_eq!(img.pixel(40, 40), [255, 255, 255]);
         let small = render(&scene, 96);
         assert_eq!(small.data.len(), 96 * 96 * 3);
-        assert!(small.to_png().unwrap().starts_with(b"\x89PNG"));
+        let png = small.to_png().unwrap();
+        assert!(png.starts_with(b"\x89PNG"));
+        // Three 8-bit channels (colour type 2 in the IHDR chunk), the pixels back exactly.
+        assert_eq!((png[24], png[25]), (8, 2));
+        let mut reader = png::Decoder::new(std::io::Cursor::new(&png)).read_info().unwrap();
+        let mut pixels = vec![0; reader.output_buffer_size()];
+        reader.next_frame(&mut pixels).unwrap();
+        assert_eq!(pixels, small.data);
     }
 }
