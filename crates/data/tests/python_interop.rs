@@ -6,7 +6,7 @@ mod common;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
-use common::{action, edit_jsonl, write_sample};
+use common::{action, edit_jsonl, write_sample, write_sample_with};
 
 fn check_script() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../scripts/fixtures/check_with_pyarrow.py")
@@ -89,5 +89,44 @@ fn pyarrow_check_rejects_a_dataset_whose_meta_disagrees_with_the_files() {
     assert!(
         stderr.contains("episode_000001.parquet: 4 rows, episodes.jsonl says 5"),
         "{stderr}"
+    );
+}
+
+#[test]
+fn pyarrow_reads_every_v30_file_vigil_writes() {
+    let tmp = tempfile::tempdir().unwrap();
+    // A small data file cap: the episodes spread over several data files.
+    let options = vigil_data::WriteOptions {
+        data_files_size_in_mb: 0.004,
+        ..vigil_data::WriteOptions::default()
+    };
+    let root = write_sample_with(&tmp.path().join("ds"), &[5, 7, 3, 4], options);
+    let output = check_with_pyarrow(&root);
+    assert!(
+        output.status.success(),
+        "pyarrow check failed: {}",
+        describe(&output)
+    );
+    let stdout = String::from_utf8_lossy(&output.stdout);
+    assert!(stdout.contains("ok: 4 episodes, 19 frames in "), "{stdout}");
+    assert!(!stdout.contains("in 1 data file(s)"), "{stdout}");
+
+    // An episode table that disagrees with the files is caught by the independent reader too.
+    common::rewrite_parquet(
+        &root.join("meta/episodes/chunk-000/file-000.parquet"),
+        |batch| {
+            common::replace_column(
+                &batch,
+                "length",
+                std::sync::Arc::new(arrow_array::Int64Array::from(vec![5, 6, 3, 4])),
+            )
+        },
+    );
+    let output = check_with_pyarrow(&root);
+    assert!(!output.status.success());
+    assert!(
+        String::from_utf8_lossy(&output.stderr).contains("row 1 covers 5..12, expected 5..11"),
+        "{}",
+        describe(&output)
     );
 }

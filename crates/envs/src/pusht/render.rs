@@ -258,7 +258,9 @@ mod tests {
         assert!(png.starts_with(b"\x89PNG"));
         // Three 8-bit channels (colour type 2 in the IHDR chunk), the pixels back exactly.
         assert_eq!((png[24], png[25]), (8, 2));
-        let mut reader = png::Decoder::new(std::io::Cursor::new(&png)).read_info().unwrap();
+        let mut reader = png::Decoder::new(std::io::Cursor::new(&png))
+            .read_info()
+            .unwrap();
         let mut pixels = vec![0; reader.output_buffer_size()];
         reader.next_frame(&mut pixels).unwrap();
         assert_eq!(pixels, small.data);
