@@ -27,6 +27,20 @@ SHIFT = {
 }
 
 
+
+def read_episodes(dataset: str) -> list:
+    """Episode metadata of a vigil dataset: `meta/episodes.jsonl` (v2.1) or `meta/episodes/*/*.parquet` (v3.0)."""
+    jsonl = os.path.join(dataset, "meta", "episodes.jsonl")
+    if os.path.exists(jsonl):
+        with open(jsonl) as f:
+            return [json.loads(line) for line in f if line.strip()]
+    import glob
+    import pyarrow.parquet as pq
+    rows = []
+    for path in sorted(glob.glob(os.path.join(dataset, "meta", "episodes", "*", "*.parquet"))):
+        rows.extend(pq.read_table(path).to_pylist())
+    return rows
+
 def run_json(cmd):
     print(" ".join(cmd), file=sys.stderr)
     out = subprocess.run(cmd, check=True, capture_output=True, text=True).stdout
@@ -73,10 +87,7 @@ def main() -> int:
         t0 = time.time()
         subprocess.run(cmd, check=True, capture_output=True, text=True)
         secs = time.time() - t0
-        steps = 0
-        with open(os.path.join(tmp, "meta", "episodes.jsonl")) as f:
-            for line in f:
-                steps += json.loads(line)["length"]
+        steps = sum(e["length"] for e in read_episodes(tmp))
         recording.append({"batch": b, "episodes": args.record_episodes, "seconds": secs,
                           "inference_steps": steps, "seconds_per_inference_step": secs / max(steps, 1),
                           "projected_50_episode_minutes": secs / args.record_episodes * 50 / 60})

@@ -33,16 +33,28 @@ def env_detection(report, score):
     return {"mean": mean, "std": (sum((x - mean) ** 2 for x in v) / len(v)) ** 0.5}
 
 
+def read_episodes(dataset: str) -> list:
+    """Episode metadata of a vigil dataset: `meta/episodes.jsonl` (v2.1) or `meta/episodes/*/*.parquet` (v3.0)."""
+    jsonl = os.path.join(dataset, "meta", "episodes.jsonl")
+    if os.path.exists(jsonl):
+        with open(jsonl) as f:
+            return [json.loads(line) for line in f if line.strip()]
+    import glob
+    import pyarrow.parquet as pq
+    rows = []
+    for path in sorted(glob.glob(os.path.join(dataset, "meta", "episodes", "*", "*.parquet"))):
+        rows.extend(pq.read_table(path).to_pylist())
+    return rows
+
+
 def main() -> int:
     with open(os.path.join(OUT, "metrics.json")) as f:
         report = json.load(f)
     runs = os.path.dirname(report["rollouts"][0])
     meta = {}
     for split in ["calibration"] + [os.path.basename(r) for r in report["rollouts"]]:
-        path = os.path.join(runs, split, "meta", "episodes.jsonl")
-        if os.path.exists(path):
-            with open(path) as f:
-                eps = [json.loads(line) for line in f]
+        if os.path.exists(os.path.join(runs, split, "meta")):
+            eps = read_episodes(os.path.join(runs, split))
             meta[split] = {"episodes": len(eps), "successes": sum(1 for e in eps if e.get("success")),
                            "steps": sum(e["length"] for e in eps)}
     batch = None

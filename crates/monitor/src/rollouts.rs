@@ -160,7 +160,7 @@ pub fn read_rollouts(dir: &Path) -> Result<Vec<RolloutEpisode>> {
         let field = |name: &str| format!("episode {index}: {name}");
         let success = meta
             .success
-            .ok_or_else(|| invalid(dir, &field("success"), "missing from meta/episodes.jsonl"))?;
+            .ok_or_else(|| invalid(dir, &field("success"), "missing from the episode metadata"))?;
         let column_err = |e: vigil_data::DataError| MonitorError::Data {
             path: dir.to_owned(),
             source: Box::new(e),
