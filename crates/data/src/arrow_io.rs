@@ -153,9 +153,8 @@ pub(crate) fn read_parquet_rows(
         size,
         source,
     };
-    type Read = (SchemaRef, Vec<RecordBatch>, usize);
     let read = catch_unwind(AssertUnwindSafe(
-        || -> std::result::Result<Read, ParquetError> {
+        || -> std::result::Result<(SchemaRef, Vec<RecordBatch>, usize), ParquetError> {
             let builder =
                 ParquetRecordBatchReaderBuilder::try_new(file)?.with_batch_size(READ_BATCH_ROWS);
             let schema = builder.schema().clone();
@@ -305,7 +304,10 @@ pub(crate) fn json_value(array: &dyn Array, row: usize) -> std::result::Result<V
             .map(Value::Array)
     };
     Ok(match array.data_type() {
-        DataType::Null => Value::Null,
+        // Null columns, and binary (no JSON form; metadata tables hold none).
+        DataType::Null | DataType::Binary | DataType::LargeBinary | DataType::BinaryView => {
+            Value::Null
+        }
         DataType::Boolean => Value::Bool(array.as_boolean().value(row)),
         DataType::Int8 => array.as_primitive::<Int8Type>().value(row).into(),
         DataType::Int16 => array.as_primitive::<Int16Type>().value(row).into(),
@@ -321,7 +323,6 @@ pub(crate) fn json_value(array: &dyn Array, row: usize) -> std::result::Result<V
         DataType::Utf8 => array.as_string::<i32>().value(row).into(),
         DataType::LargeUtf8 => array.as_string::<i64>().value(row).into(),
         DataType::Utf8View => array.as_string_view().value(row).into(),
-        DataType::Binary | DataType::LargeBinary | DataType::BinaryView => Value::Null,
         DataType::List(_) => list(array.as_list::<i32>().value(row))?,
         DataType::LargeList(_) => list(array.as_list::<i64>().value(row))?,
         DataType::FixedSizeList(..) => list(array.as_fixed_size_list().value(row))?,

@@ -146,7 +146,7 @@ pub fn convert(
         };
         let mut buffer = EpisodeBuffer::new(task.clone());
         buffer.success = meta.success;
-        buffer.extra = meta.extra.clone();
+        buffer.extra.clone_from(&meta.extra);
         for (name, column) in episode.columns() {
             if name != "timestamp" && DEFAULT_FEATURES.contains(&name.as_str()) {
                 continue;

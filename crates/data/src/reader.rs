@@ -51,7 +51,7 @@ pub struct Dataset {
     locations: Vec<Location>,
     tasks: Vec<TaskMeta>,
     stats: Vec<EpisodeStats>,
-    dataset_stats: Option<BTreeMap<String, FeatureStats>>,
+    overall_stats: Option<BTreeMap<String, FeatureStats>>,
 }
 
 impl Dataset {
@@ -87,7 +87,7 @@ impl Dataset {
                 locations: table.locations,
                 tasks,
                 stats: table.stats,
-                dataset_stats,
+                overall_stats: dataset_stats,
             });
         }
         let episodes_path = root.join(EPISODES_PATH);
@@ -118,7 +118,7 @@ impl Dataset {
             locations,
             tasks,
             stats,
-            dataset_stats: None,
+            overall_stats: None,
         })
     }
 
@@ -130,7 +130,7 @@ impl Dataset {
     /// v3.0: `meta/stats.json`, the statistics over the whole dataset by feature (`None` in v2.1 datasets, or
     /// when the file is absent).
     pub fn dataset_stats(&self) -> Option<&BTreeMap<String, FeatureStats>> {
-        self.dataset_stats.as_ref()
+        self.overall_stats.as_ref()
     }
 
     /// The dataset directory.

@@ -451,11 +451,13 @@ pub(crate) fn write(input: WriteInput<'_>) -> Result<()> {
         &crate::writer::to_pretty_json_bytes(&dataset_stats_json(&input)),
     )?;
     let mut info = input.info;
-    info.codebase_version = crate::spec::Version::V3_0.as_str().to_owned();
+    crate::spec::Version::V3_0
+        .as_str()
+        .clone_into(&mut info.codebase_version);
     info.total_videos = None;
     info.total_chunks = None;
     info.chunks_size = files_per_chunk;
-    info.data_path = DATA_PATH_V30.to_owned();
+    DATA_PATH_V30.clone_into(&mut info.data_path);
     info.video_path = None;
     info.extra.insert(
         "data_files_size_in_mb".to_owned(),

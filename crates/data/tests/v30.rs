@@ -284,7 +284,7 @@ fn a_v30_writer_killed_during_finish_resumes_to_a_valid_dataset() {
     assert!(
         !files(&dir)
             .iter()
-            .any(|f| f.ends_with(".tmp") || f.contains(".vigil"))
+            .any(|f| Path::new(f).extension().is_some_and(|e| e == "tmp") || f.contains(".vigil"))
     );
     check_sample_values(&dir, &LENGTHS);
 }
