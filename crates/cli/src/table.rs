@@ -1,4 +1,4 @@
-//! `vigil table tasks|sample|execute`.
+//! `vigil table tasks|sample|execute|oracle`.
 
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -7,10 +7,11 @@ use anyhow::{Context as _, bail};
 use clap::Subcommand;
 use serde_json::json;
 use vigil_envs::pusht::write_gif;
+use vigil_envs::table::oracle::{OracleConfig, TaskOracleReport, evaluate_task};
 use vigil_envs::table::predicates::describe;
 use vigil_envs::table::sampler::{SamplerConfig, sample_scene};
 use vigil_envs::table::tasks::{Task, builtin_task, builtin_tasks};
-use vigil_envs::table::{TableConfig, TableEnv, TableState, parse_plan, render};
+use vigil_envs::table::{TableConfig, TableEnv, TableState, check_action, parse_plan, render};
 
 use crate::util::{print_json, read_json};
 
@@ -58,6 +59,27 @@ pub enum Command {
         #[arg(long)]
         gif: Option<PathBuf>,
     },
+    /// Report per task how many sampled instances an oracle solves: the task's plan (a STAP skeleton,
+    /// or one built from a Text2Motion goal) with primitive parameters searched in simulation.
+    ///
+    /// Instance i samples its scene with seed S + i.
+    Oracle {
+        /// Instances per task.
+        #[arg(long, default_value_t = 100)]
+        scenes: usize,
+        /// Seed S.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Only these tasks (comma-separated; default all 16).
+        #[arg(long, value_delimiter = ',')]
+        tasks: Vec<String>,
+        /// Most primitive executions per instance.
+        #[arg(long, default_value_t = OracleConfig::default().max_executions)]
+        max_executions: usize,
+        /// Print JSON: {"seed", "scenes", "config", "tasks": [{"task", "solved", "success_rate", ...}]}.
+        #[arg(long)]
+        json: bool,
+    },
 }
 
 #[derive(Debug, serde::Deserialize)]
@@ -95,6 +117,13 @@ pub fn run(command: Command) -> anyhow::Result<ExitCode> {
             actions,
             gif,
         } => execute(&task, seed, &plan, &actions, gif.as_deref())?,
+        Command::Oracle {
+            scenes,
+            seed,
+            tasks,
+            max_executions,
+            json,
+        } => oracle(scenes, seed, &tasks, max_executions, json)?,
     }
     Ok(ExitCode::SUCCESS)
 }
@@ -171,9 +200,8 @@ fn execute(
             steps.len()
         );
     }
-    let mut env = TableEnv::new(TableConfig::default(), sample(&task, seed)?);
-    let mut frames = vec![render(env.state(), 256)];
-    let mut out = std::io::stdout().lock();
+    // Every action is checked before anything runs: 4 values, each finite and in [-1, 1].
+    let mut checked: Vec<[f64; 4]> = Vec::with_capacity(steps.len());
     for (i, (step, a)) in steps.iter().zip(&file.actions).enumerate() {
         let action: [f64; 4] = a.as_slice().try_into().map_err(|_| {
             anyhow::anyhow!(
@@ -181,6 +209,14 @@ fn execute(
                 actions.display()
             )
         })?;
+        check_action(step, &action, &format!("actions[{i}]"))
+            .with_context(|| actions.display().to_string())?;
+        checked.push(action);
+    }
+    let mut env = TableEnv::new(TableConfig::default(), sample(&task, seed)?);
+    let mut frames = vec![render(env.state(), 256)];
+    let mut out = std::io::stdout().lock();
+    for (i, (step, action)) in steps.iter().zip(checked).enumerate() {
         let r = env.execute(step, &action);
         let line = json!({
             "step": i,
@@ -198,6 +234,63 @@ fn execute(
     }
     if let Some(path) = gif {
         write_gif(path, &frames, 1.0)?;
+    }
+    Ok(())
+}
+
+/// `vigil table oracle`.
+fn oracle(
+    scenes: usize,
+    seed: u64,
+    names: &[String],
+    max_executions: usize,
+    json: bool,
+) -> anyhow::Result<()> {
+    let tasks: Vec<Task> = if names.is_empty() {
+        builtin_tasks()?
+    } else {
+        names
+            .iter()
+            .map(|n| builtin_task(n))
+            .collect::<Result<_, _>>()?
+    };
+    let config = OracleConfig {
+        max_executions,
+        ..OracleConfig::default()
+    };
+    let table = TableConfig::default();
+    let bar = crate::util::progress((tasks.len() * scenes) as u64, "oracle");
+    let start = std::time::Instant::now();
+    let mut reports: Vec<TaskOracleReport> = Vec::new();
+    for t in &tasks {
+        let r = evaluate_task(t, scenes, seed, &config, &table, &mut || bar.inc(1))
+            .with_context(|| format!("oracle on task `{}`", t.name))?;
+        reports.push(r);
+    }
+    bar.finish_and_clear();
+    let elapsed = start.elapsed().as_secs_f64();
+    if json {
+        print_json(&json!({
+            "seed": seed,
+            "scenes": scenes,
+            "config": config,
+            "elapsed_secs": elapsed,
+            "tasks": reports,
+        }))?;
+    } else {
+        println!("{:<24} {:>8} {:>8} {:>10}  plan (instance 0)", "task", "solved", "rate", "mean exec");
+        for r in &reports {
+            println!(
+                "{:<24} {:>4}/{:<3} {:>8.2} {:>10.0}  {}",
+                r.task,
+                r.solved,
+                r.scenes,
+                r.success_rate,
+                r.mean_executions,
+                r.plan.join(" ")
+            );
+        }
+        println!("{elapsed:.0} s");
     }
     Ok(())
 }

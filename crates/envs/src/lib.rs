@@ -91,6 +91,26 @@ pub enum EnvError {
         /// How many whole-scene attempts were made.
         tries: usize,
     },
+    /// An action value outside `[-1, 1]` (or not finite) for a table-domain primitive.
+    #[error("{field} = {value} is outside [-1, 1] (primitive `{primitive}`)")]
+    ActionOutOfRange {
+        /// Which value, e.g. `actions[0][2]` or `action[2]`.
+        field: String,
+        /// The value as given.
+        value: f64,
+        /// The primitive it was meant for.
+        primitive: String,
+    },
+    /// Generating a held state: no pick of the object succeeded.
+    #[error("no pick of `{object}` succeeded in {tries} tries (scene seeds from {seed})")]
+    PickFailed {
+        /// The object to hold.
+        object: String,
+        /// Picks tried in all.
+        tries: usize,
+        /// The first scene seed.
+        seed: u64,
+    },
     /// A task file is malformed.
     #[error("{file}: field `{field}` = {value}: {reason}")]
     InvalidTask {

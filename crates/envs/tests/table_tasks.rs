@@ -81,6 +81,84 @@ fn every_task_samples_a_scene_satisfying_its_specification() {
     }
 }
 
+/// Every initial proposition of every task holds in 100 sampled scenes per task (seeds 0..100).
+#[test]
+fn a_hundred_scenes_per_task_satisfy_every_initial_proposition() {
+    let config = TableConfig::default();
+    for t in builtin_tasks().unwrap() {
+        for seed in 0..100 {
+            let state = sample_scene(
+                &t.initial,
+                &t.objects,
+                seed,
+                &SamplerConfig::default(),
+                &config,
+            )
+            .unwrap_or_else(|e| panic!("{} seed {seed}: {e}", t.name));
+            for p in &t.initial {
+                let (negated, body) = match p.strip_prefix("not ") {
+                    Some(b) => (true, b),
+                    None => (false, p.as_str()),
+                };
+                assert!(
+                    holds(&state, body).unwrap() != negated,
+                    "{} seed {seed}: {p} fails in the sampled scene",
+                    t.name
+                );
+            }
+        }
+    }
+}
+
+/// The task files match the reference's (STAP sim_domains) where the issue found them apart.
+#[test]
+fn tasks_carry_the_reference_propositions() {
+    let has = |task: &str, p: &str| builtin_task(task).unwrap().initial.iter().any(|q| q == p);
+    let rp0 = builtin_task("rearrangement_push_0").unwrap();
+    assert_eq!(rp0.objects, ["rack", "hook", "cyan_box"]);
+    assert_eq!(
+        rp0.skeleton,
+        [
+            "pick(cyan_box)",
+            "place(cyan_box, table)",
+            "pick(hook)",
+            "push(cyan_box, hook, rack)"
+        ]
+    );
+    assert!(has("rearrangement_push_0", "nonblocking(rack, hook)"));
+    let rp1 = builtin_task("rearrangement_push_1").unwrap();
+    assert_eq!(rp1.skeleton[0], "pick(red_box)");
+    assert_eq!(rp1.skeleton[2], "pick(cyan_box)");
+    assert_eq!(rp1.skeleton[5], "push(yellow_box, hook, rack)");
+    for (task, props) in [
+        ("hook_reach_0", &["free(hook)", "free(blue_box)", "nonblocking(blue_box, rack)"][..]),
+        (
+            "hook_reach_1",
+            &[
+                "free(yellow_box)",
+                "free(blue_box)",
+                "nonblocking(yellow_box, rack)",
+                "nonblocking(yellow_box, blue_box)",
+            ],
+        ),
+        (
+            "hook_reach_2",
+            &["free(red_box)", "nonblocking(red_box, rack)", "nonblocking(red_box, cyan_box)"],
+        ),
+        ("constrained_packing_0", &["free(yellow_box)", "free(red_box)"]),
+        ("constrained_packing_2", &["free(red_box)", "free(blue_box)"]),
+        ("lh_1", &["infront(yellow_box, rack)", "infront(blue_box, rack)"]),
+    ] {
+        for p in props {
+            assert!(has(task, p), "{task} lacks {p}");
+        }
+    }
+    assert_eq!(
+        builtin_task("lh_lg_po_2").unwrap().instruction.as_deref(),
+        Some("How would you move two primary colored boxes to the rack?")
+    );
+}
+
 #[test]
 fn sampling_is_deterministic_per_seed_and_reports_unsatisfiable_specs() {
     let t = builtin_task("hook_reach_1").unwrap();

@@ -72,6 +72,8 @@
 //! ```
 
 pub mod bench;
+pub mod held;
+pub mod oracle;
 mod physics;
 pub mod predicates;
 pub mod primitive;
@@ -85,10 +87,12 @@ use serde::{Deserialize, Serialize};
 
 pub use physics::{GRIPPER_OPENING, TablePhysicsConfig};
 pub use primitive::{
-    ActionBounds, Failure, Primitive, PrimitiveResult, action_bounds, execute, parse_plan,
+    ActionBounds, Failure, Primitive, PrimitiveResult, action_bounds, check_action, execute,
+    parse_plan,
 };
 pub use render::render;
 pub use state::{Grasp, ObjectKind, ObjectState, Pose3, TableState};
+pub use state::HOOK_HANDLE_Y;
 
 use state::{HOOK_HANDLE_LENGTH, HOOK_HEAD_LENGTH};
 
@@ -191,14 +195,16 @@ pub const POLICY_FEATURE_BOUNDS: [(f64, f64); POLICY_FEATURES] = [
     (0.0, 1.2),
     (0.0, 0.5),
     (0.0, 0.5),
-    (-0.5, 0.5),
+    (-1.0, 1.0),
 ];
 
 /// The policy state: row 0 the end-effector (gripper pose, zero size), then the skill's `arguments` in
 /// order (the table's row only when it is an argument), then the other objects in scene order (the table
 /// excluded; training shuffles these), then zero rows. Each feature is mapped from
 /// [`POLICY_FEATURE_BOUNDS`] to `[-0.5, 0.5]` (clamped); zero rows are 0. Hook rows carry head length
-/// 0.2, handle length 0.38 and handle y 0 (the handle's axis in the hook frame); other rows 0 there.
+/// 0.2, handle length 0.38 and handle y [`HOOK_HANDLE_Y`] = -1 (the reference's hook parameter, range
+/// `[-1, 1]`: the handle at the head's -y end, the head pointing +y from the handle, as ours does);
+/// other rows 0 there.
 /// Unknown argument names are skipped.
 pub fn policy_state(state: &TableState, arguments: &[&str]) -> [f64; POLICY_STATE_DIM] {
     let mut rows: Vec<[f64; POLICY_FEATURES]> = Vec::with_capacity(POLICY_MAX_OBJECTS);
@@ -215,7 +221,7 @@ pub fn policy_state(state: &TableState, arguments: &[&str]) -> [f64; POLICY_STAT
         if o.kind == ObjectKind::Hook {
             r[9] = HOOK_HEAD_LENGTH;
             r[10] = HOOK_HANDLE_LENGTH;
-            r[11] = 0.0;
+            r[11] = HOOK_HANDLE_Y;
         }
         r
     };

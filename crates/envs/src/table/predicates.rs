@@ -10,13 +10,24 @@
 //! - `inworkspace(a)`: `x >= 0.40` and `|xy| < 0.70`; `beyondworkspace(a)`: `|xy| >= 0.70`.
 //! - Zones (all with `|xy| < 0.70`): collision `0.40 <= x < 0.50`, operational `0.50 <= x < 0.60`,
 //!   obstruction `x >= 0.575`.
-//! - The sampling predicates the reference facts name without rules get these (documented) ones:
-//!   `infront(a, b)`: `a` is nearer the base than `b` along the ray to `b` (`x(a) < x(b)`) and their
-//!   footprints overlap in y; `nonblocking(a, b)`: `a` is not in the corridor from the base to `b` (the
-//!   corridor is as wide as `b`'s footprint plus 0.05 m a side); `free(a)`: no other movable object's
-//!   footprint comes within 0.05 m of `a`'s; `aligned(a)`: `a`'s yaw is within pi/12 of 0 (mod pi).
+//! - `infront(a, b)` (the reference's rule): `a`'s centre is nearer the base than `b`'s footprint along x
+//!   (`x(a) < min_x(b)`), strictly within `b`'s footprint's y span, and `a` is not under `b`.
+//! - `nonblocking(a, b)` (the reference's rule): `b` does not block the straight line from the base to `a`:
+//!   the segment from the origin to `a`'s centre misses `b`'s footprint grown (along the world axes) by
+//!   `scale * max(size_x(a), size_y(a))`, with `scale` 3.0 for a box behind a box, 3.0 (rack in the
+//!   workspace) or 1.5 (rack beyond it) for a box behind the rack, 0.25 for the rack behind the hook, 1 for
+//!   those pairs when the obstacle is in neither zone, and no growth for other pairs.
+//! - `free(a)` (the reference's rule, in 2-D): `a` is under no object, and no object within a minimum
+//!   distance of `a` (box-box and box-hook 0.05 m, box-rack and hook-rack 0.10 m; 0.04 m when the rack is
+//!   beyond the workspace or either object is in front of the rack) unless `a` is above it. Held objects
+//!   and the table do not count. Distances are between 2-D footprints (the hook's: its handle and head as
+//!   two rectangles), where the reference measures closest points in 3-D.
+//! - `aligned(a)`: `a`'s yaw is within pi/12 of 0 (mod pi) (our rule; the reference samples aligned
+//!   objects within 0.1 rad of their zone's angle and never checks it).
 
-use super::state::{ObjectKind, ObjectState, PRE_POSE_Z, TableState, inflate, rects_intersect};
+use super::state::{
+    ObjectKind, ObjectState, PRE_POSE_Z, TableState, rect_distance, rects_intersect, segment_hits_polygon,
+};
 
 /// Workspace: `x >= WORKSPACE_MIN_X` and `|xy| < WORKSPACE_MAX_RADIUS`.
 pub const WORKSPACE_MIN_X: f64 = 0.40;
@@ -81,59 +92,116 @@ pub fn inobstructionzone(a: &ObjectState) -> bool {
     a.pose.position[0] >= 0.575 && a.radius_xy() < WORKSPACE_MAX_RADIUS
 }
 
-fn y_span(o: &ObjectState) -> (f64, f64) {
-    o.footprint()
-        .iter()
-        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), p| {
-            (lo.min(p[1]), hi.max(p[1]))
-        })
-}
-
-/// `infront(a, b)`: `x(a) < x(b)` and the footprints overlap in y.
+/// `infront(a, b)`: `x(a) < min_x(b)`, `min_y(b) < y(a) < max_y(b)` (over `b`'s footprint) and not
+/// `under(a, b)`.
 pub fn infront(a: &ObjectState, b: &ObjectState) -> bool {
-    let (a0, a1) = y_span(a);
-    let (b0, b1) = y_span(b);
-    a.name != b.name && a.pose.position[0] < b.pose.position[0] && a1 > b0 && b1 > a0
+    if a.name == b.name {
+        return false;
+    }
+    let (lo, hi) = xy_bounds(&b.footprint());
+    let [x, y, _] = a.pose.position;
+    x < lo[0] && lo[1] < y && y < hi[1] && !under(a, b)
 }
 
-/// `nonblocking(a, b)`: `a` is outside the corridor from the base to `b`.
+/// `(min, max)` of a polygon's vertices.
+fn xy_bounds(poly: &[[f64; 2]]) -> ([f64; 2], [f64; 2]) {
+    poly.iter().fold(
+        ([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]),
+        |(lo, hi), p| {
+            (
+                [lo[0].min(p[0]), lo[1].min(p[1])],
+                [hi[0].max(p[0]), hi[1].max(p[1])],
+            )
+        },
+    )
+}
+
+/// The growth scale of `nonblocking(a, b)` for target `a` and obstacle `b` (`None`: no growth).
+fn nonblocking_scale(a: &ObjectState, b: &ObjectState) -> Option<f64> {
+    let zone = if inworkspace(b) {
+        Some(true)
+    } else if beyondworkspace(b) {
+        Some(false)
+    } else {
+        None
+    };
+    let (inside, beyond) = match (a.kind, b.kind) {
+        (ObjectKind::Box, ObjectKind::Rack) => (3.0, 1.5),
+        (ObjectKind::Box, ObjectKind::Box) => (3.0, 3.0),
+        (ObjectKind::Rack, ObjectKind::Hook) => (0.25, 0.25),
+        _ => return None,
+    };
+    Some(match zone {
+        Some(true) => inside,
+        Some(false) => beyond,
+        None => 1.0,
+    })
+}
+
+/// `nonblocking(a, b)`: the segment from the base to `a`'s centre misses `b`'s (grown) footprint.
 pub fn nonblocking(a: &ObjectState, b: &ObjectState) -> bool {
-    if a.name == b.name {
+    if a.name == b.name || b.kind == ObjectKind::Table || a.kind == ObjectKind::Table {
         return true;
     }
-    let pb = [b.pose.position[0], b.pose.position[1]];
-    let len = pb[0].hypot(pb[1]).max(1e-9);
-    let u = [pb[0] / len, pb[1] / len];
-    let n = [-u[1], u[0]];
-    let half_width = |o: &ObjectState| {
-        o.footprint()
-            .iter()
-            .map(|p| {
-                let d = [p[0] - o.pose.position[0], p[1] - o.pose.position[1]];
-                (d[0] * n[0] + d[1] * n[1]).abs()
-            })
-            .fold(0.0, f64::max)
-    };
-    let corridor = half_width(b) + 0.05;
-    // `a`'s footprint corners in the ray frame.
-    let pts = a
-        .footprint()
-        .map(|p| (p[0] * u[0] + p[1] * u[1], p[0] * n[0] + p[1] * n[1]));
-    let along_min = pts.iter().map(|p| p.0).fold(f64::INFINITY, f64::min);
-    let lat_min = pts.iter().map(|p| p.1).fold(f64::INFINITY, f64::min);
-    let lat_max = pts.iter().map(|p| p.1).fold(f64::NEG_INFINITY, f64::max);
-    let in_corridor = lat_max > -corridor && lat_min < corridor && along_min < len;
-    !in_corridor
+    let mut poly = b.footprint();
+    if let Some(scale) = nonblocking_scale(a, b) {
+        let margin = scale * a.size[0].max(a.size[1]);
+        let c = [
+            poly.iter().map(|p| p[0]).sum::<f64>() / 4.0,
+            poly.iter().map(|p| p[1]).sum::<f64>() / 4.0,
+        ];
+        for p in &mut poly {
+            p[0] += (p[0] - c[0]).signum() * margin;
+            p[1] += (p[1] - c[1]).signum() * margin;
+        }
+    }
+    let target = [a.pose.position[0], a.pose.position[1]];
+    !segment_hits_polygon([0.0, 0.0], target, &poly)
 }
 
-/// `free(a)`: no other movable object (box or hook) within 0.05 m of `a`'s footprint.
+/// The minimum clearance `free(a)` asks of `a` from `b` (`None`: the pair does not count).
+fn free_distance(state: &TableState, a: &ObjectState, b: &ObjectState) -> Option<f64> {
+    use ObjectKind::{Box, Hook, Rack};
+    let d = match (a.kind, b.kind) {
+        (Box, Box) | (Box, Hook) | (Hook, Box) => 0.05,
+        (Box, Rack) | (Rack, Box) | (Hook, Rack) | (Rack, Hook) => 0.10,
+        _ => return None,
+    };
+    let racks = || state.objects.iter().filter(|o| o.kind == Rack);
+    let in_front = |o: &ObjectState| racks().any(|r| infront(o, r));
+    let relaxed = (b.kind == Rack && beyondworkspace(b)) || in_front(a) || in_front(b);
+    Some(if relaxed { 0.04 } else { d })
+}
+
+/// `a` is above `b`: `min_z(a) > max_z(b) - 0.05`.
+fn above(a: &ObjectState, b: &ObjectState) -> bool {
+    a.min_z() > b.max_z() - 0.05
+}
+
+/// `free(a)` by the rule in the module docs.
 pub fn free(state: &TableState, a: &ObjectState) -> bool {
-    let grown = inflate(&a.footprint(), 0.05);
+    if a.kind == ObjectKind::Table {
+        return true;
+    }
+    let parts = a.part_footprints();
     state
         .objects
         .iter()
-        .filter(|o| o.name != a.name && matches!(o.kind, ObjectKind::Box | ObjectKind::Hook))
-        .all(|o| !rects_intersect(&grown, &o.footprint()))
+        .filter(|o| o.name != a.name && o.kind != ObjectKind::Table && !inhand(o))
+        .all(|o| {
+            if under(a, o) {
+                return false;
+            }
+            let Some(min) = free_distance(state, a, o) else {
+                return true;
+            };
+            let theirs = o.part_footprints();
+            let distance = parts
+                .iter()
+                .flat_map(|p| theirs.iter().map(move |q| rect_distance(p, q)))
+                .fold(f64::INFINITY, f64::min);
+            distance >= min || above(a, o)
+        })
 }
 
 /// `aligned(a)`: yaw within pi/12 of 0 modulo pi.

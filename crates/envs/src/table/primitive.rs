@@ -771,3 +771,24 @@ pub fn is_graspable(o: &ObjectState) -> bool {
 pub fn mapped_parameters(primitive: &Primitive, action: &[f64; 4]) -> [f64; 4] {
     map_action(primitive, *action)
 }
+
+/// Checks a normalised action for `primitive`: every value finite and within `[-1, 1]` (what a learned
+/// skill's action space allows; [`execute`] itself clamps). `field` names the action in the error, e.g.
+/// `actions[3]` gives `actions[3][2]`.
+///
+/// # Errors
+/// [`EnvError::ActionOutOfRange`] naming the first offending value.
+pub fn check_action(primitive: &Primitive, action: &[f64; 4], field: &str) -> Result<()> {
+    match action
+        .iter()
+        .enumerate()
+        .find(|(_, v)| !v.is_finite() || v.abs() > 1.0)
+    {
+        Some((i, v)) => Err(EnvError::ActionOutOfRange {
+            field: format!("{field}[{i}]"),
+            value: *v,
+            primitive: primitive.to_string(),
+        }),
+        None => Ok(()),
+    }
+}

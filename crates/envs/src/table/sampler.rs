@@ -7,9 +7,10 @@
 //!    `beyondworkspace(rack)` is asked for (the reference's (0.82, 0.00) would leave the far legs past the
 //!    table's 0.9 m edge on our slab), else in the workspace at (0.44, -0.33) yaw pi/2;
 //! 2. draws each other object on its support (`on(x, rack)`: the rack's top; `under(x, rack)`: between
-//!    its legs; otherwise the table, x in [0.3, 0.85], y in [-0.4, 0.4]) with a uniform yaw, redrawing it
-//!    until its one-object propositions hold and its footprint (grown by 1 cm) touches no earlier object
-//!    and stays on the table;
+//!    its legs; otherwise the table, x in [0.3, 0.85], y in [-0.4, 0.4], narrowed by its zone and
+//!    `infront` propositions) with a uniform yaw, redrawing it until every proposition over the objects
+//!    placed so far holds and its footprint (grown by 1 cm) touches no earlier object and stays on the
+//!    table;
 //! 3. accepts the scene when every proposition holds, lets it settle in the simulator, and checks again.
 //!
 //! Each attempt at a whole scene counts as one try; after `max_tries` the error names the specification
@@ -83,6 +84,14 @@ fn parse_literal(text: &str) -> Result<Literal> {
     })
 }
 
+impl Literal {
+    /// Whether placing more objects can no longer change the literal once its arguments are placed (or
+    /// can only make it false): every positive literal, and negated ones about a single object's own pose.
+    fn checked_early(&self) -> bool {
+        !self.negated || (self.args.len() == 1 && !self.text.starts_with("free("))
+    }
+}
+
 fn literal_holds(state: &TableState, l: &Literal) -> Result<bool> {
     Ok(holds(state, &l.text)? != l.negated)
 }
@@ -136,10 +145,6 @@ pub fn sample_scene(
         let mut placed: Vec<ObjectState> = Vec::new();
         let mut ok = true;
         for name in &names {
-            let unary: Vec<&Literal> = literals
-                .iter()
-                .filter(|l| l.args.len() == 1 && l.args[0] == *name)
-                .collect();
             let mut found = None;
             for _ in 0..config.draws_per_object.max(1) {
                 let candidate = if name == "rack" {
@@ -154,10 +159,13 @@ pub fn sample_scene(
                     draw(name, rack, &positive, &mut rng)
                 };
                 let probe = TableState::new(placed.iter().cloned().chain([candidate.clone()]));
-                let unary_ok = unary
-                    .iter()
-                    .all(|l| literal_holds(&probe, l).unwrap_or(false));
-                if unary_ok && fits(&candidate, &placed, &positive) {
+                // Every proposition over the objects placed so far that more objects cannot make true
+                // (`free` of an earlier object may depend on this one; `not free(..)` waits for the end).
+                let literals_ok = literals.iter().all(|l| {
+                    let ready = l.args.iter().all(|a| probe.object(a).is_some());
+                    !ready || !l.checked_early() || literal_holds(&probe, l).unwrap_or(false)
+                });
+                if literals_ok && fits(&candidate, &placed, &positive) {
                     found = Some(candidate);
                     break;
                 }
@@ -237,11 +245,10 @@ fn draw(
             let w = r.pose.transform_point([lx, ly, 0.0]);
             (w[0], w[1], if on_top { r.max_z() } else { 0.0 })
         }
-        None => (
-            rng.random_range(0.3..0.85),
-            rng.random_range(-0.4..0.4),
-            0.0,
-        ),
+        None => {
+            let (xs, ys) = table_region(name, rack, positive);
+            (rng.random_range(xs[0]..xs[1]), rng.random_range(ys[0]..ys[1]), 0.0)
+        }
     };
     if name == "hook" {
         ObjectState::hook(x, y, yaw)
@@ -252,6 +259,51 @@ fn draw(
             pose: Pose3::from_xyz_yaw([x, y, bottom + size[2] / 2.0], yaw),
             size,
         })
+    }
+}
+
+/// Where on the table to draw `name`'s centre: x in [0.3, 0.85], y in [-0.4, 0.4], narrowed by its zone
+/// propositions (workspace: x in [0.40, 0.70]; collision [0.40, 0.50]; operational [0.50, 0.60];
+/// obstruction [0.575, 0.70]; beyond the workspace x >= 0.53, where the table's edge allows |xy| >= 0.7)
+/// and by `infront(name, rack)` (x from 0.40 to the rack's near edge, y within the rack's span), as the
+/// reference's sampler narrows its bounds. Rejection then checks the propositions exactly. An empty
+/// intersection falls back to the whole range (and the sampler reports the spec as unsatisfiable).
+fn table_region(
+    name: &str,
+    rack: Option<&ObjectState>,
+    positive: &dyn Fn(&str, &str, Option<&str>) -> bool,
+) -> ([f64; 2], [f64; 2]) {
+    let full: ([f64; 2], [f64; 2]) = ([0.3, 0.85], [-0.4, 0.4]);
+    let (mut xs, mut ys) = full;
+    let mut narrow = |x: [f64; 2], y: [f64; 2]| {
+        xs = [xs[0].max(x[0]), xs[1].min(x[1])];
+        ys = [ys[0].max(y[0]), ys[1].min(y[1])];
+    };
+    let any_y: [f64; 2] = [-1.0, 1.0];
+    for (pred, x) in [
+        ("inworkspace", [0.40, 0.70]),
+        ("incollisionzone", [0.40, 0.50]),
+        ("inoperationalzone", [0.50, 0.60]),
+        ("inobstructionzone", [0.575, 0.70]),
+        ("beyondworkspace", [0.53, 1.0]),
+    ] {
+        if positive(pred, name, None) {
+            narrow(x, any_y);
+        }
+    }
+    if let Some(r) = rack
+        && positive("infront", name, Some(&r.name))
+    {
+        let fp = r.footprint();
+        let min_x = fp.iter().map(|p| p[0]).fold(f64::INFINITY, f64::min);
+        let lo_y = fp.iter().map(|p| p[1]).fold(f64::INFINITY, f64::min);
+        let hi_y = fp.iter().map(|p| p[1]).fold(f64::NEG_INFINITY, f64::max);
+        narrow([0.40, min_x], [lo_y, hi_y]);
+    }
+    if xs[0] < xs[1] && ys[0] < ys[1] {
+        (xs, ys)
+    } else {
+        full
     }
 }
 

@@ -1,15 +1,15 @@
 //! Single-step environments for learning one skill, as STAP trains them: each episode samples a scene
-//! from a symbolic specification (optionally with an object already in hand), the observation is the
-//! 96-D policy state with the primitive's arguments first, one 4-D action executes the primitive, and the
-//! episode terminates with the binary reward.
+//! from a symbolic specification (optionally with an object already in hand, from a real simulated pick:
+//! [`super::held`]), the observation is the 96-D policy state with the primitive's arguments first, one
+//! 4-D action in `[-1, 1]` executes the primitive, and the episode terminates with the binary reward.
 
-use rand::Rng as _;
 use serde::{Deserialize, Serialize};
 use vigil_core::{Env, Step};
 
+use super::held::{HeldConfig, sample_held_state};
 use super::sampler::{SamplerConfig, sample_scene};
-use super::state::{Grasp, ObjectState, Pose3, TableState};
-use super::{Failure, POLICY_STATE_DIM, Primitive, TableConfig, execute, policy_state};
+use super::state::TableState;
+use super::{Failure, POLICY_STATE_DIM, Primitive, TableConfig, check_action, execute, policy_state};
 use crate::{EnvError, Result};
 
 /// What a skill environment samples and runs.
@@ -22,9 +22,12 @@ pub struct SkillEnvConfig {
     pub objects: Vec<String>,
     /// Initial propositions for the sampler (about the objects not in hand).
     pub initial: Vec<String>,
-    /// The object to start with in hand (`None`: empty hand). A box is held by its centre; the hook by its
-    /// handle at a seeded point (hook-frame x in [-0.18, 0.1], y within +-0.015, fingers across it).
+    /// The object to start with in hand (`None`: empty hand), where a real pick leaves it
+    /// ([`sample_held_state`]: picked in simulation from a sampled scene).
     pub held: Option<String>,
+    /// How held states are generated.
+    #[serde(default)]
+    pub held_config: HeldConfig,
     /// Domain settings.
     #[serde(default)]
     pub table: TableConfig,
@@ -79,53 +82,25 @@ impl SkillEnv {
     /// # Errors
     /// As [`SkillEnv::new`].
     pub fn sample(config: &SkillEnvConfig, seed: u64) -> Result<TableState> {
-        let held = config.held.as_deref();
-        let objects: Vec<String> = config
-            .objects
-            .iter()
-            .filter(|o| Some(o.as_str()) != held)
-            .cloned()
-            .collect();
-        let mut state = sample_scene(
-            &config.initial,
-            &objects,
-            seed,
-            &config.sampler,
-            &config.table,
-        )?;
-        if let Some(name) = held {
-            let mut rng = vigil_core::rng::seeded(vigil_core::rng::derive_seed(seed, 1));
-            let (object, gripper_from_object) = if name == "hook" {
-                // The grasp point on the handle, in the hook frame; fingers across the handle.
-                let x = rng.random_range(-0.18..0.1);
-                let y = rng.random_range(-0.015..0.015);
-                let flip = if rng.random_bool(0.5) {
-                    std::f64::consts::PI
-                } else {
-                    0.0
-                };
-                let object_from_gripper = Pose3::from_xyz_yaw([x, y, 0.0], flip);
-                (
-                    ObjectState::hook(0.0, 0.0, 0.0),
-                    object_from_gripper.inverse(),
-                )
-            } else {
-                let o = ObjectState::named_box(name, 0.0, 0.0, 0.0, 0.0).ok_or_else(|| {
-                    EnvError::InvalidSpec {
-                        what: name.to_owned(),
-                        reason: "unknown held object".into(),
-                    }
-                })?;
-                (o, Pose3::IDENTITY)
-            };
-            let pose = state.gripper.compose(&gripper_from_object);
-            state.objects.push(ObjectState { pose, ..object });
-            state.grasp = Some(Grasp {
-                object: name.to_owned(),
-                gripper_from_object,
-            });
+        match config.held.as_deref() {
+            Some(held) => Ok(sample_held_state(
+                &config.initial,
+                &config.objects,
+                held,
+                seed,
+                &config.sampler,
+                &config.held_config,
+                &config.table,
+            )?
+            .state),
+            None => sample_scene(
+                &config.initial,
+                &config.objects,
+                seed,
+                &config.sampler,
+                &config.table,
+            ),
         }
-        Ok(state)
     }
 
     fn observe(&self) -> Vec<f64> {
@@ -163,12 +138,7 @@ impl Env for SkillEnv {
             action: action.to_vec(),
             reason: "a primitive takes 4 values",
         })?;
-        if a.iter().any(|v| !v.is_finite()) {
-            return Err(EnvError::InvalidAction {
-                action: action.to_vec(),
-                reason: "values must be finite",
-            });
-        }
+        check_action(&self.config.primitive, &a, "action")?;
         let r = execute(&self.state, &self.config.primitive, &a, &self.config.table);
         self.state = r.state;
         self.elapsed += 1;

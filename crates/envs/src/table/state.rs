@@ -21,6 +21,12 @@ pub const RACK_THICKNESS: f64 = 0.01;
 pub const HOOK_HANDLE_LENGTH: f64 = 0.38;
 /// Hook head length (along local y).
 pub const HOOK_HEAD_LENGTH: f64 = 0.2;
+/// The reference's `handle_y` of the hook (STAP's sim domains: -1): the handle lies at the head's -y
+/// end, so the head points +y from the handle (ours: the handle along local x at y = 0, the head from
+/// its +x end towards +y). In the reference's frame (the bounding box's centre) the handle's axis is at
+/// y = -0.09 and the head spans y in [-0.09, 0.11] at x = 0.18; ours is the same shape with the frame
+/// 0.09 m lower in y, at the handle's axis.
+pub const HOOK_HANDLE_Y: f64 = -1.0;
 /// Hook capsule radius.
 pub const HOOK_RADIUS: f64 = 0.02;
 /// Hook overall bounding box (x, y, z).
@@ -47,7 +53,7 @@ pub enum ObjectKind {
     /// The rack: a top on four legs. Its frame is at the centre of its top surface.
     Rack,
     /// The L-shaped hook. Its frame is at the centre of the handle's axis; the handle runs along local x, the
-    /// head along local +y from the handle's +x end.
+    /// head along local +y from the handle's +x end (the reference's `handle_y = -1`, [`HOOK_HANDLE_Y`]).
     Hook,
     /// A box (cuboid), frame at its centre.
     Box,
@@ -340,6 +346,30 @@ impl ObjectState {
         })
     }
 
+    /// The footprints of the object's parts: the hook's handle and head as two rectangles (its L shape),
+    /// every other object's [`ObjectState::footprint`]; none for the table. A hook tilted by more than
+    /// about 45 degrees gets its whole footprint.
+    pub fn part_footprints(&self) -> Vec<[[f64; 2]; 4]> {
+        match self.kind {
+            ObjectKind::Table => Vec::new(),
+            ObjectKind::Hook if self.upright_dot() >= 0.7 => {
+                let (lo, hi) = self.local_bounds();
+                let r = HOOK_RADIUS;
+                let rect = |x0: f64, x1: f64, y0: f64, y1: f64| {
+                    [[x0, y0], [x1, y0], [x1, y1], [x0, y1]].map(|[x, y]| {
+                        let w = self.pose.transform_point([x, y, lo[2]]);
+                        [w[0], w[1]]
+                    })
+                };
+                vec![
+                    rect(lo[0], hi[0], -r, r),
+                    rect(hi[0] - 2.0 * r, hi[0], -r, hi[1]),
+                ]
+            }
+            _ => vec![self.footprint()],
+        }
+    }
+
     /// `|local z axis . world z|`: 1 when upright (or upside down).
     pub fn upright_dot(&self) -> f64 {
         self.pose.rotate([0.0, 0.0, 1.0])[2].abs()
@@ -427,6 +457,81 @@ pub(crate) fn rects_intersect(a: &[[f64; 2]; 4], b: &[[f64; 2]; 4]) -> bool {
         }
     }
     true
+}
+
+/// Whether `p` lies inside the simple polygon `poly` (crossing number; points on an edge may go either
+/// way).
+pub(crate) fn point_in_polygon(p: [f64; 2], poly: &[[f64; 2]]) -> bool {
+    let mut inside = false;
+    let n = poly.len();
+    for i in 0..n {
+        let (a, b) = (poly[i], poly[(i + 1) % n]);
+        if (a[1] > p[1]) != (b[1] > p[1]) {
+            let x = a[0] + (p[1] - a[1]) / (b[1] - a[1]) * (b[0] - a[0]);
+            if p[0] < x {
+                inside = !inside;
+            }
+        }
+    }
+    inside
+}
+
+fn orient(a: [f64; 2], b: [f64; 2], c: [f64; 2]) -> f64 {
+    (b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0])
+}
+
+/// Whether the segments `p0 p1` and `q0 q1` cross or touch.
+fn segments_intersect(p0: [f64; 2], p1: [f64; 2], q0: [f64; 2], q1: [f64; 2]) -> bool {
+    let d1 = orient(q0, q1, p0);
+    let d2 = orient(q0, q1, p1);
+    let d3 = orient(p0, p1, q0);
+    let d4 = orient(p0, p1, q1);
+    if d1 * d2 < 0.0 && d3 * d4 < 0.0 {
+        return true;
+    }
+    let on = |a: [f64; 2], b: [f64; 2], c: [f64; 2], d: f64| {
+        d == 0.0
+            && c[0] >= a[0].min(b[0])
+            && c[0] <= a[0].max(b[0])
+            && c[1] >= a[1].min(b[1])
+            && c[1] <= a[1].max(b[1])
+    };
+    on(q0, q1, p0, d1) || on(q0, q1, p1, d2) || on(p0, p1, q0, d3) || on(p0, p1, q1, d4)
+}
+
+/// Whether the segment `a b` meets the simple polygon `poly` (crosses an edge or lies inside).
+pub(crate) fn segment_hits_polygon(a: [f64; 2], b: [f64; 2], poly: &[[f64; 2]]) -> bool {
+    let n = poly.len();
+    point_in_polygon(a, poly)
+        || point_in_polygon(b, poly)
+        || (0..n).any(|i| segments_intersect(a, b, poly[i], poly[(i + 1) % n]))
+}
+
+fn point_segment_distance(p: [f64; 2], a: [f64; 2], b: [f64; 2]) -> f64 {
+    let ab = [b[0] - a[0], b[1] - a[1]];
+    let len2 = ab[0] * ab[0] + ab[1] * ab[1];
+    let t = if len2 > 0.0 {
+        (((p[0] - a[0]) * ab[0] + (p[1] - a[1]) * ab[1]) / len2).clamp(0.0, 1.0)
+    } else {
+        0.0
+    };
+    (p[0] - a[0] - t * ab[0]).hypot(p[1] - a[1] - t * ab[1])
+}
+
+/// Distance between two convex quadrilaterals (0 when they intersect).
+pub(crate) fn rect_distance(a: &[[f64; 2]; 4], b: &[[f64; 2]; 4]) -> f64 {
+    if rects_intersect(a, b) {
+        return 0.0;
+    }
+    let mut d = f64::INFINITY;
+    for (p, q) in [(a, b), (b, a)] {
+        for v in p {
+            for i in 0..4 {
+                d = d.min(point_segment_distance(*v, q[i], q[(i + 1) % 4]));
+            }
+        }
+    }
+    d
 }
 
 /// The rectangle grown by `margin` on every side (corners move outwards along both edge normals).
