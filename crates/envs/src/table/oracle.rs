@@ -6,9 +6,13 @@
 //!   the hook (`pick(hook)`, `pull(..)` for each, `place(hook, table)`), then `pick` / `place(.., rack)`
 //!   for each box; for `under(x, rack)` the boxes in front of the rack moved onto the table, then
 //!   `pick(hook)`, `push(x, hook, rack)`.
+//!   A Text2Motion task gets one plan per goal conjunction, tried in turn (fewest steps first) within
+//!   the instance's budget.
 //! - The parameters: a depth-first search over the plan's steps. At each step it draws candidate actions
 //!   (pick: uniform over the object's [`grasp_region`](super::held::grasp_region); place: the target's
-//!   footprint, 0-1.5 cm above it, any yaw; pull and push: uniform), executes each in simulation, and
+//!   footprint, 0-1.5 cm above it, any yaw; pull and push: uniform, redrawn (at most 100 times, without
+//!   simulating) while the hook would come down on a box or never meet the target along its motion),
+//!   executes each in simulation, and
 //!   descends from each success; after [`OracleConfig::branch`] successes without a solution below, it
 //!   backtracks. Each instance has a budget of [`OracleConfig::max_executions`] primitive executions.
 //! - Solved: every step succeeded and, for a Text2Motion task, the goal holds at the end.
@@ -24,6 +28,7 @@ use super::predicates::{infront, inworkspace};
 use super::sampler::{SamplerConfig, sample_scene};
 use super::state::{ObjectKind, TableState};
 use super::tasks::Task;
+use super::primitive::tool_hook_poses;
 use super::{Primitive, TableConfig, execute, parse_plan};
 use crate::{EnvError, Result};
 
@@ -31,24 +36,25 @@ use crate::{EnvError, Result};
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct OracleConfig {
-    /// Candidate actions per pick or place step and search node (40).
+    /// Candidate actions per pick or place step and search node (30).
     pub tries_pick_place: usize,
-    /// Candidate actions per pull or push step and search node (300; uniform tool actions succeed a few
-    /// per cent of the time).
+    /// Candidate actions per pull or push step and search node (150; filtered uniform tool actions
+    /// succeed a few per cent of the time).
     pub tries_tool: usize,
     /// Successes per step and node to descend from before backtracking (2).
     pub branch: usize,
-    /// Most primitive executions per instance (2,500).
+    /// Most primitive executions per instance (500: 100 instances of all 16 tasks in about 10 min on
+    /// one core).
     pub max_executions: usize,
 }
 
 impl Default for OracleConfig {
     fn default() -> Self {
         Self {
-            tries_pick_place: 40,
-            tries_tool: 300,
+            tries_pick_place: 30,
+            tries_tool: 150,
             branch: 2,
-            max_executions: 2_500,
+            max_executions: 500,
         }
     }
 }
@@ -74,14 +80,24 @@ pub struct OracleOutcome {
 /// [`EnvError::InvalidSpec`] for a malformed skeleton, or a goal the builder cannot plan for (a
 /// proposition other than `on(x, rack)` / `under(x, rack)`, or no hook when one is needed).
 pub fn oracle_plan(task: &Task, state: &TableState) -> Result<Vec<Primitive>> {
+    let mut plans = oracle_plans(task, state)?;
+    Ok(plans.swap_remove(0))
+}
+
+/// The plans the oracle tries in turn: a STAP task's skeleton; for a Text2Motion task one per goal
+/// conjunction (distinct plans, fewest steps first).
+///
+/// # Errors
+/// As [`oracle_plan`].
+pub fn oracle_plans(task: &Task, state: &TableState) -> Result<Vec<Vec<Primitive>>> {
     if !task.skeleton.is_empty() {
-        return parse_plan(&task.skeleton.join(" "));
+        return Ok(vec![parse_plan(&task.skeleton.join(" "))?]);
     }
     let bad = |what: &str, reason: &str| EnvError::InvalidSpec {
         what: what.to_owned(),
         reason: reason.to_owned(),
     };
-    let mut best: Option<Vec<String>> = None;
+    let mut plans: Vec<Vec<String>> = Vec::new();
     for conj in &task.goal {
         let mut far = Vec::new();
         let mut near = Vec::new();
@@ -126,20 +142,29 @@ pub fn oracle_plan(task: &Task, state: &TableState) -> Result<Vec<Primitive>> {
             steps.push("pick(hook)".to_owned());
             steps.extend(pushes.iter().map(|x| format!("push({x}, hook, rack)")));
         }
-        if best.as_ref().is_none_or(|b| steps.len() < b.len()) {
-            best = Some(steps);
+        if !plans.contains(&steps) {
+            plans.push(steps);
         }
     }
-    let steps = best.ok_or_else(|| bad(&task.name, "the task has neither a skeleton nor a goal"))?;
-    if steps.iter().any(|s| s.contains("hook")) && state.object("hook").is_none() {
-        return Err(bad(&task.name, "the plan needs the hook, which is not in the scene"));
+    if plans.is_empty() {
+        return Err(bad(&task.name, "the task has neither a skeleton nor a goal"));
     }
-    parse_plan(&steps.join(" "))
+    // Stable: equally long plans keep the goal's order.
+    plans.sort_by_key(Vec::len);
+    plans
+        .iter()
+        .map(|steps| {
+            if steps.iter().any(|s| s.contains("hook")) && state.object("hook").is_none() {
+                return Err(bad(&task.name, "the plan needs the hook, which is not in the scene"));
+            }
+            parse_plan(&steps.join(" "))
+        })
+        .collect()
 }
 
 struct Search<'a, R> {
     task: &'a Task,
-    plan: &'a [Primitive],
+    plan: Vec<Primitive>,
     config: &'a OracleConfig,
     table: &'a TableConfig,
     rng: R,
@@ -165,15 +190,31 @@ impl<R: Rng> Search<'_, R> {
                     rng.random_range(-1.0..1.0),
                 ]
             }
-            Primitive::Pull { .. } | Primitive::Push { .. } => {
-                [0; 4].map(|_| rng.random_range(-1.0..1.0))
+            Primitive::Pull { obj, .. } | Primitive::Push { obj, .. } => {
+                // Uniform, filtered: the hook must not come down on a box, and must meet the target
+                // somewhere along its motion (else the step cannot succeed). At most 100 draws.
+                let mut a = [0.0; 4];
+                for _ in 0..100 {
+                    a = [0; 4].map(|_| rng.random_range(-1.0..1.0));
+                    if tool_may_work(state, step, obj, &a, self.table) {
+                        break;
+                    }
+                }
+                a
             }
         }
     }
 
     fn run(&mut self, state: &TableState, i: usize) -> Result<bool> {
+        let plan = std::mem::take(&mut self.plan);
+        let out = self.run_in(&plan, state, i);
+        self.plan = plan;
+        out
+    }
+
+    fn run_in(&mut self, plan: &[Primitive], state: &TableState, i: usize) -> Result<bool> {
         self.deepest = self.deepest.max(i);
-        let Some(step) = self.plan.get(i) else {
+        let Some(step) = plan.get(i) else {
             return if self.task.goal.is_empty() {
                 Ok(true)
             } else {
@@ -196,7 +237,7 @@ impl<R: Rng> Search<'_, R> {
                 continue;
             }
             self.actions.push(action);
-            if self.run(&r.state, i + 1)? {
+            if self.run_in(plan, &r.state, i + 1)? {
                 return Ok(true);
             }
             self.actions.pop();
@@ -220,10 +261,10 @@ pub fn solve(
     config: &OracleConfig,
     table: &TableConfig,
 ) -> Result<OracleOutcome> {
-    let plan = oracle_plan(task, state)?;
+    let plans = oracle_plans(task, state)?;
     let mut search = Search {
         task,
-        plan: &plan,
+        plan: Vec::new(),
         config,
         table,
         rng: vigil_core::rng::seeded(seed),
@@ -231,14 +272,72 @@ pub fn solve(
         executions: 0,
         deepest: 0,
     };
-    let solved = search.run(state, 0)?;
+    let mut solved_plan = None;
+    for plan in &plans {
+        search.plan.clone_from(plan);
+        search.actions.clear();
+        if search.run(state, 0)? {
+            solved_plan = Some(plan);
+            break;
+        }
+        if search.executions >= config.max_executions {
+            break;
+        }
+    }
+    let shown = solved_plan.unwrap_or(&plans[0]);
     Ok(OracleOutcome {
-        solved,
-        plan: plan.iter().map(ToString::to_string).collect(),
-        actions: if solved { search.actions } else { Vec::new() },
+        solved: solved_plan.is_some(),
+        plan: shown.iter().map(ToString::to_string).collect(),
+        actions: if solved_plan.is_some() {
+            search.actions
+        } else {
+            Vec::new()
+        },
         executions: search.executions,
         deepest_step: search.deepest,
     })
+}
+
+/// A cheap geometric filter for a tool action: at the reach point the hook's parts overlap no box, and at
+/// some point of its motion (5 samples) they overlap the target's footprint.
+fn tool_may_work(
+    state: &TableState,
+    step: &Primitive,
+    target: &str,
+    action: &[f64; 4],
+    table: &TableConfig,
+) -> bool {
+    let (Some((reach, end)), Some(hook), Some(obj)) = (
+        tool_hook_poses(state, step, action, table),
+        state.held().and_then(|h| state.object(h)),
+        state.object(target),
+    ) else {
+        return true;
+    };
+    let at = |t: f64| {
+        let mut h = hook.clone();
+        h.pose.position = [0, 1, 2].map(|k| {
+            reach.position[k] + t * (end.position[k] - reach.position[k])
+        });
+        h.pose.rotation = reach.rotation;
+        h.part_footprints()
+    };
+    let lands_on_box = at(0.0).iter().any(|p| {
+        state
+            .objects
+            .iter()
+            .filter(|o| o.kind == ObjectKind::Box)
+            .any(|o| rects_overlap(p, &o.footprint()))
+    });
+    let target_fp = obj.footprint();
+    let meets = [0.2, 0.4, 0.6, 0.8, 1.0]
+        .iter()
+        .any(|t| at(*t).iter().any(|p| rects_overlap(p, &target_fp)));
+    !lands_on_box && meets
+}
+
+fn rects_overlap(a: &[[f64; 2]; 4], b: &[[f64; 2]; 4]) -> bool {
+    super::state::rect_distance(a, b) == 0.0
 }
 
 /// The oracle's figures for one task over `scenes` instances.

@@ -22,8 +22,8 @@
 //!   beyond the workspace or either object is in front of the rack) unless `a` is above it. Held objects
 //!   and the table do not count. Distances are between 2-D footprints (the hook's: its handle and head as
 //!   two rectangles), where the reference measures closest points in 3-D.
-//! - `aligned(a)`: `a`'s yaw is within pi/12 of 0 (mod pi) (our rule; the reference samples aligned
-//!   objects within 0.1 rad of their zone's angle and never checks it).
+//! - `aligned(a)`: `a`'s yaw is within pi/12 of a multiple of pi/2 (our rule; the reference samples aligned
+//!   objects within 0.1 rad of their zone's angle, pi/2 for the rack in the workspace, and never checks it).
 
 use super::state::{
     ObjectKind, ObjectState, PRE_POSE_Z, TableState, rect_distance, rects_intersect, segment_hits_polygon,
@@ -204,10 +204,12 @@ pub fn free(state: &TableState, a: &ObjectState) -> bool {
         })
 }
 
-/// `aligned(a)`: yaw within pi/12 of 0 modulo pi.
+/// `aligned(a)`: `a`'s frame lines up with the world's up to a quarter turn (yaw within pi/12 of a
+/// multiple of pi/2; the reference aligns the rack at pi/2 in the workspace and at 0 beyond it).
 pub fn aligned(a: &ObjectState) -> bool {
-    let yaw = a.pose.yaw_rad().rem_euclid(std::f64::consts::PI);
-    let d = yaw.min(std::f64::consts::PI - yaw);
+    let q = std::f64::consts::FRAC_PI_2;
+    let yaw = a.pose.yaw_rad().rem_euclid(q);
+    let d = yaw.min(q - yaw);
     d <= std::f64::consts::PI / 12.0
 }
 

@@ -624,29 +624,8 @@ fn tool(
             x: p[0],
         });
     }
-    let r = p[0].hypot(p[1]).max(1e-9);
-    let u = [p[0] / r, p[1] / r];
-    let n = [-u[1], u[0]];
-    let (r_reach, r_move, lateral, theta) = (a[0], a[1], a[2], a[3]);
     let g = state.grasp.as_ref().expect("held").gripper_from_object;
-    let z = config.hook_height_m - g.position[2];
-    let yaw = u[1].atan2(u[0]) + theta;
-    let reach = Pose3::from_xyz_yaw(
-        [
-            p[0] + r_reach * u[0] + lateral * n[0],
-            p[1] + r_reach * u[1] + lateral * n[1],
-            z,
-        ],
-        yaw,
-    );
-    let end = Pose3::from_xyz_yaw(
-        [
-            reach.position[0] + r_move * u[0],
-            reach.position[1] + r_move * u[1],
-            z,
-        ],
-        yaw,
-    );
+    let (reach, end) = tool_gripper_poses(obj, &g, a, config);
     reach_check(name, reach.position)?;
     reach_check(name, end.position)?;
     let mut physics = Physics::new(state, config.physics);
@@ -665,6 +644,66 @@ fn tool(
     physics.move_gripper(at_height(&lift_from, PRE_POSE_Z), vertical);
     physics.settle(physics.config().settle_steps);
     Ok((physics, None))
+}
+
+/// The gripper's reach and end poses of a pull / push of `obj` with mapped parameters
+/// `(r_reach, r_move, y, theta)`, holding the hook with `gripper_from_hook`.
+fn tool_gripper_poses(
+    obj: &ObjectState,
+    gripper_from_hook: &Pose3,
+    a: [f64; 4],
+    config: &TableConfig,
+) -> (Pose3, Pose3) {
+    let p = obj.pose.position;
+    let r = p[0].hypot(p[1]).max(1e-9);
+    let u = [p[0] / r, p[1] / r];
+    let n = [-u[1], u[0]];
+    let (r_reach, r_move, lateral, theta) = (a[0], a[1], a[2], a[3]);
+    let z = config.hook_height_m - gripper_from_hook.position[2];
+    let yaw = u[1].atan2(u[0]) + theta;
+    let reach = Pose3::from_xyz_yaw(
+        [
+            p[0] + r_reach * u[0] + lateral * n[0],
+            p[1] + r_reach * u[1] + lateral * n[1],
+            z,
+        ],
+        yaw,
+    );
+    let end = Pose3::from_xyz_yaw(
+        [
+            reach.position[0] + r_move * u[0],
+            reach.position[1] + r_move * u[1],
+            z,
+        ],
+        yaw,
+    );
+    (reach, end)
+}
+
+/// For a pull or push in `state` with a normalised action: the held hook's world pose at the reach
+/// point and at the end of the motion (before anything is simulated). `None` for other primitives,
+/// unknown objects or when the hook is not in hand.
+pub fn tool_hook_poses(
+    state: &TableState,
+    primitive: &Primitive,
+    action: &[f64; 4],
+    config: &TableConfig,
+) -> Option<(Pose3, Pose3)> {
+    let (Primitive::Pull { obj, hook } | Primitive::Push { obj, hook, .. }) = primitive else {
+        return None;
+    };
+    let grasp = state.grasp.as_ref().filter(|g| &g.object == hook)?;
+    let o = state.object(obj)?;
+    let (reach, end) = tool_gripper_poses(
+        o,
+        &grasp.gripper_from_object,
+        map_action(primitive, *action),
+        config,
+    );
+    Some((
+        reach.compose(&grasp.gripper_from_object),
+        end.compose(&grasp.gripper_from_object),
+    ))
 }
 
 /// The first non-argument object that moved by the collision thresholds (the table never moves).
