@@ -278,7 +278,10 @@ fn oracle(
             "tasks": reports,
         }))?;
     } else {
-        println!("{:<24} {:>8} {:>8} {:>10}  plan (instance 0)", "task", "solved", "rate", "mean exec");
+        println!(
+            "{:<24} {:>8} {:>8} {:>10}  plan (instance 0)",
+            "task", "solved", "rate", "mean exec"
+        );
         for r in &reports {
             println!(
                 "{:<24} {:>4}/{:<3} {:>8.2} {:>10.0}  {}",

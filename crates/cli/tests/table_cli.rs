@@ -87,6 +87,47 @@ fn table_execute_prints_one_line_per_step_and_writes_a_gif() {
     let o = vigil(&bad);
     assert_eq!(o.status.code(), Some(1));
     assert!(String::from_utf8_lossy(&o.stderr).contains("actions.json"));
+    // An action outside [-1, 1] is an error naming the file, the field and the value; nothing runs.
+    std::fs::write(&actions, r#"{"actions": [[0.0, 0.5, 9.0, 0.0]]}"#).unwrap();
+    let o = vigil(&bad);
+    assert_eq!(o.status.code(), Some(1));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("actions.json") && err.contains("actions[0][2]") && err.contains("= 9"),
+        "{err}"
+    );
+    assert!(stdout(&o).is_empty());
+}
+
+#[test]
+fn table_oracle_reports_solved_instances_per_task() {
+    let args = [
+        "table",
+        "oracle",
+        "--scenes",
+        "2",
+        "--seed",
+        "4",
+        "--tasks",
+        "constrained_packing_0,hook_reach_0",
+        "--json",
+    ];
+    let o = vigil(&args);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let v: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
+    let tasks = v["tasks"].as_array().unwrap();
+    assert_eq!(tasks.len(), 2);
+    assert_eq!(tasks[0]["task"], "constrained_packing_0");
+    for t in tasks {
+        let solved = t["solved"].as_u64().unwrap();
+        assert!(solved <= 2 && t["scenes"] == 2, "{t}");
+        assert!(t["plan"].as_array().unwrap().len() >= 4);
+    }
+    // Deterministic in the seed (the elapsed time aside).
+    let again: serde_json::Value = serde_json::from_str(&stdout(&vigil(&args))).unwrap();
+    assert_eq!(again["tasks"], v["tasks"]);
+    let o = vigil(&["table", "oracle", "--tasks", "no_such_task"]);
+    assert_eq!(o.status.code(), Some(1));
 }
 
 #[test]

@@ -72,8 +72,8 @@ fn held_states_come_from_real_picks_and_are_deterministic() {
     // Grasps differ between seeds: not every held state is the home pose with yaw 0.
     let yaws: Vec<f64> = (0..6)
         .map(|seed| {
-            let h =
-                sample_held_state(&spec, &objects, "hook", seed, &sampler, &config, &table).unwrap();
+            let h = sample_held_state(&spec, &objects, "hook", seed, &sampler, &config, &table)
+                .unwrap();
             h.state.grasp.unwrap().gripper_from_object.position[0]
         })
         .collect();
@@ -92,9 +92,7 @@ fn held_states_come_from_real_picks_and_are_deterministic() {
     assert_eq!(h.state.held(), Some("red_box"));
     assert!(inhand(h.state.object("red_box").unwrap()));
     // An unknown held object is an error, not a panic.
-    assert!(
-        sample_held_state(&spec, &objects, "pink_box", 0, &sampler, &config, &table).is_err()
-    );
+    assert!(sample_held_state(&spec, &objects, "pink_box", 0, &sampler, &config, &table).is_err());
 }
 
 /// Every pick that succeeds with a uniform action lies in the grasp region (so sampling the region
@@ -126,9 +124,15 @@ fn uniform_pick_successes_lie_in_the_grasp_region() {
             pick_in_scene(&scene, &name, PickProposal::Uniform, 5000, &mut rng, &table).unwrap();
         let mut region_tries = 0;
         for _ in 0..20 {
-            let (found, n) =
-                pick_in_scene(&scene, &name, PickProposal::GraspRegion, 500, &mut rng, &table)
-                    .unwrap();
+            let (found, n) = pick_in_scene(
+                &scene,
+                &name,
+                PickProposal::GraspRegion,
+                500,
+                &mut rng,
+                &table,
+            )
+            .unwrap();
             assert!(found.is_some());
             region_tries += n;
         }
@@ -159,9 +163,10 @@ fn hook_handedness_matches_the_reference() {
     let centre_y = f64::midpoint(lo[1], hi[1]);
     let parts = hook.part_footprints();
     let span = |r: &[[f64; 2]; 4], k: usize| {
-        r.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), p| {
-            (a.min(p[k]), b.max(p[k]))
-        })
+        r.iter()
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), p| {
+                (a.min(p[k]), b.max(p[k]))
+            })
     };
     let (h0, h1) = span(&parts[0], 1);
     assert!((f64::midpoint(h0, h1) - centre_y - ref_handle_y).abs() < 1e-9);

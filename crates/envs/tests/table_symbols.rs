@@ -67,19 +67,34 @@ fn workspace_zones_and_sampling_predicates() {
     // free keeps boxes 0.10 m from a rack in the workspace, 0.04 m from one beyond it; a box on the rack
     // is free of it, one under it is not.
     let by_rack = bx("red_box", 0.44 + 0.16 + 0.025 + 0.07, -0.33, 0.0);
-    assert!(!free(&TableState::new([rack.clone(), by_rack.clone()]), &by_rack));
+    assert!(!free(
+        &TableState::new([rack.clone(), by_rack.clone()]),
+        &by_rack
+    ));
     let far_rack = ObjectState::rack(0.78, 0.0, 0.0);
     let by_far_rack = bx("red_box", 0.78 - 0.11 - 0.025 - 0.07, 0.3, 0.0);
-    assert!(free(&TableState::new([far_rack.clone(), by_far_rack.clone()]), &by_far_rack));
+    assert!(free(
+        &TableState::new([far_rack.clone(), by_far_rack.clone()]),
+        &by_far_rack
+    ));
     let on_rack = bx("red_box", 0.44, -0.33, 0.16);
-    assert!(free(&TableState::new([rack.clone(), on_rack.clone()]), &on_rack));
+    assert!(free(
+        &TableState::new([rack.clone(), on_rack.clone()]),
+        &on_rack
+    ));
     let beneath = bx("red_box", 0.44, -0.33, 0.0);
-    assert!(!free(&TableState::new([rack.clone(), beneath.clone()]), &beneath));
+    assert!(!free(
+        &TableState::new([rack.clone(), beneath.clone()]),
+        &beneath
+    ));
     // The hook counts as its L shape: a box in the L's inner corner, 5.5 cm from the handle and 8.5 cm
     // from the head, is free.
     let hook = ObjectState::hook(0.5, 0.0, 0.0);
     let in_corner = bx("red_box", 0.55, 0.1, 0.0);
-    assert!(free(&TableState::new([hook.clone(), in_corner.clone()]), &in_corner));
+    assert!(free(
+        &TableState::new([hook.clone(), in_corner.clone()]),
+        &in_corner
+    ));
     let touching = bx("red_box", 0.55, 0.08, 0.0);
     assert!(!free(&TableState::new([hook, touching.clone()]), &touching));
     let mut turned = near.clone();

@@ -131,7 +131,14 @@ fn tasks_carry_the_reference_propositions() {
     assert_eq!(rp1.skeleton[2], "pick(cyan_box)");
     assert_eq!(rp1.skeleton[5], "push(yellow_box, hook, rack)");
     for (task, props) in [
-        ("hook_reach_0", &["free(hook)", "free(blue_box)", "nonblocking(blue_box, rack)"][..]),
+        (
+            "hook_reach_0",
+            &[
+                "free(hook)",
+                "free(blue_box)",
+                "nonblocking(blue_box, rack)",
+            ][..],
+        ),
         (
             "hook_reach_1",
             &[
@@ -143,11 +150,24 @@ fn tasks_carry_the_reference_propositions() {
         ),
         (
             "hook_reach_2",
-            &["free(red_box)", "nonblocking(red_box, rack)", "nonblocking(red_box, cyan_box)"],
+            &[
+                "free(red_box)",
+                "nonblocking(red_box, rack)",
+                "nonblocking(red_box, cyan_box)",
+            ],
         ),
-        ("constrained_packing_0", &["free(yellow_box)", "free(red_box)"]),
-        ("constrained_packing_2", &["free(red_box)", "free(blue_box)"]),
-        ("lh_1", &["infront(yellow_box, rack)", "infront(blue_box, rack)"]),
+        (
+            "constrained_packing_0",
+            &["free(yellow_box)", "free(red_box)"],
+        ),
+        (
+            "constrained_packing_2",
+            &["free(red_box)", "free(blue_box)"],
+        ),
+        (
+            "lh_1",
+            &["infront(yellow_box, rack)", "infront(blue_box, rack)"],
+        ),
     ] {
         for p in props {
             assert!(has(task, p), "{task} lacks {p}");
@@ -201,6 +221,7 @@ fn skill_envs_sample_held_objects_and_run_one_step() {
             "on(blue_box, table)".into(),
         ],
         held: Some("red_box".into()),
+        held_config: vigil_envs::table::held::HeldConfig::default(),
         table: TableConfig::default(),
         sampler: SamplerConfig::default(),
     };
@@ -220,6 +241,9 @@ fn skill_envs_sample_held_objects_and_run_one_step() {
     );
     assert_eq!(step.reward, 1.0);
     assert!(env.step(&[0.0; 3]).is_err());
+    // Out of [-1, 1]: an error naming the value, not a silent clamp.
+    let msg = env.step(&[0.0, 0.0, 9.0, 0.0]).unwrap_err().to_string();
+    assert!(msg.contains("action[2] = 9"), "{msg}");
     // The hook in hand at a seeded handle grasp.
     let pull = SkillEnvConfig {
         primitive: Primitive::parse("pull(blue_box, hook)").unwrap(),
@@ -229,6 +253,7 @@ fn skill_envs_sample_held_objects_and_run_one_step() {
             "beyondworkspace(blue_box)".into(),
         ],
         held: Some("hook".into()),
+        held_config: vigil_envs::table::held::HeldConfig::default(),
         table: TableConfig::default(),
         sampler: SamplerConfig::default(),
     };

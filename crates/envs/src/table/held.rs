@@ -92,7 +92,9 @@ impl ActionBox {
     }
 
     fn volume(&self) -> f64 {
-        (0..4).map(|i| (self.high[i] - self.low[i]).max(0.0)).product()
+        (0..4)
+            .map(|i| (self.high[i] - self.low[i]).max(0.0))
+            .product()
     }
 }
 
@@ -140,14 +142,19 @@ pub fn grasp_region(object: &ObjectState) -> Vec<ActionBox> {
         }
         ObjectKind::Hook => {
             let r = HOOK_RADIUS + s;
-            let half_window = ((GRIPPER_OPENING - 2.0 * HOOK_RADIUS) / 0.4).asin() + REGION_SLACK_RAD;
+            let half_window =
+                ((GRIPPER_OPENING - 2.0 * HOOK_RADIUS) / 0.4).asin() + REGION_SLACK_RAD;
             hook_segments()
                 .iter()
                 .map(|(a, b)| {
                     let axis = (b[1] - a[1]).atan2(b[0] - a[0]);
                     // The fingers close along the gripper's y: across the segment when the gripper's
                     // yaw is the segment's direction (mod pi). Pick the representative in range.
-                    let centre = if axis.abs() < FRAC_PI_4 { 0.0 } else { FRAC_PI_2 };
+                    let centre = if axis.abs() < FRAC_PI_4 {
+                        0.0
+                    } else {
+                        FRAC_PI_2
+                    };
                     make(
                         [a[0].min(b[0]) - r, a[0].max(b[0]) + r],
                         [a[1].min(b[1]) - r, a[1].max(b[1]) + r],
@@ -192,6 +199,9 @@ pub fn propose_pick(object: &ObjectState, proposal: PickProposal, rng: &mut impl
     }
 }
 
+/// A successful pick: the state it left and its action.
+pub type PickSuccess = (TableState, [f64; 4]);
+
 /// Runs `pick(object)` in `scene` with up to `tries` proposed actions; the first success's state and
 /// action, and the number of picks tried.
 ///
@@ -204,7 +214,7 @@ pub fn pick_in_scene(
     tries: usize,
     rng: &mut impl Rng,
     table: &TableConfig,
-) -> Result<(Option<(TableState, [f64; 4])>, usize)> {
+) -> Result<(Option<PickSuccess>, usize)> {
     let obj = scene.object(object).ok_or_else(|| EnvError::InvalidSpec {
         what: object.to_owned(),
         reason: format!(

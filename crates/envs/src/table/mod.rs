@@ -91,8 +91,8 @@ pub use primitive::{
     parse_plan,
 };
 pub use render::render;
-pub use state::{Grasp, ObjectKind, ObjectState, Pose3, TableState};
 pub use state::HOOK_HANDLE_Y;
+pub use state::{Grasp, ObjectKind, ObjectState, Pose3, TableState};
 
 use state::{HOOK_HANDLE_LENGTH, HOOK_HEAD_LENGTH};
 

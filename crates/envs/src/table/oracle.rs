@@ -25,10 +25,10 @@ use serde::{Deserialize, Serialize};
 
 use super::held::{PickProposal, propose_pick};
 use super::predicates::{infront, inworkspace};
+use super::primitive::tool_hook_poses;
 use super::sampler::{SamplerConfig, sample_scene};
 use super::state::{ObjectKind, TableState};
 use super::tasks::Task;
-use super::primitive::tool_hook_poses;
 use super::{Primitive, TableConfig, execute, parse_plan};
 use crate::{EnvError, Result};
 
@@ -106,9 +106,7 @@ pub fn oracle_plans(task: &Task, state: &TableState) -> Result<Vec<Vec<Primitive
             let (name, args) = super::predicates::parse_proposition(p)?;
             match (name.as_str(), args.as_slice()) {
                 ("on", [x, t]) if t == "rack" => {
-                    let o = state
-                        .object(x)
-                        .ok_or_else(|| bad(p, "unknown object"))?;
+                    let o = state.object(x).ok_or_else(|| bad(p, "unknown object"))?;
                     if inworkspace(o) {
                         near.push(x.clone());
                     } else {
@@ -116,7 +114,12 @@ pub fn oracle_plans(task: &Task, state: &TableState) -> Result<Vec<Vec<Primitive
                     }
                 }
                 ("under", [x, r]) if r == "rack" => pushes.push(x.clone()),
-                _ => return Err(bad(p, "the oracle plans only on(x, rack) and under(x, rack)")),
+                _ => {
+                    return Err(bad(
+                        p,
+                        "the oracle plans only on(x, rack) and under(x, rack)",
+                    ));
+                }
             }
         }
         let mut steps = Vec::new();
@@ -147,7 +150,10 @@ pub fn oracle_plans(task: &Task, state: &TableState) -> Result<Vec<Vec<Primitive
         }
     }
     if plans.is_empty() {
-        return Err(bad(&task.name, "the task has neither a skeleton nor a goal"));
+        return Err(bad(
+            &task.name,
+            "the task has neither a skeleton nor a goal",
+        ));
     }
     // Stable: equally long plans keep the goal's order.
     plans.sort_by_key(Vec::len);
@@ -155,7 +161,10 @@ pub fn oracle_plans(task: &Task, state: &TableState) -> Result<Vec<Vec<Primitive
         .iter()
         .map(|steps| {
             if steps.iter().any(|s| s.contains("hook")) && state.object("hook").is_none() {
-                return Err(bad(&task.name, "the plan needs the hook, which is not in the scene"));
+                return Err(bad(
+                    &task.name,
+                    "the plan needs the hook, which is not in the scene",
+                ));
             }
             parse_plan(&steps.join(" "))
         })
@@ -316,9 +325,8 @@ fn tool_may_work(
     };
     let at = |t: f64| {
         let mut h = hook.clone();
-        h.pose.position = [0, 1, 2].map(|k| {
-            reach.position[k] + t * (end.position[k] - reach.position[k])
-        });
+        h.pose.position =
+            [0, 1, 2].map(|k| reach.position[k] + t * (end.position[k] - reach.position[k]));
         h.pose.rotation = reach.rotation;
         h.part_footprints()
     };

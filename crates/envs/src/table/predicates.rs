@@ -26,7 +26,8 @@
 //!   objects within 0.1 rad of their zone's angle, pi/2 for the rack in the workspace, and never checks it).
 
 use super::state::{
-    ObjectKind, ObjectState, PRE_POSE_Z, TableState, rect_distance, rects_intersect, segment_hits_polygon,
+    ObjectKind, ObjectState, PRE_POSE_Z, TableState, rect_distance, rects_intersect,
+    segment_hits_polygon,
 };
 
 /// Workspace: `x >= WORKSPACE_MIN_X` and `|xy| < WORKSPACE_MAX_RADIUS`.
@@ -163,8 +164,8 @@ pub fn nonblocking(a: &ObjectState, b: &ObjectState) -> bool {
 fn free_distance(state: &TableState, a: &ObjectState, b: &ObjectState) -> Option<f64> {
     use ObjectKind::{Box, Hook, Rack};
     let d = match (a.kind, b.kind) {
-        (Box, Box) | (Box, Hook) | (Hook, Box) => 0.05,
-        (Box, Rack) | (Rack, Box) | (Hook, Rack) | (Rack, Hook) => 0.10,
+        (Box, Box | Hook) | (Hook, Box) => 0.05,
+        (Box | Hook, Rack) | (Rack, Box | Hook) => 0.10,
         _ => return None,
     };
     let racks = || state.objects.iter().filter(|o| o.kind == Rack);

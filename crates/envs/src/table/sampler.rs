@@ -232,23 +232,24 @@ fn draw(
             None
         }
     });
-    let (x, y, bottom) = match support {
-        Some((r, on_top)) => {
-            let (lo, hi) = r.local_bounds();
-            let m = if on_top {
-                size[0].max(size[1]) / 2.0
-            } else {
-                size[0].max(size[1]) * std::f64::consts::FRAC_1_SQRT_2 + RACK_THICKNESS
-            };
-            let lx = rng.random_range((lo[0] + m)..(hi[0] - m).max(lo[0] + m + 1e-9));
-            let ly = rng.random_range((lo[1] + m)..(hi[1] - m).max(lo[1] + m + 1e-9));
-            let w = r.pose.transform_point([lx, ly, 0.0]);
-            (w[0], w[1], if on_top { r.max_z() } else { 0.0 })
-        }
-        None => {
-            let (xs, ys) = table_region(name, rack, positive);
-            (rng.random_range(xs[0]..xs[1]), rng.random_range(ys[0]..ys[1]), 0.0)
-        }
+    let (x, y, bottom) = if let Some((r, on_top)) = support {
+        let (lo, hi) = r.local_bounds();
+        let m = if on_top {
+            size[0].max(size[1]) / 2.0
+        } else {
+            size[0].max(size[1]) * std::f64::consts::FRAC_1_SQRT_2 + RACK_THICKNESS
+        };
+        let lx = rng.random_range((lo[0] + m)..(hi[0] - m).max(lo[0] + m + 1e-9));
+        let ly = rng.random_range((lo[1] + m)..(hi[1] - m).max(lo[1] + m + 1e-9));
+        let w = r.pose.transform_point([lx, ly, 0.0]);
+        (w[0], w[1], if on_top { r.max_z() } else { 0.0 })
+    } else {
+        let (xs, ys) = table_region(name, rack, positive);
+        (
+            rng.random_range(xs[0]..xs[1]),
+            rng.random_range(ys[0]..ys[1]),
+            0.0,
+        )
     };
     if name == "hook" {
         ObjectState::hook(x, y, yaw)

@@ -9,7 +9,9 @@ use vigil_core::{Env, Step};
 use super::held::{HeldConfig, sample_held_state};
 use super::sampler::{SamplerConfig, sample_scene};
 use super::state::TableState;
-use super::{Failure, POLICY_STATE_DIM, Primitive, TableConfig, check_action, execute, policy_state};
+use super::{
+    Failure, POLICY_STATE_DIM, Primitive, TableConfig, check_action, execute, policy_state,
+};
 use crate::{EnvError, Result};
 
 /// What a skill environment samples and runs.
