@@ -87,16 +87,17 @@ fn workspace_zones_and_sampling_predicates() {
         &TableState::new([rack.clone(), beneath.clone()]),
         &beneath
     ));
-    // The hook counts as its L shape: a box in the L's inner corner, 5.5 cm from the handle and 8.5 cm
-    // from the head, is free.
+    // The hook counts as its L shape: the hook is free of a box in its inner corner 5.5 cm from the
+    // handle and 8.5 cm from the head, not of one 3.5 cm from the handle.
     let hook = ObjectState::hook(0.5, 0.0, 0.0);
     let in_corner = bx("red_box", 0.55, 0.1, 0.0);
-    assert!(free(
-        &TableState::new([hook.clone(), in_corner.clone()]),
-        &in_corner
-    ));
+    assert!(free(&TableState::new([hook.clone(), in_corner]), &hook));
     let touching = bx("red_box", 0.55, 0.08, 0.0);
-    assert!(!free(&TableState::new([hook, touching.clone()]), &touching));
+    let crowded = TableState::new([hook.clone(), touching.clone()]);
+    assert!(!free(&crowded, &hook));
+    // As in the reference, a box on the table counts as "above" the 4 cm hook (min z > max z - 0.05),
+    // so the box itself is free.
+    assert!(free(&crowded, &touching));
     let mut turned = near.clone();
     turned.pose = Pose3::from_xyz_yaw(near.pose.position, 0.5);
     assert!(aligned(&near) && !aligned(&turned));

@@ -12,7 +12,7 @@
 //!   uniform actions conditioned on success (about 1 % of uniform actions grasp the hook, 3 % a box).
 //! - [`PickProposal::GraspRegion`] (default): uniform over [`grasp_region`], a union of boxes in action
 //!   space that contains every action that can grasp the object (its grasp point must lie on the object
-//!   and the fingers must close across it; 1 cm and 0.05 rad of slack). Uniform on a superset of the
+//!   and the fingers must close across it; 1 cm (boxes: 4 cm) and 0.05 rad of slack). Uniform on a superset of the
 //!   successful actions, conditioned on success, is the same distribution as the uniform proposal's, at
 //!   10-50x fewer tries. (Exact while the descending fingers do not nudge the object by more than the
 //!   slack; a test checks that uniform successes fall inside the region.)
@@ -98,14 +98,17 @@ impl ActionBox {
     }
 }
 
-/// Slack of the grasp region: position (metres) and yaw (radians).
+/// Slack of the grasp region: position (metres) and yaw (radians). A descending finger that lands on a
+/// box's edge can shove it a few centimetres under the grasp point, so boxes get more positional slack.
 const REGION_SLACK_M: f64 = 0.01;
+const BOX_SLACK_M: f64 = 0.04;
 const REGION_SLACK_RAD: f64 = 0.05;
 
 /// Disjoint boxes of normalised `pick(object)` actions outside which no pick of the upright `object` can
 /// succeed; the whole action space for an object that is not upright or cannot be grasped.
 ///
-/// - A box: the grasp point within the box (plus slack) in x, y, z; any yaw (the opening, 0.1 m, exceeds
+/// - A box: the grasp point within the box (plus 4 cm: a finger landing on its edge shoves it) in x,
+///   y, z; any yaw (the opening, 0.1 m, exceeds
 ///   every box's diagonal).
 /// - The hook: per segment (handle, head), the grasp point within the segment's capsule (plus slack) and
 ///   the gripper yaw within the window where the fingers close across it (`|sin(yaw - axis)| <= 0.15`,
@@ -132,7 +135,7 @@ pub fn grasp_region(object: &ObjectState) -> Vec<ActionBox> {
     };
     match object.kind {
         ObjectKind::Box => {
-            let h = object.size.map(|v| v / 2.0 + s);
+            let h = object.size.map(|v| v / 2.0 + BOX_SLACK_M);
             vec![make(
                 [-h[0], h[0]],
                 [-h[1], h[1]],

@@ -21,7 +21,9 @@
 //!   distance of `a` (box-box and box-hook 0.05 m, box-rack and hook-rack 0.10 m; 0.04 m when the rack is
 //!   beyond the workspace or either object is in front of the rack) unless `a` is above it. Held objects
 //!   and the table do not count. Distances are between 2-D footprints (the hook's: its handle and head as
-//!   two rectangles), where the reference measures closest points in 3-D.
+//!   two rectangles), where the reference measures closest points in 3-D. "Above" is the reference's
+//!   `min_z(a) > max_z(b) - 0.05`, so a box on the table is above the 4 cm hook: `free(box)` ignores the
+//!   hook, `free(hook)` does not ignore boxes (as in the reference).
 //! - `aligned(a)`: `a`'s yaw is within pi/12 of a multiple of pi/2 (our rule; the reference samples aligned
 //!   objects within 0.1 rad of their zone's angle, pi/2 for the rack in the workspace, and never checks it).
 
