@@ -1,5 +1,7 @@
-//! The vigil dataset format: the `LeRobot` v2.1 layout (`meta/*.json[l]` plus one parquet file per episode),
-//! written atomically, read back as typed columns, and validated with messages that name file, field and value.
+//! The vigil dataset format: the `LeRobot` layouts v3.0 (the default: many episodes per size-capped parquet
+//! file, episode metadata and tasks in parquet) and v2.1 (`meta/*.json[l]` plus one parquet file per episode),
+//! written atomically, read back as typed columns, converted into each other, and validated with messages that
+//! name file, field and value.
 //!
 //! # Brief overview
 //!
@@ -18,6 +20,8 @@
 //! * [`columns`] names every column vigil writes (one constant each).
 //! * [`validate`] checks everything and returns a [`ValidationReport`] listing each problem as a
 //!   [`DataError`], the crate's one error type.
+//! * [`Version`] names the layout ([`WriteOptions::version`] picks the one written; [`Dataset::version`] says
+//!   which was read); [`convert`] rewrites a dataset in the other one, atomically and resumably.
 //!
 //! The format is described in `docs/dataset-format.md` at the root of the repository.
 //!

@@ -206,24 +206,7 @@ pub fn validate(dir: impl AsRef<Path>) -> Result<ValidationReport> {
             return Ok(report);
         }
     };
-    let mut first_frame = 0_usize;
-    for (meta, location) in episodes.iter().zip(&locations) {
-        if let Some(episode) =
-            load_episode(&report.root, &info, meta, location, &mut report.problems)
-        {
-            report.episodes_checked += 1;
-            report.frames_checked += episode.len();
-            check_values(
-                &episode,
-                meta,
-                first_frame,
-                &info,
-                tasks.as_deref(),
-                &mut report.problems,
-            );
-        }
-        first_frame = first_frame.saturating_add(meta.length);
-    }
+    check_episodes(&mut report, &info, &episodes, &locations, tasks.as_deref());
     Ok(report)
 }
 
@@ -323,8 +306,26 @@ fn validate_v30(root: PathBuf, info: &Info, mut problems: Vec<DataError>) -> Val
     let Some(table) = table else {
         return report;
     };
+    check_episodes(
+        &mut report,
+        info,
+        &table.episodes,
+        &table.locations,
+        tasks.as_deref(),
+    );
+    report
+}
+
+/// Reads every episode's rows and checks their structure and values (both layouts).
+fn check_episodes(
+    report: &mut ValidationReport,
+    info: &Info,
+    episodes: &[EpisodeMeta],
+    locations: &[v30::Location],
+    tasks: Option<&[TaskMeta]>,
+) {
     let mut first_frame = 0_usize;
-    for (meta, location) in table.episodes.iter().zip(&table.locations) {
+    for (meta, location) in episodes.iter().zip(locations) {
         if let Some(episode) =
             load_episode(&report.root, info, meta, location, &mut report.problems)
         {
@@ -335,13 +336,12 @@ fn validate_v30(root: PathBuf, info: &Info, mut problems: Vec<DataError>) -> Val
                 meta,
                 first_frame,
                 info,
-                tasks.as_deref(),
+                tasks,
                 &mut report.problems,
             );
         }
         first_frame = first_frame.saturating_add(meta.length);
     }
-    report
 }
 
 /// Task indices must be `0..T-1` in order.

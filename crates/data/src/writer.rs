@@ -94,8 +94,12 @@ struct JournalEntry {
 /// * `add_episode` writes `data/chunk-XXX/episode_XXXXXX.parquet` as `<file>.tmp`, fsyncs it, renames it into
 ///   place, then appends one line (the episode's `episodes.jsonl` entry and its statistics) to the journal
 ///   and fsyncs the journal. An episode is complete exactly when its journal line is.
-/// * `finish` writes `meta/info.json`, `meta/tasks.jsonl`, `meta/episodes.jsonl` and
-///   `meta/episodes_stats.jsonl` into the staging directory, renames it to `dir`, and removes `dir/.vigil`.
+/// * In v3.0 (the default) each episode is staged the same way under `.vigil/staged/`, and `finish` first packs
+///   them into size-capped `data/chunk-XXX/file-XXX.parquet` files (one row group per episode), then writes the
+///   episode table, `meta/tasks.parquet`, `meta/stats.json` and `meta/info.json` (see `docs/dataset-format.md`).
+/// * In v2.1 `finish` writes `meta/info.json`, `meta/tasks.jsonl`, `meta/episodes.jsonl` and
+///   `meta/episodes_stats.jsonl`. Either way it then renames the staging directory to `dir` and removes
+///   `dir/.vigil`.
 ///   With `overwrite`, an existing `dir` is first renamed to `<dir>.replaced`, and deleted after the new one
 ///   is in place.
 /// * `resume(dir)` reopens `<dir>.partial/`: it keeps the journaled episodes, drops a torn last journal line,
