@@ -17,6 +17,8 @@ import subprocess
 import sys
 import time
 
+from vigil_datasets import read_episodes  # scripts/results/vigil_datasets.py
+
 VARIATIONS = ["default", "scale-id", "scale-ood", "mass-shift", "friction-shift"]
 SHIFT = {
     "default": "none (the training distribution)",
@@ -27,19 +29,6 @@ SHIFT = {
 }
 
 
-
-def read_episodes(dataset: str) -> list:
-    """Episode metadata of a vigil dataset: `meta/episodes.jsonl` (v2.1) or `meta/episodes/*/*.parquet` (v3.0)."""
-    jsonl = os.path.join(dataset, "meta", "episodes.jsonl")
-    if os.path.exists(jsonl):
-        with open(jsonl) as f:
-            return [json.loads(line) for line in f if line.strip()]
-    import glob
-    import pyarrow.parquet as pq
-    rows = []
-    for path in sorted(glob.glob(os.path.join(dataset, "meta", "episodes", "*", "*.parquet"))):
-        rows.extend(pq.read_table(path).to_pylist())
-    return rows
 
 def run_json(cmd):
     print(" ".join(cmd), file=sys.stderr)

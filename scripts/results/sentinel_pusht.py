@@ -12,6 +12,8 @@ import json
 import os
 import sys
 
+from vigil_datasets import read_episodes  # scripts/results/vigil_datasets.py
+
 OUT = "results/sentinel-pusht"
 
 
@@ -32,19 +34,6 @@ def env_detection(report, score):
     mean = sum(v) / len(v)
     return {"mean": mean, "std": (sum((x - mean) ** 2 for x in v) / len(v)) ** 0.5}
 
-
-def read_episodes(dataset: str) -> list:
-    """Episode metadata of a vigil dataset: `meta/episodes.jsonl` (v2.1) or `meta/episodes/*/*.parquet` (v3.0)."""
-    jsonl = os.path.join(dataset, "meta", "episodes.jsonl")
-    if os.path.exists(jsonl):
-        with open(jsonl) as f:
-            return [json.loads(line) for line in f if line.strip()]
-    import glob
-    import pyarrow.parquet as pq
-    rows = []
-    for path in sorted(glob.glob(os.path.join(dataset, "meta", "episodes", "*", "*.parquet"))):
-        rows.extend(pq.read_table(path).to_pylist())
-    return rows
 
 
 def main() -> int:

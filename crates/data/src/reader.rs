@@ -398,6 +398,13 @@ fn read_text(path: &Path) -> Result<String> {
     })
 }
 
+/// A JSON value as an index (a non-negative integer that fits `usize`), or `None`.
+pub(crate) fn as_index(value: Option<&Value>) -> Option<usize> {
+    value
+        .and_then(Value::as_u64)
+        .and_then(|v| usize::try_from(v).ok())
+}
+
 /// Reads `meta/episodes_stats.jsonl`; feature entries that are not numeric arrays are left out.
 pub(crate) fn read_stats(path: &Path) -> Result<Vec<EpisodeStats>> {
     let lines: Vec<Value> = read_jsonl(path)?;
@@ -411,10 +418,7 @@ pub(crate) fn read_stats(path: &Path) -> Result<Vec<EpisodeStats>> {
                 .map_or_else(|| "missing".to_owned(), Value::to_string),
             reason: reason.to_owned(),
         };
-        let episode_index = line
-            .get("episode_index")
-            .and_then(Value::as_u64)
-            .and_then(|v| usize::try_from(v).ok())
+        let episode_index = as_index(line.get("episode_index"))
             .ok_or_else(|| invalid("episode_index", "must be a non-negative integer"))?;
         let stats = line
             .get("stats")

@@ -33,6 +33,7 @@ use serde_json::{Map, Value, json};
 use crate::arrow_io::{ParquetFileWriter, json_value, read_parquet};
 use crate::error::{DataError, Result};
 use crate::fsutil::{self, write_atomic};
+use crate::reader::as_index;
 use crate::spec::{
     EpisodeMeta, EpisodeStats, FeatureSpec, FeatureStats, Info, TaskMeta, format_path_template,
 };
@@ -186,11 +187,9 @@ pub(crate) fn read_episode_table(
                 reason: reason.to_owned(),
             };
             let index = |column: &str| -> Result<usize> {
-                let value = map.get(column);
-                value
-                    .and_then(Value::as_u64)
-                    .and_then(|v| usize::try_from(v).ok())
-                    .ok_or_else(|| invalid(column, value, "must be a non-negative integer"))
+                as_index(map.get(column)).ok_or_else(|| {
+                    invalid(column, map.get(column), "must be a non-negative integer")
+                })
             };
             let episode_index = index("episode_index")?;
             let expected = table.episodes.len();
@@ -316,10 +315,7 @@ pub(crate) fn read_tasks(path: &Path) -> Result<Vec<TaskMeta>> {
                 .map_or_else(|| "missing".to_owned(), Value::to_string),
             reason: reason.to_owned(),
         };
-        let task_index = map
-            .get("task_index")
-            .and_then(Value::as_u64)
-            .and_then(|v| usize::try_from(v).ok())
+        let task_index = as_index(map.get("task_index"))
             .ok_or_else(|| invalid("task_index", "must be a non-negative integer"))?;
         let column = ["task", PANDAS_INDEX_COLUMN]
             .into_iter()
@@ -444,11 +440,12 @@ pub(crate) fn write(input: WriteInput<'_>) -> Result<()> {
         writer.finish()?;
     }
 
-    write_episode_table(staging, &input, &locations)?;
+    let feature_stats = episode_feature_stats(&input);
+    write_episode_table(staging, &input, &locations, &feature_stats)?;
     write_tasks(&staging.join(TASKS_PARQUET_PATH), input.tasks)?;
     write_atomic(
         &staging.join(STATS_JSON_PATH),
-        &crate::writer::to_pretty_json_bytes(&dataset_stats_json(&input)),
+        &crate::writer::to_pretty_json_bytes(&dataset_stats_json(&feature_stats)),
     )?;
     let mut info = input.info;
     crate::spec::Version::V3_0
@@ -482,21 +479,41 @@ fn number(v: f64) -> Value {
     }
 }
 
-/// `meta/stats.json`: each feature's statistics aggregated over the episodes, as `LeRobot` aggregates them.
-fn dataset_stats_json(input: &WriteInput<'_>) -> Value {
-    let mut out = Map::new();
+/// The statistics of one feature in every episode, parsed once from the journaled JSON.
+struct FeatureColumnStats<'a> {
+    name: &'a str,
+    /// The shape of each statistic ([`stats::stats_shape_v30`]).
+    shape: Vec<usize>,
+    /// One entry per episode.
+    parts: Vec<FeatureStats>,
+}
+
+/// The features that every episode has statistics of (of the v3.0 shape), with those statistics.
+fn episode_feature_stats<'a>(input: &WriteInput<'a>) -> Vec<FeatureColumnStats<'a>> {
+    let mut out = Vec::new();
     for (name, feature) in input.features {
+        let shape = stats::stats_shape_v30(feature);
+        let per_row = shape.iter().product::<usize>();
         let parts: Vec<FeatureStats> = input
             .episodes
             .iter()
             .filter_map(|(_, s)| s.get(name).and_then(FeatureStats::from_json))
+            .filter(|p| p.mean.len() == per_row)
             .collect();
-        if parts.len() != input.episodes.len() {
-            continue;
+        if parts.len() == input.episodes.len() && !parts.is_empty() {
+            out.push(FeatureColumnStats { name, shape, parts });
         }
-        let refs: Vec<&FeatureStats> = parts.iter().collect();
+    }
+    out
+}
+
+/// `meta/stats.json`: each feature's statistics aggregated over the episodes, as `LeRobot` aggregates them.
+fn dataset_stats_json(features: &[FeatureColumnStats<'_>]) -> Value {
+    let mut out = Map::new();
+    for f in features {
+        let refs: Vec<&FeatureStats> = f.parts.iter().collect();
         if let Some(all) = stats::aggregate(&refs) {
-            out.insert(name.clone(), all.to_json(&stats::stats_shape_v30(feature)));
+            out.insert(f.name.to_owned(), all.to_json(&f.shape));
         }
     }
     Value::Object(out)
@@ -564,6 +581,7 @@ fn write_episode_table(
     staging: &Path,
     input: &WriteInput<'_>,
     locations: &[(usize, usize, usize, usize)],
+    feature_stats: &[FeatureColumnStats<'_>],
 ) -> Result<()> {
     let path = staging.join(
         format_path_template(EPISODES_FILE, &[("chunk_index", 0), ("file_index", 0)]).map_err(
@@ -661,19 +679,8 @@ fn write_episode_table(
     }
 
     // stats/<feature>/<stat>, for every feature all episodes have statistics of.
-    for (name, feature) in input.features {
-        let parts: Vec<FeatureStats> = episodes
-            .iter()
-            .filter_map(|(_, s)| s.get(name).and_then(FeatureStats::from_json))
-            .collect();
-        if parts.len() != episodes.len() || parts.is_empty() {
-            continue;
-        }
-        let shape = stats::stats_shape_v30(feature);
+    for FeatureColumnStats { name, shape, parts } in feature_stats {
         let per_row = shape.iter().product::<usize>();
-        if parts.iter().any(|p| p.mean.len() != per_row) {
-            continue;
-        }
         let stat = |key: &str,
                     pick: &dyn Fn(&FeatureStats) -> Option<&Vec<f64>>|
          -> Result<Option<(String, ArrayRef)>> {
@@ -685,7 +692,7 @@ fn write_episode_table(
             values
                 .map(|values| {
                     let leaf: ArrayRef = Arc::new(Float64Array::from(values));
-                    Ok((format!("stats/{name}/{key}"), list_column(leaf, &shape)?))
+                    Ok((format!("stats/{name}/{key}"), list_column(leaf, shape)?))
                 })
                 .transpose()
         };

@@ -253,13 +253,11 @@ impl DiffusionPolicy {
         rng: &mut impl rand::Rng,
     ) -> Result<ChunkBatch, PolicyError> {
         let _span = tracing::debug_span!("diffusion_sample", batch, sampler = ?sampler).entered();
-        let cond = self.embed_observation(obs_window)?;
         let (h, a) = (self.config.horizon, self.config.action_dim);
-        let mut x: Vec<f32> = (0..batch * h * a)
+        let noise: Vec<f32> = (0..batch * h * a)
             .map(|_| rng.sample::<f32, _>(StandardNormal))
             .collect();
-        let start = self.schedule.len() - 1;
-        self.denoise(&mut x, &cond, batch, sampler, start, rng)?;
+        let mut x = self.denoise_from_noise(obs_window, &noise, batch, sampler, rng)?;
         self.config.action_normalizer.unnormalize(&mut x);
         Ok(ChunkBatch::new(x, batch, h, a)?)
     }
