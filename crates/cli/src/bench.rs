@@ -11,6 +11,10 @@ use serde_json::json;
 
 use crate::util::print_json;
 
+// `vigil bench skills` lives beside this file (`src/bench_skills.rs`).
+#[path = "bench_skills.rs"]
+mod bench_skills;
+
 /// Benchmarks.
 #[derive(Debug, Subcommand)]
 pub enum Command {
@@ -30,6 +34,10 @@ pub enum Command {
     /// sampling time at the same step, and against the NumPy reference implementation (through the
     /// monitor venv, `bash scripts/monitor/setup.sh`) in the same run.
     Stac(StacArgs),
+    /// The skill library's networks: 8-head Q-ensemble and dynamics MLP inference at the CEM batch and
+    /// their training steps, against PyTorch (CPU, through the torch venv) on the same networks and
+    /// batches in paired runs, plus PyTorch's check of vigil's forward and backward.
+    Skills(bench_skills::SkillsArgs),
 }
 
 /// `vigil bench stac` options.
@@ -192,6 +200,7 @@ pub fn run(command: Command) -> anyhow::Result<ExitCode> {
         Command::Dp(args) => return crate::bench_dp::run(&args),
         Command::Llm(args) => return run_llm(&args),
         Command::Stac(args) => return run_stac(&args),
+        Command::Skills(args) => return bench_skills::run(&args),
     };
     run_pusht(&args)
 }

@@ -14,6 +14,7 @@ mod monitor_vlm;
 mod policy;
 mod pusht;
 mod quickstart;
+mod skills;
 mod table;
 mod util;
 
@@ -51,6 +52,9 @@ enum Command {
     /// The table domain (STAP, Text2Motion): tasks, sampled scenes, executing plans.
     #[command(subcommand)]
     Table(table::Command),
+    /// The skill library of the table domain: training data (and, next, models and their evaluation).
+    #[command(subcommand)]
+    Skills(skills::Command),
     /// Collect demonstrations with a scripted expert.
     #[command(subcommand)]
     Collect(collect::CollectCommand),
@@ -104,6 +108,7 @@ fn run(command: Command) -> anyhow::Result<ExitCode> {
         Command::Dataset(c) => dataset::run(c),
         Command::Pusht(c) => pusht::run(c),
         Command::Table(c) => table::run(c),
+        Command::Skills(c) => skills::run(c),
         Command::Collect(c) => collect::run_collect(c),
         Command::Expert(c) => collect::run_expert(c),
         Command::Train(c) => policy::run_train(c),

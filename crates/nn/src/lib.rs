@@ -2,6 +2,9 @@
 //!
 //! - [`unet::ConditionalUnet1D`] (config [`unet::UnetConfig`]): diffusion policy's 1-D temporal U-Net,
 //!   forward and backward, its values in a [`params::ParamSet`] (PyTorch names and layouts on disk).
+//! - [`mlp::Mlp`] (config [`mlp::MlpConfig`]): ReLU MLPs and ensembles of them (`[B, in] -> [H, B, out]`,
+//!   every head in one call), forward and backward (parameters and input), for the skill library's
+//!   Q-ensembles, actors and dynamics; PyTorch names and layouts on disk.
 //! - [`scheduler::NoiseSchedule`] (config [`scheduler::ScheduleConfig`]): the DDPM noise schedule and
 //!   the DDPM / DDIM reverse steps ([`scheduler::Sampler`]).
 //! - [`optim::AdamW`], [`optim::CosineSchedule`], [`optim::Ema`]: training utilities whose state is
@@ -11,6 +14,7 @@
 
 use std::path::{Path, PathBuf};
 
+pub mod mlp;
 pub mod normalizer;
 pub mod ops;
 pub mod optim;
@@ -43,6 +47,14 @@ pub enum NnError {
     /// A checkpoint lacks a tensor the model needs.
     #[error("{file}: tensor {name} is missing (does the config beside it match the weights?)")]
     MissingTensor {
+        /// The file.
+        file: PathBuf,
+        /// The tensor.
+        name: String,
+    },
+    /// A checkpoint holds a tensor the model does not have (it was written for another config).
+    #[error("{file}: unexpected tensor {name} (does the config beside it match the weights?)")]
+    UnexpectedTensor {
         /// The file.
         file: PathBuf,
         /// The tensor.

@@ -38,6 +38,43 @@ pub fn matmul(
     n: usize,
     beta: f32,
 ) {
+    product(a, ta, b, tb, c, [m, k, n], beta, true);
+}
+
+/// [`matmul`] on the calling thread only, whatever the size: for products that are themselves units of
+/// a parallel loop (one head and one block of rows of [`crate::mlp::Mlp`]), where a nested split would
+/// only add scheduling. Same arguments as [`matmul`].
+///
+/// # Panics
+/// If a buffer is shorter than its shape says (a programming error inside this crate).
+#[allow(clippy::too_many_arguments, clippy::many_single_char_names)]
+pub fn matmul_serial(
+    a: &[f32],
+    ta: bool,
+    b: &[f32],
+    tb: bool,
+    c: &mut [f32],
+    m: usize,
+    k: usize,
+    n: usize,
+    beta: f32,
+) {
+    product(a, ta, b, tb, c, [m, k, n], beta, false);
+}
+
+/// The one call into `gemm`, behind [`matmul`] and [`matmul_serial`]; `may_split` lets a large product
+/// run on the rayon pool.
+#[allow(clippy::too_many_arguments, clippy::many_single_char_names)]
+fn product(
+    a: &[f32],
+    ta: bool,
+    b: &[f32],
+    tb: bool,
+    c: &mut [f32],
+    [m, k, n]: [usize; 3],
+    beta: f32,
+    may_split: bool,
+) {
     assert!(
         a.len() >= m * k && b.len() >= k * n && c.len() >= m * n,
         "matmul buffer shorter than its shape"
@@ -54,7 +91,7 @@ pub fn matmul(
     let (a_rs, a_cs) = if ta { (1, m as isize) } else { (k as isize, 1) };
     let (b_rs, b_cs) = if tb { (1, k as isize) } else { (n as isize, 1) };
     let threads = rayon::current_num_threads();
-    let parallelism = if m * n * k >= GEMM_PAR_MIN && threads > 1 {
+    let parallelism = if may_split && m * n * k >= GEMM_PAR_MIN && threads > 1 {
         gemm::Parallelism::Rayon(threads)
     } else {
         gemm::Parallelism::None
@@ -95,6 +132,24 @@ pub fn add_bias(x: &mut [f32], bias: &[f32]) {
         for (v, b) in row.iter_mut().zip(bias) {
             *v += b;
         }
+    }
+}
+
+/// Adds `bias` (`[n]`) to every row of `x` (`[rows, n]`) and applies ReLU, in one pass.
+pub fn add_bias_relu(x: &mut [f32], bias: &[f32]) {
+    let n = bias.len();
+    for row in x.chunks_exact_mut(n) {
+        for (v, b) in row.iter_mut().zip(bias) {
+            *v = (*v + b).max(0.0);
+        }
+    }
+}
+
+/// ReLU's backward from its output: `grad[i] = 0` where `post[i] <= 0` (the input was not positive),
+/// as PyTorch's `threshold_backward` does.
+pub fn relu_backward(grad: &mut [f32], post: &[f32]) {
+    for (g, &p) in grad.iter_mut().zip(post) {
+        *g = if p > 0.0 { *g } else { 0.0 };
     }
 }
 

@@ -1,6 +1,7 @@
 //! AdamW, the cosine learning-rate schedule with linear warm-up, and the EMA of weights, with their
 //! state as plain buffers so that a checkpoint restores them exactly.
 
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::params::ParamSet;
@@ -80,27 +81,63 @@ impl AdamW {
     }
 
     /// One update with learning rate `lr`.
+    ///
+    /// Elementwise in one pass per tensor (the compiler vectorises it), large tensors split over the
+    /// rayon pool; each value's arithmetic is the same whatever the split.
     pub fn update(&mut self, params: &mut ParamSet, grads: &[Vec<f32>], lr: f64) {
         self.step += 1;
         let c = &self.config;
         let t = self.step as i32;
         let bc1 = 1.0 - c.beta1.powi(t);
         let bc2 = 1.0 - c.beta2.powi(t);
-        let (b1, b2) = (c.beta1 as f32, c.beta2 as f32);
-        let step_size = (lr / bc1) as f32;
-        let bc2_sqrt = bc2.sqrt() as f32;
-        let decay = (1.0 - lr * c.weight_decay) as f32;
-        let eps = c.eps as f32;
+        let k = AdamStep {
+            b1: c.beta1 as f32,
+            b2: c.beta2 as f32,
+            step_size: (lr / bc1) as f32,
+            bc2_sqrt: bc2.sqrt() as f32,
+            decay: (1.0 - lr * c.weight_decay) as f32,
+            eps: c.eps as f32,
+        };
         for (i, g) in grads.iter().enumerate() {
             let p = params.get_mut(i);
             let (m, v) = (&mut self.m[i], &mut self.v[i]);
-            for j in 0..p.len() {
-                p[j] *= decay;
-                m[j] = b1 * m[j] + (1.0 - b1) * g[j];
-                v[j] = b2 * v[j] + (1.0 - b2) * g[j] * g[j];
-                let denom = v[j].sqrt() / bc2_sqrt + eps;
-                p[j] -= step_size * m[j] / denom;
+            if p.len() >= PAR_MIN {
+                p.par_chunks_mut(PAR_CHUNK)
+                    .zip(g.par_chunks(PAR_CHUNK))
+                    .zip(m.par_chunks_mut(PAR_CHUNK))
+                    .zip(v.par_chunks_mut(PAR_CHUNK))
+                    .for_each(|(((p, g), m), v)| k.apply(p, g, m, v));
+            } else {
+                k.apply(p, g, m, v);
             }
+        }
+    }
+}
+
+/// Tensors at least this long are updated in parallel chunks of [`PAR_CHUNK`].
+const PAR_MIN: usize = 1 << 15;
+const PAR_CHUNK: usize = 1 << 13;
+
+/// The constants of one AdamW step.
+#[derive(Debug, Clone, Copy)]
+struct AdamStep {
+    b1: f32,
+    b2: f32,
+    step_size: f32,
+    bc2_sqrt: f32,
+    decay: f32,
+    eps: f32,
+}
+
+impl AdamStep {
+    fn apply(self, p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32]) {
+        let (b1, b2) = (self.b1, self.b2);
+        for (((p, &g), m), v) in p.iter_mut().zip(g).zip(m.iter_mut()).zip(v.iter_mut()) {
+            *p *= self.decay;
+            *m = b1 * *m + (1.0 - b1) * g;
+            *v = b2 * *v + (1.0 - b2) * g * g;
+            let denom = v.sqrt() / self.bc2_sqrt + self.eps;
+            *p -= self.step_size * *m / denom;
         }
     }
 }

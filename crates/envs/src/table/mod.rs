@@ -77,6 +77,7 @@ pub mod oracle;
 mod physics;
 pub mod predicates;
 pub mod primitive;
+pub mod proposal;
 pub mod render;
 pub mod sampler;
 pub mod skill_env;

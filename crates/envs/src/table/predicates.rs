@@ -294,7 +294,10 @@ pub fn holds(state: &TableState, proposition: &str) -> crate::Result<bool> {
 }
 
 /// Splits `name(a, b)` into its name and arguments (trimmed; spaces inside names become `_`).
-pub(crate) fn parse_proposition(text: &str) -> crate::Result<(String, Vec<String>)> {
+///
+/// # Errors
+/// [`crate::EnvError::InvalidSpec`] for malformed text.
+pub fn parse_proposition(text: &str) -> crate::Result<(String, Vec<String>)> {
     let bad = |reason: &str| crate::EnvError::InvalidSpec {
         what: text.to_owned(),
         reason: reason.to_owned(),

@@ -1,0 +1,304 @@
+//! `vigil skills generate|merge|train`: the skill library's training data and models (issue 14).
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use anyhow::{Context as _, bail};
+use clap::Subcommand;
+use serde_json::json;
+use vigil_skills::Skill;
+use vigil_skills::data::SkillData;
+use vigil_skills::generate::{GenerateConfig, RunOptions, generate, merge};
+use vigil_skills::train::{TrainConfig, train};
+
+use crate::util::print_json;
+
+/// Skill-library commands.
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Generate training tuples for one skill or all four (into OUT/<skill>/): contexts from the 16
+    /// tasks, a uniform + object-relative proposal mixture, simulated labels. Resumable; shardable.
+    Generate {
+        /// `pick`, `place`, `pull`, `push` or `all`.
+        #[arg(long, default_value = "all")]
+        skill: String,
+        /// Output directory (one sub-directory per skill).
+        #[arg(long)]
+        out: PathBuf,
+        /// Scenes per skill (each gives --actions-per-scene tuples). Default: 40,000.
+        #[arg(long)]
+        scenes: Option<usize>,
+        /// Actions executed per scene. Default: 8.
+        #[arg(long)]
+        actions_per_scene: Option<usize>,
+        /// Scenes per chunk file. Default: 250.
+        #[arg(long)]
+        scenes_per_chunk: Option<usize>,
+        /// Probability of a uniform action (the rest: object-relative). Default: pick/place 0.3,
+        /// pull/push 0.15.
+        #[arg(long)]
+        uniform_share: Option<f64>,
+        /// Seed.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// This process's shard `i/n` (chunks k with k % n == i); merge the shard directories after.
+        #[arg(long, default_value = "0/1")]
+        shard: String,
+        /// Continue an interrupted run in OUT (same config).
+        #[arg(long)]
+        resume: bool,
+        /// Worker threads (default: all cores).
+        #[arg(long)]
+        threads: Option<usize>,
+        /// Print JSON.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Train one skill's models (or all four's) from DATA/<skill>/ into OUT/<skill>/: the Q-ensemble,
+    /// the actor, the dynamics. Resumes an interrupted run in OUT (same recipe and data).
+    Train {
+        /// `pick`, `place`, `pull`, `push` or `all`.
+        #[arg(long, default_value = "all")]
+        skill: String,
+        /// Dataset directory (of `vigil skills generate`, one sub-directory per skill).
+        #[arg(long)]
+        data: PathBuf,
+        /// Model directory (one sub-directory per skill).
+        #[arg(long)]
+        out: PathBuf,
+        /// Recipe JSON (a `TrainConfig`; missing fields are errors). Default: the scaled recipe.
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// Multiply every stage's steps by this factor (after --config), e.g. 0.1 for a quick run.
+        #[arg(long)]
+        steps_scale: Option<f64>,
+        /// Use at most this many training tuples (learning curves).
+        #[arg(long)]
+        max_train_tuples: Option<usize>,
+        /// Seed.
+        #[arg(long)]
+        seed: Option<u64>,
+        /// Worker threads (default: all cores).
+        #[arg(long)]
+        threads: Option<usize>,
+        /// Print JSON.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Merge shard directories of one skill into OUT (same config); writes the summary when complete.
+    Merge {
+        /// Output directory (of one skill).
+        #[arg(long)]
+        out: PathBuf,
+        /// Shard directories (of the same skill).
+        #[arg(required = true)]
+        inputs: Vec<PathBuf>,
+        /// Print JSON.
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+fn parse_shard(text: &str) -> anyhow::Result<(usize, usize)> {
+    let (i, n) = text
+        .split_once('/')
+        .with_context(|| format!("--shard `{text}`: expected i/n, e.g. 0/4"))?;
+    let (i, n): (usize, usize) = (
+        i.trim()
+            .parse()
+            .with_context(|| format!("--shard `{text}`: `{i}` is not a number"))?,
+        n.trim()
+            .parse()
+            .with_context(|| format!("--shard `{text}`: `{n}` is not a number"))?,
+    );
+    if n == 0 || i >= n {
+        bail!("--shard `{text}`: needs 0 <= i < n");
+    }
+    Ok((i, n))
+}
+
+fn parse_skills(text: &str) -> anyhow::Result<Vec<Skill>> {
+    Ok(if text == "all" {
+        Skill::ALL.to_vec()
+    } else {
+        vec![Skill::parse(text)?]
+    })
+}
+
+fn train_config(
+    path: Option<&PathBuf>,
+    steps_scale: Option<f64>,
+    max_train_tuples: Option<usize>,
+    seed: Option<u64>,
+) -> anyhow::Result<TrainConfig> {
+    let mut config = match path {
+        Some(p) => {
+            let text =
+                std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
+            serde_json::from_str(&text).with_context(|| format!("{}: not a TrainConfig", p.display()))?
+        }
+        None => TrainConfig::default(),
+    };
+    if let Some(f) = steps_scale {
+        if !(f > 0.0 && f.is_finite()) {
+            bail!("--steps-scale {f}: must be positive");
+        }
+        for s in [&mut config.q, &mut config.actor, &mut config.dynamics] {
+            s.steps = ((s.steps as f64 * f).round() as u64).max(1);
+            s.warmup_steps = ((s.warmup_steps as f64 * f).round() as u64).min(s.steps / 2);
+        }
+        config.checkpoint_every = config.checkpoint_every.min(config.q.steps.max(1));
+        config.eval_every = config.eval_every.min(config.q.steps.max(1));
+    }
+    if max_train_tuples.is_some() {
+        config.max_train_tuples = max_train_tuples;
+    }
+    if let Some(s) = seed {
+        config.seed = s;
+    }
+    Ok(config)
+}
+
+/// Runs a skills command.
+pub fn run(command: Command) -> anyhow::Result<ExitCode> {
+    match command {
+        Command::Train {
+            skill,
+            data,
+            out,
+            config,
+            steps_scale,
+            max_train_tuples,
+            seed,
+            threads,
+            json,
+        } => {
+            let config = train_config(config.as_ref(), steps_scale, max_train_tuples, seed)?;
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads.unwrap_or(0))
+                .build()
+                .context("building the worker pool")?;
+            let mut reports = Vec::new();
+            for s in parse_skills(&skill)? {
+                let dir = data.join(s.name());
+                let dataset = SkillData::open(&dir, Some(s))
+                    .with_context(|| format!("opening the {s} data in {}", dir.display()))?;
+                let mut last = std::time::Instant::now();
+                let report = pool
+                    .install(|| {
+                        train(&dataset, &out, &config, |p| {
+                            if !json && (last.elapsed().as_secs() >= 30 || p.step == p.steps) {
+                                last = std::time::Instant::now();
+                                eprintln!(
+                                    "{s} {}: step {}/{} loss {:.4}",
+                                    p.stage.name(),
+                                    p.step,
+                                    p.steps,
+                                    p.loss
+                                );
+                            }
+                            true
+                        })
+                    })
+                    .with_context(|| format!("training {s} into {}", out.display()))?;
+                if !json {
+                    eprintln!(
+                        "{s}: trained in {:.0} s on {} tuples -> {}",
+                        report.seconds,
+                        report.train_tuples,
+                        out.join(s.name()).display()
+                    );
+                }
+                reports.push(report);
+            }
+            if json {
+                print_json(&json!({ "runs": reports }))?;
+            }
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Generate {
+            skill,
+            out,
+            scenes,
+            actions_per_scene,
+            scenes_per_chunk,
+            uniform_share,
+            seed,
+            shard,
+            resume,
+            threads,
+            json,
+        } => {
+            let skills = parse_skills(&skill)?;
+            let shard = parse_shard(&shard)?;
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads.unwrap_or(0))
+                .build()
+                .context("building the worker pool")?;
+            let mut reports = Vec::new();
+            for s in skills {
+                let mut config = GenerateConfig::for_skill(s);
+                config.seed = seed;
+                if let Some(v) = scenes {
+                    config.scenes = v;
+                }
+                if let Some(v) = actions_per_scene {
+                    config.actions_per_scene = v;
+                }
+                if let Some(v) = scenes_per_chunk {
+                    config.scenes_per_chunk = v;
+                }
+                if let Some(v) = uniform_share {
+                    config.uniform_share = v;
+                }
+                let dir = out.join(s.name());
+                let report = pool
+                    .install(|| generate(&config, &dir, RunOptions { shard, resume }))
+                    .with_context(|| format!("generating {s} into {}", dir.display()))?;
+                if !json {
+                    eprintln!(
+                        "{s}: {} tuples in {:.1} s ({:.0} tuples/s), {} chunks written, {} skipped{}",
+                        report.tuples,
+                        report.seconds,
+                        report.tuples_per_sec,
+                        report.chunks_written,
+                        report.chunks_skipped,
+                        report.summary.as_ref().map_or_else(
+                            || "; incomplete (other shards pending)".to_owned(),
+                            |m| format!(
+                                "; complete: {} tuples, success share {:.3} (uniform {:.3}, object-relative {:.3})",
+                                m.counts.tuples,
+                                m.counts.success_share(),
+                                m.uniform_success_share,
+                                m.object_success_share
+                            )
+                        )
+                    );
+                }
+                reports.push(json!({"skill": s, "dir": dir, "report": report}));
+            }
+            if json {
+                print_json(&json!({ "runs": reports }))?;
+            }
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Merge { out, inputs, json } => {
+            let summary = merge(&out, &inputs)
+                .with_context(|| format!("merging into {}", out.display()))?;
+            if json {
+                print_json(&json!({ "out": out, "summary": summary }))?;
+            } else {
+                match summary {
+                    Some(m) => eprintln!(
+                        "{}: complete, {} tuples, data sha256 {}",
+                        out.display(),
+                        m.counts.tuples,
+                        m.data_sha256
+                    ),
+                    None => eprintln!("{}: still incomplete", out.display()),
+                }
+            }
+            Ok(ExitCode::SUCCESS)
+        }
+    }
+}

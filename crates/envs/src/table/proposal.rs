@@ -1,0 +1,253 @@
+//! Action proposals for skill-learning data: where to look in a primitive's 4-D action space.
+//!
+//! Uniform actions succeed rarely in the table domain (pull and push about 1-3 %, pick a few per cent),
+//! so the skills' training data mixes uniform actions with *object-relative* proposals that look where a
+//! success is geometrically possible. A proposal only chooses which actions are tried: every label stays
+//! the simulator's, and the generator records which proposal drew each action.
+//!
+//! - [`Proposal::Uniform`]: uniform over `[-1, 1]^4`.
+//! - [`Proposal::Object`], per primitive:
+//!   - pick: uniform over the object's [`grasp_region`] (a superset of the graspable actions);
+//!   - place: the object's centre over the part of the target that is in the workspace (the rack: its
+//!     inner 70 %), away from the other objects on it (the centre at least the held object's half
+//!     diagonal from their footprints), 0-1.5 cm above the target, any yaw;
+//!   - pull / push: uniform actions filtered by a kinematic sketch of the motion ([`tool_sketch`]): the
+//!     hook must come down on nothing, meet the target on its way, move it by more than the required
+//!     progress (plus 2 cm), leave it in the workspace (pull) or under the rack (push), and sweep past
+//!     the other objects. At most [`TOOL_DRAWS`] draws; the last is kept when none passes.
+
+use rand::Rng;
+use serde::{Deserialize, Serialize};
+
+use super::held::{grasp_region, sample_in_boxes};
+use super::predicates::{WORKSPACE_MAX_RADIUS, WORKSPACE_MIN_X};
+use super::primitive::tool_hook_poses;
+use super::state::{ObjectKind, ObjectState, TableState, rect_distance};
+use super::{Primitive, TableConfig};
+
+/// Filtered draws of a tool proposal before it gives up and keeps the last one.
+pub const TOOL_DRAWS: usize = 300;
+
+/// Which proposal drew an action (stored with each training tuple as its `u8` code).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Proposal {
+    /// Uniform over `[-1, 1]^4` (code 0).
+    Uniform,
+    /// The primitive's object-relative proposal (code 1).
+    Object,
+}
+
+impl Proposal {
+    /// The code stored in datasets.
+    pub fn code(self) -> u8 {
+        match self {
+            Self::Uniform => 0,
+            Self::Object => 1,
+        }
+    }
+
+    /// The proposal of a stored code.
+    pub fn from_code(code: u8) -> Option<Self> {
+        match code {
+            0 => Some(Self::Uniform),
+            1 => Some(Self::Object),
+            _ => None,
+        }
+    }
+}
+
+/// Draws one normalised action for `primitive` in `state` from `proposal`.
+pub fn propose(
+    state: &TableState,
+    primitive: &Primitive,
+    proposal: Proposal,
+    rng: &mut impl Rng,
+    table: &TableConfig,
+) -> [f64; 4] {
+    let uniform = |rng: &mut dyn rand::RngCore| [0; 4].map(|_| rng.random_range(-1.0..=1.0));
+    if proposal == Proposal::Uniform {
+        return uniform(rng);
+    }
+    match primitive {
+        Primitive::Pick { obj } => match state.object(obj) {
+            Some(o) => sample_in_boxes(&grasp_region(o), rng),
+            None => uniform(rng),
+        },
+        Primitive::Place { obj, target } => propose_place(state, obj, target, rng),
+        Primitive::Pull { obj, .. } | Primitive::Push { obj, .. } => {
+            let mut a = uniform(rng);
+            for _ in 0..TOOL_DRAWS {
+                if tool_sketch(state, primitive, obj, &a, table).is_some_and(|s| s.plausible) {
+                    break;
+                }
+                a = uniform(rng);
+            }
+            a
+        }
+    }
+}
+
+fn propose_place(state: &TableState, obj: &str, target: &str, rng: &mut impl Rng) -> [f64; 4] {
+    let (Some(o), Some(t)) = (state.object(obj), state.object(target)) else {
+        return [0; 4].map(|_| rng.random_range(-1.0..=1.0));
+    };
+    let half_diagonal = o.size[0].hypot(o.size[1]) / 2.0;
+    let spread = if t.kind == ObjectKind::Table {
+        1.0
+    } else {
+        0.7
+    };
+    let mut a = [0.0; 4];
+    for _ in 0..100 {
+        a = [
+            rng.random_range(-spread..=spread),
+            rng.random_range(-spread..=spread),
+            rng.random_range(-1.0..=-0.7),
+            rng.random_range(-1.0..=1.0),
+        ];
+        let (x, y) = if t.kind == ObjectKind::Table {
+            (
+                0.28 + (a[0] + 1.0) / 2.0 * 0.42,
+                -0.45 + (a[1] + 1.0) / 2.0 * 0.9,
+            )
+        } else {
+            let (lo, hi) = t.local_bounds();
+            let local = [
+                f64::midpoint(lo[0], hi[0]) + a[0] * (hi[0] - lo[0]) / 2.0,
+                f64::midpoint(lo[1], hi[1]) + a[1] * (hi[1] - lo[1]) / 2.0,
+                0.0,
+            ];
+            let w = t.pose.transform_point(local);
+            (w[0], w[1])
+        };
+        let margin = half_diagonal + 0.01;
+        let in_workspace =
+            x >= WORKSPACE_MIN_X + 0.02 && x.hypot(y) < WORKSPACE_MAX_RADIUS - margin;
+        let point = point_rect(x, y, margin);
+        let clear = state.objects.iter().all(|other| {
+            other.name == obj
+                || other.name == target
+                || other.kind == ObjectKind::Table
+                || rect_distance(&point, &other.footprint()) > 0.0
+        });
+        if in_workspace && clear {
+            break;
+        }
+    }
+    a
+}
+
+/// A square of half-size `r` around `(x, y)`.
+fn point_rect(x: f64, y: f64, r: f64) -> [[f64; 2]; 4] {
+    [
+        [x - r, y - r],
+        [x + r, y - r],
+        [x + r, y + r],
+        [x - r, y + r],
+    ]
+}
+
+/// What a kinematic sketch of a pull or push predicts (no simulation: the hook's footprints along the
+/// straight motion, the target carried from the first contact on).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ToolSketch {
+    /// Fraction of the motion at which the hook first overlaps the target (`None`: never).
+    pub contact_at: Option<f64>,
+    /// Predicted displacement of the target along the motion, metres.
+    pub displacement_m: f64,
+    /// Whether every check passed (see the module docs).
+    pub plausible: bool,
+}
+
+/// The kinematic sketch of a pull / push with a normalised action (`None` for other primitives, unknown
+/// objects or when the hook is not in hand).
+pub fn tool_sketch(
+    state: &TableState,
+    primitive: &Primitive,
+    target: &str,
+    action: &[f64; 4],
+    table: &TableConfig,
+) -> Option<ToolSketch> {
+    let (reach, end) = tool_hook_poses(state, primitive, action, table)?;
+    let hook = state.object(state.held()?)?;
+    let obj = state.object(target)?;
+    let push = matches!(primitive, Primitive::Push { .. });
+    let rack = state.objects.iter().find(|o| o.kind == ObjectKind::Rack);
+    let hook_at = |t: f64| {
+        let mut h = hook.clone();
+        h.pose.position =
+            [0, 1, 2].map(|k| reach.position[k] + t * (end.position[k] - reach.position[k]));
+        h.pose.rotation = reach.rotation;
+        h.part_footprints()
+    };
+    let overlaps = |parts: &[[[f64; 2]; 4]], o: &ObjectState| {
+        let fp = o.footprint();
+        parts.iter().any(|p| rect_distance(p, &fp) == 0.0)
+    };
+    let others = || {
+        state.objects.iter().filter(move |o| {
+            o.name != target && o.kind != ObjectKind::Table && o.kind != ObjectKind::Hook
+        })
+    };
+    // Coming down: on nothing (the rack only matters for a pull: a push reaches in front of it).
+    let start = hook_at(0.0);
+    let lands_on_something = overlaps(&start, obj)
+        || others().any(|o| (o.kind == ObjectKind::Box || !push) && overlaps(&start, o));
+    const SAMPLES: usize = 20;
+    let contact_at = (1..=SAMPLES)
+        .map(|i| i as f64 / SAMPLES as f64)
+        .find(|t| overlaps(&hook_at(*t), obj));
+    let motion = [
+        end.position[0] - reach.position[0],
+        end.position[1] - reach.position[1],
+    ];
+    let length = motion[0].hypot(motion[1]);
+    let displacement_m = contact_at.map_or(0.0, |t| (1.0 - t) * length);
+    // Where the target would end, carried along the motion.
+    let mut moved = obj.clone();
+    if length > 0.0 {
+        moved.pose.position[0] += motion[0] / length * displacement_m;
+        moved.pose.position[1] += motion[1] / length * displacement_m;
+    }
+    let p = moved.pose.position;
+    let ends_well = if push {
+        rack.is_some_and(|r| {
+            let (lo, hi) = r.local_bounds();
+            let local = r.pose.inverse().transform_point(p);
+            let half = obj.size[0].max(obj.size[1]) / 2.0;
+            local[0] > lo[0] + half
+                && local[0] < hi[0] - half
+                && local[1] > lo[1] + half
+                && local[1] < hi[1] - half
+        })
+    } else {
+        p[0] >= WORKSPACE_MIN_X + 0.02 && p[0].hypot(p[1]) < WORKSPACE_MAX_RADIUS - 0.02
+    };
+    // Sweeping: the hook and the carried target pass the other objects (the rack may be passed under
+    // by a push).
+    let sweeps_clear = (1..=SAMPLES).all(|i| {
+        let t = i as f64 / SAMPLES as f64;
+        let parts = hook_at(t);
+        let mut carried = obj.clone();
+        if let Some(t0) = contact_at.filter(|t0| t > *t0) {
+            let d = (t - t0) * length;
+            carried.pose.position[0] += motion[0] / length.max(1e-9) * d;
+            carried.pose.position[1] += motion[1] / length.max(1e-9) * d;
+        }
+        let carried_fp = [carried.footprint()];
+        others()
+            .filter(|o| o.kind == ObjectKind::Box || !push)
+            .all(|o| !overlaps(&parts, o) && !overlaps(&carried_fp, o))
+    });
+    let plausible = !lands_on_something
+        && contact_at.is_some()
+        && displacement_m > table.min_progress_m + 0.02
+        && ends_well
+        && sweeps_clear;
+    Some(ToolSketch {
+        contact_at,
+        displacement_m,
+        plausible,
+    })
+}

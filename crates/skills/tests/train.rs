@@ -1,0 +1,125 @@
+//! Training resumes exactly after a kill, refuses another recipe's directory, and the trained model
+//! refuses bad inputs and damaged files with the value or file named.
+
+use std::path::Path;
+
+use vigil_skills::data::SkillData;
+use vigil_skills::generate::{GenerateConfig, RunOptions, generate};
+use vigil_skills::models::{ACTION_DIM, SkillModel};
+use vigil_skills::train::{Stage, StageConfig, TrainConfig, train};
+use vigil_skills::{Skill, SkillError};
+
+fn dataset(dir: &Path) -> anyhow::Result<SkillData> {
+    let mut c = GenerateConfig::for_skill(Skill::Pick);
+    c.scenes = 12;
+    c.scenes_per_chunk = 6;
+    c.actions_per_scene = 4;
+    c.seed = 3;
+    generate(&c, dir, RunOptions::default())?;
+    Ok(SkillData::open(dir, Some(Skill::Pick))?)
+}
+
+fn tiny() -> TrainConfig {
+    let stage = |steps| StageConfig {
+        steps,
+        batch: 8,
+        lr: 1e-3,
+        warmup_steps: 2,
+    };
+    TrainConfig {
+        hidden: vec![16],
+        q: stage(12),
+        actor: stage(8),
+        dynamics: stage(8),
+        checkpoint_every: 4,
+        eval_every: 4,
+        eval_rows: 16,
+        ..TrainConfig::default()
+    }
+}
+
+fn model_bytes(dir: &Path) -> Vec<Vec<u8>> {
+    ["q", "actor", "dynamics"]
+        .iter()
+        .map(|n| std::fs::read(dir.join("pick").join(format!("{n}.safetensors"))).unwrap())
+        .chain([std::fs::read(dir.join("pick").join("model.json")).unwrap()])
+        .collect()
+}
+
+#[test]
+fn a_killed_run_resumes_to_the_same_bytes() -> anyhow::Result<()> {
+    let tmp = tempfile::tempdir()?;
+    let data = dataset(&tmp.path().join("data"))?;
+    let config = tiny();
+
+    let whole = tmp.path().join("whole");
+    let r = train(&data, &whole, &config, |_| true)?;
+    assert!(!r.stopped);
+    let expected = model_bytes(&whole);
+
+    // Killed mid-Q (after step 6: the checkpoint of step 4 stands), then mid-actor (step 5).
+    let killed = tmp.path().join("killed");
+    let r = train(&data, &killed, &config, |p| !(p.stage == Stage::Q && p.step == 6))?;
+    assert!(r.stopped);
+    assert!(
+        !killed.join("pick").join("model.json").exists(),
+        "an interrupted run leaves no model card"
+    );
+    let r = train(&data, &killed, &config, |p| {
+        !(p.stage == Stage::Actor && p.step == 5)
+    })?;
+    assert!(r.stopped);
+    assert!(r.resumed_from.contains(&(Stage::Q, 4)), "{:?}", r.resumed_from);
+    let r = train(&data, &killed, &config, |_| true)?;
+    assert!(!r.stopped);
+    assert!(r.resumed_from.contains(&(Stage::Actor, 4)), "{:?}", r.resumed_from);
+    assert_eq!(model_bytes(&killed), expected, "resumed run differs from the whole one");
+
+    // Another recipe in the same directory is refused, naming the field.
+    let mut other = config.clone();
+    other.alpha = 0.5;
+    let e = train(&data, &killed, &other, |_| true).unwrap_err();
+    assert!(matches!(e, SkillError::ConfigMismatch { .. }), "{e}");
+    assert!(e.to_string().contains("config.alpha"), "{e}");
+    Ok(())
+}
+
+#[test]
+fn the_model_refuses_bad_inputs_and_damaged_files() -> anyhow::Result<()> {
+    let tmp = tempfile::tempdir()?;
+    let data = dataset(&tmp.path().join("data"))?;
+    let out = tmp.path().join("models");
+    train(&data, &out, &tiny(), |_| true)?;
+    let model = SkillModel::load(&out, Skill::Pick)?;
+
+    let states = data.holdout.state[..2 * 96].to_vec();
+    let q = model.q_stats(&states, &[0.0; 2 * ACTION_DIM])?;
+    assert_eq!(q.len(), 2);
+    assert!(q.iter().all(|s| (0.0..=1.0).contains(&s.mean) && s.min <= s.mean && s.var >= 0.0));
+    let next = model.predict(&states, &[0.0; 2 * ACTION_DIM])?;
+    assert_eq!(next.len(), states.len());
+    assert!(next.iter().all(|v| (-0.5..=0.5).contains(v)));
+    let a = model.act(&states)?;
+    assert!(a.iter().all(|v| (-1.0..=1.0).contains(v)));
+
+    let e = model.q_stats(&states[..95], &[0.0; 4]).unwrap_err();
+    assert!(e.to_string().contains("states has 95 values"), "{e}");
+    let e = model.predict(&states[..96], &[9.0, 9.0, 9.0, 9.0]).unwrap_err();
+    assert!(e.to_string().contains("9 at index 0"), "{e}");
+
+    // Another skill's directory, a damaged card, a truncated weight file.
+    let e = SkillModel::load(&out, Skill::Place).unwrap_err();
+    assert!(e.to_string().contains("place"), "{e}");
+    let card = out.join("pick").join("model.json");
+    let text = std::fs::read_to_string(&card)?;
+    std::fs::write(&card, text.replace("\"skill\": \"pick\"", "\"skill\": \"push\""))?;
+    let e = SkillModel::load(&out, Skill::Pick).unwrap_err();
+    assert!(e.to_string().contains("skill") && e.to_string().contains("model.json"), "{e}");
+    std::fs::write(&card, &text)?;
+    let q_file = out.join("pick").join("q.safetensors");
+    let bytes = std::fs::read(&q_file)?;
+    std::fs::write(&q_file, &bytes[..bytes.len() / 2])?;
+    let e = SkillModel::load(&out, Skill::Pick).unwrap_err();
+    assert!(e.to_string().contains("q.safetensors"), "{e}");
+    Ok(())
+}
