@@ -113,7 +113,11 @@ pub fn run(args: &SkillsArgs) -> anyhow::Result<ExitCode> {
     for pair in 0..pairs {
         for (i, case) in cases.iter().enumerate() {
             let t = time_case(case, args.repeats)?;
-            eprintln!("[bench skills] run {pair}: vigil {} {:.3} ms", case.name, t.median_s * 1e3);
+            eprintln!(
+                "[bench skills] run {pair}: vigil {} {:.3} ms",
+                case.name,
+                t.median_s * 1e3
+            );
             vigil_s[i].push(t.median_s);
         }
         let Some(python) = &python else { continue };
@@ -138,7 +142,11 @@ pub fn run(args: &SkillsArgs) -> anyhow::Result<ExitCode> {
             let s = entry["median_s"]
                 .as_f64()
                 .with_context(|| format!("PyTorch's output lacks cases.{}.median_s", case.name))?;
-            eprintln!("[bench skills] run {pair}: torch {} {:.3} ms", case.name, s * 1e3);
+            eprintln!(
+                "[bench skills] run {pair}: torch {} {:.3} ms",
+                case.name,
+                s * 1e3
+            );
             torch_s[i].push(s);
             torch_impl[i].push(entry["impl"].as_str().unwrap_or("?").to_owned());
         }
@@ -207,7 +215,9 @@ fn print_table(r: &Report) {
         "case", "heads", "batch", "vigil ms", "GFLOP/s", "torch ms", "speedup"
     );
     for c in &r.cases {
-        let opt = |v: Option<f64>, scale: f64| v.map_or_else(|| "-".to_owned(), |v| format!("{:.3}", v * scale));
+        let opt = |v: Option<f64>, scale: f64| {
+            v.map_or_else(|| "-".to_owned(), |v| format!("{:.3}", v * scale))
+        };
         println!(
             "{:<16} {:>6} {:>6} {:>12.3} {:>10.1} {:>12} {:>9}  {}-{}",
             c.case.name,
@@ -225,11 +235,20 @@ fn print_table(r: &Report) {
         for c in checks {
             println!(
                 "check {}: max relative difference output {:.2e}, input gradient {:.2e}, parameter gradients {:.2e} ({})",
-                c["file"].as_str().unwrap_or("?").rsplit('/').next().unwrap_or("?"),
+                c["file"]
+                    .as_str()
+                    .unwrap_or("?")
+                    .rsplit('/')
+                    .next()
+                    .unwrap_or("?"),
                 c["max_rel_output"].as_f64().unwrap_or(f64::NAN),
                 c["max_rel_grad_input"].as_f64().unwrap_or(f64::NAN),
                 c["max_rel_grad_params"].as_f64().unwrap_or(f64::NAN),
-                if c["pass"].as_bool() == Some(true) { "pass" } else { "FAIL" },
+                if c["pass"].as_bool() == Some(true) {
+                    "pass"
+                } else {
+                    "FAIL"
+                },
             );
         }
     }

@@ -25,17 +25,18 @@ pub enum Command {
         /// Output directory (one sub-directory per skill).
         #[arg(long)]
         out: PathBuf,
-        /// Scenes per skill (each gives --actions-per-scene tuples). Default: 40,000.
+        /// Scenes per skill (each gives --actions-per-scene tuples). Default: pick/place 40,000,
+        /// pull/push 26,000.
         #[arg(long)]
         scenes: Option<usize>,
-        /// Actions executed per scene. Default: 8.
+        /// Actions executed per scene. Default: pick/place 8, pull/push 12.
         #[arg(long)]
         actions_per_scene: Option<usize>,
         /// Scenes per chunk file. Default: 250.
         #[arg(long)]
         scenes_per_chunk: Option<usize>,
         /// Probability of a uniform action (the rest: object-relative). Default: pick/place 0.3,
-        /// pull/push 0.15.
+        /// pull/push 0.1.
         #[arg(long)]
         uniform_share: Option<f64>,
         /// Seed.
@@ -135,7 +136,8 @@ fn train_config(
         Some(p) => {
             let text =
                 std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
-            serde_json::from_str(&text).with_context(|| format!("{}: not a TrainConfig", p.display()))?
+            serde_json::from_str(&text)
+                .with_context(|| format!("{}: not a TrainConfig", p.display()))?
         }
         None => TrainConfig::default(),
     };
@@ -265,13 +267,20 @@ pub fn run(command: Command) -> anyhow::Result<ExitCode> {
                         report.chunks_skipped,
                         report.summary.as_ref().map_or_else(
                             || "; incomplete (other shards pending)".to_owned(),
-                            |m| format!(
-                                "; complete: {} tuples, success share {:.3} (uniform {:.3}, object-relative {:.3})",
-                                m.counts.tuples,
-                                m.counts.success_share(),
-                                m.uniform_success_share,
-                                m.object_success_share
-                            )
+                            |m| {
+                                let shares: Vec<String> = m
+                                    .counts
+                                    .by_proposal
+                                    .iter()
+                                    .map(|(k, t)| format!("{k} {:.3} of {}", t.share(), t.tuples))
+                                    .collect();
+                                format!(
+                                    "; complete: {} tuples, success share {:.3} ({})",
+                                    m.counts.tuples,
+                                    m.success_share,
+                                    shares.join(", ")
+                                )
+                            }
                         )
                     );
                 }
@@ -283,8 +292,8 @@ pub fn run(command: Command) -> anyhow::Result<ExitCode> {
             Ok(ExitCode::SUCCESS)
         }
         Command::Merge { out, inputs, json } => {
-            let summary = merge(&out, &inputs)
-                .with_context(|| format!("merging into {}", out.display()))?;
+            let summary =
+                merge(&out, &inputs).with_context(|| format!("merging into {}", out.display()))?;
             if json {
                 print_json(&json!({ "out": out, "summary": summary }))?;
             } else {

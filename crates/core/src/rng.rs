@@ -9,7 +9,8 @@
 //!   `tests/fixtures` of `vigil-envs` checks it against numpy's own output.
 
 use rand::RngCore as _;
-use rand_pcg::Pcg64;
+/// The generator every seeded stream uses (numpy's PCG64).
+pub use rand_pcg::Pcg64;
 
 /// numpy `SeedSequence` constants (numpy/random/bit_generator.pyx).
 const INIT_A: u32 = 0x43b0_d7e5;

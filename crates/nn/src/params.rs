@@ -327,7 +327,52 @@ pub fn write_safetensors(
             path: path.to_path_buf(),
             message: e.to_string(),
         })?;
-    crate::write_atomic(path, &data)
+    crate::write_atomic(path, &canonical_safetensors(data))
+}
+
+/// The same safetensors bytes with the JSON header's keys sorted. `safetensors::serialize` writes the
+/// metadata map in a `HashMap`'s order, so two writes of the same tensors and metadata can differ in
+/// their bytes; this makes them equal (resumed runs and merged shards are compared byte for byte). The
+/// header keeps its length (the same JSON, reordered) and the data is untouched; bytes that do not parse
+/// as a safetensors header come back unchanged.
+pub fn canonical_safetensors(bytes: Vec<u8>) -> Vec<u8> {
+    fn sorted(v: serde_json::Value) -> serde_json::Value {
+        match v {
+            serde_json::Value::Object(map) => {
+                let mut entries: Vec<_> = map.into_iter().collect();
+                entries.sort_by(|a, b| a.0.cmp(&b.0));
+                serde_json::Value::Object(
+                    entries.into_iter().map(|(k, v)| (k, sorted(v))).collect(),
+                )
+            }
+            serde_json::Value::Array(a) => {
+                serde_json::Value::Array(a.into_iter().map(sorted).collect())
+            }
+            other => other,
+        }
+    }
+    let Some(n) = bytes
+        .get(..8)
+        .and_then(|b| usize::try_from(u64::from_le_bytes(b.try_into().ok()?)).ok())
+    else {
+        return bytes;
+    };
+    let Some(header) = bytes.get(8..8 + n) else {
+        return bytes;
+    };
+    let Ok(value) = serde_json::from_slice::<serde_json::Value>(header) else {
+        return bytes;
+    };
+    let Ok(mut text) = serde_json::to_vec(&sorted(value)) else {
+        return bytes;
+    };
+    if text.len() > n {
+        return bytes;
+    }
+    text.resize(n, b' ');
+    let mut out = bytes;
+    out[8..8 + n].copy_from_slice(&text);
+    out
 }
 
 /// Reads every f32 tensor of a safetensors file: name -> (shape, values), plus its metadata.
@@ -394,6 +439,31 @@ mod tests {
         let torch: Vec<f32> = (0..3 * 2 * 5).map(|i| i as f32).collect();
         let c = to_compute(Layout::Conv, &[3, 2, 5], &torch);
         assert_eq!(c[(4 * 2 + 1) * 3 + 2], torch[(2 * 2 + 1) * 5 + 4]);
+    }
+
+    #[test]
+    fn writes_of_the_same_metadata_have_the_same_bytes() {
+        let dir = tempfile::tempdir().unwrap();
+        let tensors = vec![("w".to_owned(), vec![2], vec![1.0f32, 2.0])];
+        let meta = || -> HashMap<String, String> {
+            (0..16)
+                .map(|i| (format!("key{i}"), format!("value {i}")))
+                .collect()
+        };
+        let (a, b) = (dir.path().join("a"), dir.path().join("b"));
+        let bytes: Vec<Vec<u8>> = [&a, &b]
+            .iter()
+            .map(|p| {
+                write_safetensors(p, &tensors, Some(meta())).unwrap();
+                std::fs::read(p).unwrap()
+            })
+            .collect();
+        assert_eq!(bytes[0], bytes[1]);
+        let (back, m) = read_safetensors(&a).unwrap();
+        assert_eq!(back["w"].1, vec![1.0, 2.0]);
+        assert_eq!(m, meta());
+        // Not a safetensors file: unchanged.
+        assert_eq!(canonical_safetensors(vec![1, 2, 3]), vec![1, 2, 3]);
     }
 
     #[test]

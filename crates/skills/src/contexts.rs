@@ -114,7 +114,11 @@ pub fn walk(task: &Task, plan: &[Primitive]) -> Vec<Context> {
 ///
 /// # Errors
 /// A malformed skeleton, or a Text2Motion task whose scene or oracle plan cannot be made.
-pub fn task_plan(task: &Task, sampler: &SamplerConfig, table: &TableConfig) -> Result<Vec<Primitive>> {
+pub fn task_plan(
+    task: &Task,
+    sampler: &SamplerConfig,
+    table: &TableConfig,
+) -> Result<Vec<Primitive>> {
     Ok(match task.suite {
         Suite::Stap => parse_plan(&task.skeleton.join(" "))?,
         Suite::Text2motion => {
@@ -136,7 +140,11 @@ pub fn skill_contexts(
     let mut out = Vec::new();
     for task in builtin_tasks()? {
         let plan = task_plan(&task, sampler, table)?;
-        out.extend(walk(&task, &plan).into_iter().filter(|c| c.skill() == skill));
+        out.extend(
+            walk(&task, &plan)
+                .into_iter()
+                .filter(|c| c.skill() == skill),
+        );
     }
     Ok(out)
 }
@@ -156,7 +164,12 @@ mod tests {
         assert!(c[1].spec.iter().any(|l| l == "beyondworkspace(blue_box)"));
         // After the pull the box is in the workspace, after the place the hook is on the table.
         assert!(c[3].spec.iter().any(|l| l == "inworkspace(blue_box)"));
-        assert!(!c[3].spec.iter().any(|l| l.contains("beyondworkspace(blue_box)")));
+        assert!(
+            !c[3]
+                .spec
+                .iter()
+                .any(|l| l.contains("beyondworkspace(blue_box)"))
+        );
         assert!(c[3].spec.iter().any(|l| l == "on(hook, table)"));
         assert_eq!(c[3].held, None);
     }

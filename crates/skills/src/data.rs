@@ -5,9 +5,7 @@ use std::path::Path;
 use sha2::{Digest as _, Sha256};
 use vigil_envs::table::POLICY_STATE_DIM;
 
-use crate::generate::{
-    Chunk, DatasetConfig, Summary, chunk_path, read_config, read_chunk,
-};
+use crate::generate::{Chunk, DatasetConfig, Summary, chunk_path, read_chunk, read_config};
 use crate::{Result, Skill, SkillError};
 
 /// Tuples in column buffers (one split of a dataset).
@@ -129,8 +127,8 @@ impl SkillData {
                 ),
             });
         }
-        let text = std::fs::read_to_string(&summary_path)
-            .map_err(|e| SkillError::io(&summary_path, e))?;
+        let text =
+            std::fs::read_to_string(&summary_path).map_err(|e| SkillError::io(&summary_path, e))?;
         let summary: Summary = serde_json::from_str(&text)
             .map_err(|e| SkillError::bad_file(&summary_path, "summary", e.to_string()))?;
         let mut train = Tuples::default();

@@ -34,7 +34,7 @@ use serde::{Deserialize, Serialize};
 use sha2::{Digest as _, Sha256};
 use vigil_core::rng::{derive_seed, seeded};
 use vigil_envs::table::held::HeldConfig;
-use vigil_envs::table::proposal::{Proposal, propose};
+use vigil_envs::table::proposal::{Proposal, TOOL_DRAWS, perturb, plausible_tool_action, propose};
 use vigil_envs::table::sampler::SamplerConfig;
 use vigil_envs::table::{
     POLICY_FEATURES, POLICY_MAX_OBJECTS, POLICY_STATE_DIM, Primitive, TableConfig, TableState,
@@ -43,6 +43,9 @@ use vigil_envs::table::{
 
 use crate::contexts::{Context, skill_contexts};
 use crate::{Result, Skill, SkillError};
+
+/// Instances a pull / push scene draws before it keeps one regardless of the screening.
+pub const SCREEN_TRIES: u64 = 16;
 
 /// The data format's name, in `config.json` and each chunk's metadata.
 pub const FORMAT: &str = "vigil-skill-data/1";
@@ -55,15 +58,25 @@ pub struct GenerateConfig {
     pub skill: Skill,
     /// The run's seed (0).
     pub seed: u64,
-    /// Scenes in all (40,000: 320,000 tuples).
+    /// Scenes in all (pick, place: 40,000, 320,000 tuples; pull, push: 26,000, 312,000 tuples).
     pub scenes: usize,
-    /// Actions executed from each scene's state (8).
+    /// Actions executed from each scene's state (pick, place: 8; pull, push: 12, so that more of a
+    /// feasible scene's draws are local steps from its successes).
     pub actions_per_scene: usize,
     /// Scenes per chunk file (250).
     pub scenes_per_chunk: usize,
     /// Probability that an action is drawn uniformly; the rest come from the object-relative proposal
-    /// (pick, place: 0.3; pull, push: 0.15; chosen so that successes make at least 40 % of the data).
+    /// (pick, place: 0.3; pull, push: 0.1; chosen so that successes make at least 40 % of the data).
     pub uniform_share: f64,
+    /// Once a scene has a success, the share of its non-uniform draws that are [`Proposal::Local`]
+    /// steps from one of its successes (pick, place: 0.25; pull, push: 0.9; the rest stay
+    /// object-relative).
+    pub local_share: f64,
+    /// Pull / push: the probability of keeping an instance in which [`TOOL_DRAWS`] sketch draws find
+    /// no plausible action (0.1); otherwise the scene resamples its instance (up to
+    /// [`SCREEN_TRIES`] times). Such instances are mostly infeasible: kept at this rate, the data still
+    /// shows the Q-ensemble what infeasible looks like without drowning the successes.
+    pub screen_keep: f64,
     /// Scene `s` is held out when `s % holdout_every == holdout_every - 1` (5: an 80/20 split by scene).
     pub holdout_every: usize,
     /// Scene sampler.
@@ -83,13 +96,24 @@ impl GenerateConfig {
         Self {
             skill,
             seed: 0,
-            scenes: 40_000,
-            actions_per_scene: 8,
+            scenes: match skill {
+                Skill::Pick | Skill::Place => 40_000,
+                Skill::Pull | Skill::Push => 26_000,
+            },
+            actions_per_scene: match skill {
+                Skill::Pick | Skill::Place => 8,
+                Skill::Pull | Skill::Push => 12,
+            },
             scenes_per_chunk: 250,
             uniform_share: match skill {
                 Skill::Pick | Skill::Place => 0.3,
-                Skill::Pull | Skill::Push => 0.15,
+                Skill::Pull | Skill::Push => 0.1,
             },
+            local_share: match skill {
+                Skill::Pick | Skill::Place => 0.25,
+                Skill::Pull | Skill::Push => 0.9,
+            },
+            screen_keep: 0.1,
             holdout_every: 5,
             sampler: SamplerConfig::default(),
             held: HeldConfig::default(),
@@ -125,6 +149,14 @@ impl GenerateConfig {
                 "a probability in [0, 1]",
             );
         }
+        for (field, v) in [
+            ("local_share", self.local_share),
+            ("screen_keep", self.screen_keep),
+        ] {
+            if !(0.0..=1.0).contains(&v) {
+                return bad(field, v.to_string(), "a probability in [0, 1]");
+            }
+        }
         if self.holdout_every < 2 {
             return bad(
                 "holdout_every",
@@ -158,6 +190,22 @@ pub struct DatasetConfig {
     pub contexts: Vec<Context>,
 }
 
+/// Tuples and successes of one proposal.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Tally {
+    /// Tuples.
+    pub tuples: u64,
+    /// Successful tuples.
+    pub successes: u64,
+}
+
+impl Tally {
+    /// Share of successes (0 when empty).
+    pub fn share(&self) -> f64 {
+        self.successes as f64 / self.tuples.max(1) as f64
+    }
+}
+
 /// Counts of one chunk or a whole dataset.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct Counts {
@@ -165,21 +213,35 @@ pub struct Counts {
     pub tuples: u64,
     /// Successful tuples.
     pub successes: u64,
-    /// Tuples drawn uniformly.
-    pub uniform: u64,
-    /// Successes among them.
-    pub uniform_successes: u64,
+    /// Per proposal ([`Proposal::name`]).
+    pub by_proposal: std::collections::BTreeMap<String, Tally>,
     /// Scenes whose instance could not be sampled (skipped).
     pub skipped_scenes: u64,
+    /// Pull / push instances that the screening resampled (no plausible sketch action, not kept; see
+    /// [`GenerateConfig::screen_keep`]).
+    pub screened_instances: u64,
+    /// Pull / push scenes kept although the sketch found no plausible action.
+    pub implausible_scenes: u64,
+    /// Failed tuples by proposal and failure kind (`"object/grasp_missed"`, see
+    /// [`vigil_envs::table::Failure::kind`]).
+    pub failures: std::collections::BTreeMap<String, u64>,
 }
 
 impl Counts {
     fn add(&mut self, o: &Self) {
         self.tuples += o.tuples;
         self.successes += o.successes;
-        self.uniform += o.uniform;
-        self.uniform_successes += o.uniform_successes;
+        for (k, v) in &o.by_proposal {
+            let t = self.by_proposal.entry(k.clone()).or_default();
+            t.tuples += v.tuples;
+            t.successes += v.successes;
+        }
         self.skipped_scenes += o.skipped_scenes;
+        self.screened_instances += o.screened_instances;
+        self.implausible_scenes += o.implausible_scenes;
+        for (k, v) in &o.failures {
+            *self.failures.entry(k.clone()).or_default() += v;
+        }
     }
 
     /// Share of successes.
@@ -199,10 +261,8 @@ pub struct Summary {
     pub chunks: usize,
     /// All counts.
     pub counts: Counts,
-    /// Success share of the uniform draws.
-    pub uniform_success_share: f64,
-    /// Success share of the object-relative draws.
-    pub object_success_share: f64,
+    /// Share of successes over all tuples.
+    pub success_share: f64,
     /// sha256 over the chunk files' sha256s, in chunk order (the data hash models record).
     pub data_sha256: String,
     /// Per-chunk sha256.
@@ -330,7 +390,18 @@ pub fn sample_scene_of(
     scene: u64,
     rng: &mut impl rand::Rng,
 ) -> Option<(usize, TableState)> {
-    let seed = scene_seed(config, scene);
+    sample_instance(config, contexts, scene, 0, rng)
+}
+
+/// Instance `attempt` of scene `s` (attempt 0 is [`sample_scene_of`]'s).
+fn sample_instance(
+    config: &GenerateConfig,
+    contexts: &[Context],
+    scene: u64,
+    attempt: u64,
+    rng: &mut impl rand::Rng,
+) -> Option<(usize, TableState)> {
+    let seed = derive_seed(scene_seed(config, scene), 100 * attempt);
     let ci = rng.random_range(0..contexts.len());
     (0..8).find_map(|t| {
         contexts[ci]
@@ -345,6 +416,34 @@ pub fn sample_scene_of(
     })
 }
 
+/// Scene `s`'s instance after the pull / push screening, and whether the sketch found a plausible
+/// action in it.
+fn screened_instance(
+    config: &GenerateConfig,
+    contexts: &[Context],
+    scene: u64,
+    rng: &mut impl rand::Rng,
+    counts: &mut Counts,
+) -> Option<(usize, TableState)> {
+    let tool = matches!(config.skill, Skill::Pull | Skill::Push);
+    for attempt in 0..SCREEN_TRIES {
+        let (ci, state) = sample_instance(config, contexts, scene, attempt, rng)?;
+        if !tool {
+            return Some((ci, state));
+        }
+        let call = &contexts[ci].call;
+        if plausible_tool_action(&state, call, TOOL_DRAWS, rng, &config.table).is_some() {
+            return Some((ci, state));
+        }
+        if attempt + 1 == SCREEN_TRIES || rng.random_range(0.0..1.0) < config.screen_keep {
+            counts.implausible_scenes += 1;
+            return Some((ci, state));
+        }
+        counts.screened_instances += 1;
+    }
+    None
+}
+
 /// Generates chunk `k` (deterministic in the config and `k`).
 pub fn generate_chunk(config: &GenerateConfig, contexts: &[Context], k: usize) -> Chunk {
     let mut c = Chunk::default();
@@ -353,7 +452,8 @@ pub fn generate_chunk(config: &GenerateConfig, contexts: &[Context], k: usize) -
     for s in lo..hi {
         let s = s as u64;
         let mut rng = seeded(scene_seed(config, s));
-        let Some((ci, state)) = sample_scene_of(config, contexts, s, &mut rng) else {
+        let Some((ci, state)) = screened_instance(config, contexts, s, &mut rng, &mut c.counts)
+        else {
             c.counts.skipped_scenes += 1;
             continue;
         };
@@ -361,16 +461,27 @@ pub fn generate_chunk(config: &GenerateConfig, contexts: &[Context], k: usize) -
         let mut perm: Vec<usize> = (0..other_rows(&state, call)).collect();
         perm.shuffle(&mut rng);
         let encoded = encode(&state, call, &perm);
+        let mut successes: Vec<[f64; 4]> = Vec::new();
         for _ in 0..config.actions_per_scene {
             let proposal = if rng.random_range(0.0..1.0) < config.uniform_share {
                 Proposal::Uniform
+            } else if !successes.is_empty() && rng.random_range(0.0..1.0) < config.local_share {
+                Proposal::Local
             } else {
                 Proposal::Object
             };
-            let action = propose(&state, call, proposal, &mut rng, &config.table);
+            let action = if proposal == Proposal::Local {
+                perturb(&successes[rng.random_range(0..successes.len())], &mut rng)
+            } else {
+                propose(&state, call, proposal, &mut rng, &config.table)
+            };
             let r = execute(&state, call, &action, &config.table);
+            if r.success {
+                successes.push(action);
+            }
             c.state.extend_from_slice(&encoded);
-            c.next_state.extend_from_slice(&encode(&r.state, call, &perm));
+            c.next_state
+                .extend_from_slice(&encode(&r.state, call, &perm));
             c.action.extend(action.iter().map(|v| *v as f32));
             c.reward.push(if r.success { 1.0 } else { 0.0 });
             c.scene.push(s as i64);
@@ -378,9 +489,18 @@ pub fn generate_chunk(config: &GenerateConfig, contexts: &[Context], k: usize) -
             c.proposal.push(proposal.code());
             c.counts.tuples += 1;
             c.counts.successes += u64::from(r.success);
-            if proposal == Proposal::Uniform {
-                c.counts.uniform += 1;
-                c.counts.uniform_successes += u64::from(r.success);
+            let tally = c
+                .counts
+                .by_proposal
+                .entry(proposal.name().to_owned())
+                .or_default();
+            tally.tuples += 1;
+            tally.successes += u64::from(r.success);
+            if let Some(f) = &r.failure {
+                *c.counts
+                    .failures
+                    .entry(format!("{}/{}", proposal.name(), f.kind()))
+                    .or_default() += 1;
             }
         }
     }
@@ -453,7 +573,9 @@ pub fn chunk_bytes(chunk: &Chunk, skill: Skill, k: usize) -> Vec<u8> {
         "counts".to_owned(),
         serde_json::to_string(&chunk.counts).expect("plain data"),
     );
-    safetensors::tensor::serialize(views, Some(meta)).expect("valid tensors")
+    vigil_nn::params::canonical_safetensors(
+        safetensors::tensor::serialize(views, Some(meta)).expect("valid tensors"),
+    )
 }
 
 /// Reads a chunk file, checking its format, skill and shapes.
@@ -647,14 +769,11 @@ pub fn summarise(dir: &Path) -> Result<Option<Summary>> {
         all.update(h);
         hashes.push(hex(&h));
     }
-    let object = counts.tuples - counts.uniform;
     let summary = Summary {
         format: FORMAT.to_owned(),
         skill: cfg.config.skill,
         chunks: n,
-        uniform_success_share: counts.uniform_successes as f64 / counts.uniform.max(1) as f64,
-        object_success_share: (counts.successes - counts.uniform_successes) as f64
-            / object.max(1) as f64,
+        success_share: counts.success_share(),
         counts,
         data_sha256: hex(&all.finalize()),
         chunk_sha256: hashes,

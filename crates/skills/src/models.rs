@@ -155,7 +155,8 @@ impl SkillModel {
     pub fn load(dir: &Path, skill: Skill) -> Result<Self> {
         let d = Self::skill_dir(dir, skill);
         let card_path = d.join("model.json");
-        let text = std::fs::read_to_string(&card_path).map_err(|e| SkillError::io(&card_path, e))?;
+        let text =
+            std::fs::read_to_string(&card_path).map_err(|e| SkillError::io(&card_path, e))?;
         let card: ModelCard = serde_json::from_str(&text)
             .map_err(|e| SkillError::bad_file(&card_path, "model.json", e.to_string()))?;
         if card.format != MODEL_FORMAT {
@@ -176,7 +177,10 @@ impl SkillModel {
             return Err(SkillError::bad_file(
                 &card_path,
                 "dynamics_scale",
-                format!("{} values, expected {DYNAMICS_DIM}", card.dynamics_scale.len()),
+                format!(
+                    "{} values, expected {DYNAMICS_DIM}",
+                    card.dynamics_scale.len()
+                ),
             ));
         }
         let expect = Shapes::new(&card.shapes.q.hidden);
@@ -198,7 +202,10 @@ impl SkillModel {
         }
         let q = Mlp::load(card.shapes.q.clone(), &d.join("q.safetensors"))?;
         let actor = Mlp::load(card.shapes.actor.clone(), &d.join("actor.safetensors"))?;
-        let dynamics = Mlp::load(card.shapes.dynamics.clone(), &d.join("dynamics.safetensors"))?;
+        let dynamics = Mlp::load(
+            card.shapes.dynamics.clone(),
+            &d.join("dynamics.safetensors"),
+        )?;
         Ok(Self {
             card,
             q,
@@ -404,7 +411,10 @@ mod tests {
         assert!((n[0] - 0.5).abs() < 1e-6, "clamped: {}", n[0]);
         assert!((n[1] - 0.1).abs() < 1e-6);
         assert!((n[6] - 0.1).abs() < 1e-6, "static copied");
-        assert!(n[POLICY_FEATURES..].iter().all(|v| *v == 0.0), "absent rows stay 0");
+        assert!(
+            n[POLICY_FEATURES..].iter().all(|v| *v == 0.0),
+            "absent rows stay 0"
+        );
     }
 
     #[test]

@@ -278,7 +278,8 @@ pub fn train(
         seconds: 0.0,
         train_tuples: train_rows as u64,
     };
-    let stage_seed = |s: Stage| derive_seed(derive_seed(config.seed, 2000 + skill.index()), s.index());
+    let stage_seed =
+        |s: Stage| derive_seed(derive_seed(config.seed, 2000 + skill.index()), s.index());
 
     // 1. Q.
     let q = {
@@ -444,7 +445,7 @@ fn run_stage(
     spec: &StageSpec<'_>,
     report: &mut TrainReport,
     on_step: &mut impl FnMut(&Progress) -> bool,
-    mut step_fn: impl FnMut(&Mlp, &[usize], &mut [Vec<f32>], &mut rand::rngs::StdRng) -> Result<f64>,
+    mut step_fn: impl FnMut(&Mlp, &[usize], &mut [Vec<f32>], &mut vigil_core::rng::Pcg64) -> Result<f64>,
     eval_fn: impl Fn(&Mlp) -> Result<Vec<(&'static str, f64)>>,
 ) -> Result<Option<Mlp>> {
     let name = spec.stage.name();
@@ -600,7 +601,10 @@ fn q_eval(net: &Mlp, eval: &Tuples) -> Result<Vec<(&'static str, f64)>> {
     let logits = net.forward(&x, n)?;
     let mut c = Confusion::default();
     for r in 0..n {
-        let q = (0..Q_HEADS).map(|h| sigmoid(logits[h * n + r])).sum::<f32>() / Q_HEADS as f32;
+        let q = (0..Q_HEADS)
+            .map(|h| sigmoid(logits[h * n + r]))
+            .sum::<f32>()
+            / Q_HEADS as f32;
         c.add(q > 0.5, eval.reward[r] > 0.5);
     }
     Ok(vec![
@@ -671,7 +675,7 @@ fn actor_step(
     data: &Tuples,
     idx: &[usize],
     grads: &mut [Vec<f32>],
-    rng: &mut rand::rngs::StdRng,
+    rng: &mut vigil_core::rng::Pcg64,
     alpha: f32,
 ) -> Result<f64> {
     let n = idx.len();
@@ -728,7 +732,11 @@ fn actor_step(
             gout[r * 2 * ACTION_DIM + ACTION_DIM + j] = dlog_std * half_range * (1.0 - t * t);
         }
     }
-    debug_assert!(log_std.iter().all(|l| *l >= squash_log_std(f32::NEG_INFINITY)));
+    debug_assert!(
+        log_std
+            .iter()
+            .all(|l| *l >= squash_log_std(f32::NEG_INFINITY))
+    );
     net.backward(&cache, &gout, grads, None)?;
     Ok(loss / n as f64)
 }

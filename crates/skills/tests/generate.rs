@@ -4,9 +4,9 @@
 use std::path::Path;
 
 use vigil_skills::Skill;
+use vigil_skills::SkillError;
 use vigil_skills::data::SkillData;
 use vigil_skills::generate::{GenerateConfig, RunOptions, chunk_path, generate, merge};
-use vigil_skills::SkillError;
 
 fn small(skill: Skill) -> GenerateConfig {
     let mut c = GenerateConfig::for_skill(skill);
@@ -27,9 +27,29 @@ fn files(dir: &Path) -> Vec<(String, Vec<u8>)> {
         std::fs::read(dir.join("config.json")).unwrap(),
     ));
     for k in 0..3 {
-        out.push((format!("chunk {k}"), std::fs::read(chunk_path(dir, k)).unwrap()));
+        out.push((
+            format!("chunk {k}"),
+            std::fs::read(chunk_path(dir, k)).unwrap(),
+        ));
     }
     out
+}
+
+/// Same files, same bytes; a difference names the file (and shows JSON as text).
+fn assert_same(a: &Path, b: &Path) {
+    for ((name, x), (_, y)) in files(a).into_iter().zip(files(b)) {
+        if x != y {
+            let (x, y) = (String::from_utf8_lossy(&x), String::from_utf8_lossy(&y));
+            let lines: Vec<String> = x
+                .lines()
+                .zip(y.lines())
+                .filter(|(p, q)| p != q)
+                .take(5)
+                .map(|(p, q)| format!("{p}  vs  {q}"))
+                .collect();
+            panic!("{name} differs: {lines:?}");
+        }
+    }
 }
 
 #[test]
@@ -40,29 +60,56 @@ fn two_shards_merged_equal_one_run_and_resume_completes() -> anyhow::Result<()> 
     let r = generate(&config, &one, RunOptions::default())?;
     let summary = r.summary.expect("a single run completes");
     assert_eq!(summary.chunks, 3);
-    assert_eq!(summary.counts.tuples + 3 * summary.counts.skipped_scenes, 30);
+    assert_eq!(
+        summary.counts.tuples + 3 * summary.counts.skipped_scenes,
+        30
+    );
 
     let (a, b) = (tmp.path().join("a"), tmp.path().join("b"));
-    let ra = generate(&config, &a, RunOptions { shard: (0, 2), resume: false })?;
+    let ra = generate(
+        &config,
+        &a,
+        RunOptions {
+            shard: (0, 2),
+            resume: false,
+        },
+    )?;
     assert!(ra.summary.is_none(), "half the chunks: incomplete");
     assert!(matches!(
         SkillData::open(&a, Some(Skill::Pick)),
         Err(SkillError::Incomplete { .. })
     ));
-    generate(&config, &b, RunOptions { shard: (1, 2), resume: false })?;
+    generate(
+        &config,
+        &b,
+        RunOptions {
+            shard: (1, 2),
+            resume: false,
+        },
+    )?;
     let merged = tmp.path().join("merged");
     let m = merge(&merged, &[a.clone(), b])?;
     assert!(m.is_some());
-    assert_eq!(files(&one), files(&merged));
+    assert_same(&one, &merged);
 
     // An interrupted run (only shard 0 done) resumed as one run gives the same bytes.
-    let rr = generate(&config, &a, RunOptions { shard: (0, 1), resume: true })?;
+    let rr = generate(
+        &config,
+        &a,
+        RunOptions {
+            shard: (0, 1),
+            resume: true,
+        },
+    )?;
     assert_eq!(rr.chunks_skipped, 2);
     assert_eq!(rr.chunks_written, 1);
-    assert_eq!(files(&one), files(&a));
+    assert_same(&one, &a);
 
     let data = SkillData::open(&one, Some(Skill::Pick))?;
-    assert_eq!(data.train.len() + data.holdout.len(), summary.counts.tuples as usize);
+    assert_eq!(
+        data.train.len() + data.holdout.len(),
+        summary.counts.tuples as usize
+    );
     // Split by scene: no scene in both.
     assert!(data.holdout.scene.iter().all(|s| s % 5 == 4));
     assert!(data.train.scene.iter().all(|s| s % 5 != 4));
@@ -91,7 +138,38 @@ fn held_skills_start_from_real_picks_and_record_proposals() -> anyhow::Result<()
         assert!(z(s, 0) > 0.3 && z(s, 1) > 0.2, "state {i}: {:?}", &s[..24]);
     }
     let codes: std::collections::BTreeSet<u8> = data.train.proposal.iter().copied().collect();
-    assert!(codes.iter().all(|c| *c <= 1));
+    assert!(codes.iter().all(|c| *c <= 2));
+    Ok(())
+}
+
+#[test]
+fn the_proposal_column_and_tallies_agree_with_the_rewards() -> anyhow::Result<()> {
+    let tmp = tempfile::tempdir()?;
+    let mut config = small(Skill::Pull);
+    config.scenes = 8;
+    config.actions_per_scene = 6;
+    let dir = tmp.path().join("pull");
+    let summary = generate(&config, &dir, RunOptions::default())?
+        .summary
+        .expect("complete");
+    let data = SkillData::open(&dir, Some(Skill::Pull))?;
+    let mut tally = std::collections::BTreeMap::<&str, (u64, u64)>::new();
+    for part in [&data.train, &data.holdout] {
+        for (p, r) in part.proposal.iter().zip(&part.reward) {
+            let name = vigil_envs::table::proposal::Proposal::from_code(*p)
+                .expect("a known code")
+                .name();
+            let t = tally.entry(name).or_default();
+            t.0 += 1;
+            t.1 += u64::from(*r == 1.0);
+        }
+    }
+    assert_eq!(tally.len(), summary.counts.by_proposal.len());
+    for (name, t) in &summary.counts.by_proposal {
+        assert_eq!(tally[name.as_str()], (t.tuples, t.successes), "{name}");
+    }
+    let failures: u64 = summary.counts.failures.values().sum();
+    assert_eq!(failures + summary.counts.successes, summary.counts.tuples);
     Ok(())
 }
 
@@ -107,7 +185,15 @@ fn bad_inputs_are_refused_with_the_file_named() -> anyhow::Result<()> {
     // Another config on resume.
     let mut other = config.clone();
     other.uniform_share = 0.9;
-    let e = generate(&other, &dir, RunOptions { shard: (0, 1), resume: true }).unwrap_err();
+    let e = generate(
+        &other,
+        &dir,
+        RunOptions {
+            shard: (0, 1),
+            resume: true,
+        },
+    )
+    .unwrap_err();
     assert!(
         matches!(&e, SkillError::ConfigMismatch { field, .. } if field == "config.uniform_share"),
         "{e}"
@@ -127,8 +213,15 @@ fn bad_inputs_are_refused_with_the_file_named() -> anyhow::Result<()> {
         "{e}"
     );
     // A bad shard.
-    let e = generate(&config, &tmp.path().join("x"), RunOptions { shard: (2, 2), resume: false })
-        .unwrap_err();
+    let e = generate(
+        &config,
+        &tmp.path().join("x"),
+        RunOptions {
+            shard: (2, 2),
+            resume: false,
+        },
+    )
+    .unwrap_err();
     assert!(e.to_string().contains("2/2"), "{e}");
     Ok(())
 }

@@ -59,7 +59,9 @@ fn a_killed_run_resumes_to_the_same_bytes() -> anyhow::Result<()> {
 
     // Killed mid-Q (after step 6: the checkpoint of step 4 stands), then mid-actor (step 5).
     let killed = tmp.path().join("killed");
-    let r = train(&data, &killed, &config, |p| !(p.stage == Stage::Q && p.step == 6))?;
+    let r = train(&data, &killed, &config, |p| {
+        !(p.stage == Stage::Q && p.step == 6)
+    })?;
     assert!(r.stopped);
     assert!(
         !killed.join("pick").join("model.json").exists(),
@@ -69,11 +71,23 @@ fn a_killed_run_resumes_to_the_same_bytes() -> anyhow::Result<()> {
         !(p.stage == Stage::Actor && p.step == 5)
     })?;
     assert!(r.stopped);
-    assert!(r.resumed_from.contains(&(Stage::Q, 4)), "{:?}", r.resumed_from);
+    assert!(
+        r.resumed_from.contains(&(Stage::Q, 4)),
+        "{:?}",
+        r.resumed_from
+    );
     let r = train(&data, &killed, &config, |_| true)?;
     assert!(!r.stopped);
-    assert!(r.resumed_from.contains(&(Stage::Actor, 4)), "{:?}", r.resumed_from);
-    assert_eq!(model_bytes(&killed), expected, "resumed run differs from the whole one");
+    assert!(
+        r.resumed_from.contains(&(Stage::Actor, 4)),
+        "{:?}",
+        r.resumed_from
+    );
+    assert_eq!(
+        model_bytes(&killed),
+        expected,
+        "resumed run differs from the whole one"
+    );
 
     // Another recipe in the same directory is refused, naming the field.
     let mut other = config.clone();
@@ -95,7 +109,10 @@ fn the_model_refuses_bad_inputs_and_damaged_files() -> anyhow::Result<()> {
     let states = data.holdout.state[..2 * 96].to_vec();
     let q = model.q_stats(&states, &[0.0; 2 * ACTION_DIM])?;
     assert_eq!(q.len(), 2);
-    assert!(q.iter().all(|s| (0.0..=1.0).contains(&s.mean) && s.min <= s.mean && s.var >= 0.0));
+    assert!(
+        q.iter()
+            .all(|s| (0.0..=1.0).contains(&s.mean) && s.min <= s.mean && s.var >= 0.0)
+    );
     let next = model.predict(&states, &[0.0; 2 * ACTION_DIM])?;
     assert_eq!(next.len(), states.len());
     assert!(next.iter().all(|v| (-0.5..=0.5).contains(v)));
@@ -104,7 +121,9 @@ fn the_model_refuses_bad_inputs_and_damaged_files() -> anyhow::Result<()> {
 
     let e = model.q_stats(&states[..95], &[0.0; 4]).unwrap_err();
     assert!(e.to_string().contains("states has 95 values"), "{e}");
-    let e = model.predict(&states[..96], &[9.0, 9.0, 9.0, 9.0]).unwrap_err();
+    let e = model
+        .predict(&states[..96], &[9.0, 9.0, 9.0, 9.0])
+        .unwrap_err();
     assert!(e.to_string().contains("9 at index 0"), "{e}");
 
     // Another skill's directory, a damaged card, a truncated weight file.
@@ -112,9 +131,15 @@ fn the_model_refuses_bad_inputs_and_damaged_files() -> anyhow::Result<()> {
     assert!(e.to_string().contains("place"), "{e}");
     let card = out.join("pick").join("model.json");
     let text = std::fs::read_to_string(&card)?;
-    std::fs::write(&card, text.replace("\"skill\": \"pick\"", "\"skill\": \"push\""))?;
+    std::fs::write(
+        &card,
+        text.replace("\"skill\": \"pick\"", "\"skill\": \"push\""),
+    )?;
     let e = SkillModel::load(&out, Skill::Pick).unwrap_err();
-    assert!(e.to_string().contains("skill") && e.to_string().contains("model.json"), "{e}");
+    assert!(
+        e.to_string().contains("skill") && e.to_string().contains("model.json"),
+        "{e}"
+    );
     std::fs::write(&card, &text)?;
     let q_file = out.join("pick").join("q.safetensors");
     let bytes = std::fs::read(&q_file)?;

@@ -115,6 +115,24 @@ const REGION_SLACK_RAD: f64 = 0.05;
 ///   from the opening and the 0.04 m diameter, plus slack). Within the pick's yaw range
 ///   `[-pi/4, 3pi/4]` that is yaw near 0 on the handle and near pi/2 on the head.
 pub fn grasp_region(object: &ObjectState) -> Vec<ActionBox> {
+    grasp_boxes(object, Slack::Superset)
+}
+
+/// The *core* of the grasp region: the grasp point within 80 % of the box's half-extents (within 80 %
+/// of the hook's radius of its axis) and, on the hook, 80 % of the yaw window without slack. Nearly
+/// every pick in it succeeds when nothing is in the way; the object-relative pick proposal draws from
+/// it ([`super::proposal`]).
+pub fn grasp_core(object: &ObjectState) -> Vec<ActionBox> {
+    grasp_boxes(object, Slack::Core)
+}
+
+#[derive(Clone, Copy, PartialEq, Eq)]
+enum Slack {
+    Superset,
+    Core,
+}
+
+fn grasp_boxes(object: &ObjectState, slack: Slack) -> Vec<ActionBox> {
     let bounds = action_bounds(&Primitive::Pick {
         obj: object.name.clone(),
     });
@@ -135,7 +153,10 @@ pub fn grasp_region(object: &ObjectState) -> Vec<ActionBox> {
     };
     match object.kind {
         ObjectKind::Box => {
-            let h = object.size.map(|v| v / 2.0 + BOX_SLACK_M);
+            let h = object.size.map(|v| match slack {
+                Slack::Superset => v / 2.0 + BOX_SLACK_M,
+                Slack::Core => 0.8 * v / 2.0,
+            });
             vec![make(
                 [-h[0], h[0]],
                 [-h[1], h[1]],
@@ -144,9 +165,11 @@ pub fn grasp_region(object: &ObjectState) -> Vec<ActionBox> {
             )]
         }
         ObjectKind::Hook => {
-            let r = HOOK_RADIUS + s;
-            let half_window =
-                ((GRIPPER_OPENING - 2.0 * HOOK_RADIUS) / 0.4).asin() + REGION_SLACK_RAD;
+            let exact = ((GRIPPER_OPENING - 2.0 * HOOK_RADIUS) / 0.4).asin();
+            let (r, half_window) = match slack {
+                Slack::Superset => (HOOK_RADIUS + s, exact + REGION_SLACK_RAD),
+                Slack::Core => (0.8 * HOOK_RADIUS, 0.8 * exact),
+            };
             hook_segments()
                 .iter()
                 .map(|(a, b)| {

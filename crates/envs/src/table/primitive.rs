@@ -272,6 +272,30 @@ pub enum Failure {
     },
 }
 
+impl Failure {
+    /// The variant's name in snake case (its serde tag), for tallies.
+    pub fn kind(&self) -> &'static str {
+        match self {
+            Self::UnknownObject { .. } => "unknown_object",
+            Self::InvalidArgument { .. } => "invalid_argument",
+            Self::HandOccupied { .. } => "hand_occupied",
+            Self::NotInHand { .. } => "not_in_hand",
+            Self::InvalidAction { .. } => "invalid_action",
+            Self::OutOfReach { .. } => "out_of_reach",
+            Self::BehindBase { .. } => "behind_base",
+            Self::GraspMissed { .. } => "grasp_missed",
+            Self::Collision { .. } => "collision",
+            Self::RackMoved { .. } => "rack_moved",
+            Self::Dropped { .. } => "dropped",
+            Self::NotUpright { .. } => "not_upright",
+            Self::NotOnTarget { .. } => "not_on_target",
+            Self::NotInWorkspace { .. } => "not_in_workspace",
+            Self::NotUnder { .. } => "not_under",
+            Self::InsufficientProgress { .. } => "insufficient_progress",
+        }
+    }
+}
+
 /// The outcome of one primitive execution.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct PrimitiveResult {

@@ -7,19 +7,23 @@
 //!
 //! - [`Proposal::Uniform`]: uniform over `[-1, 1]^4`.
 //! - [`Proposal::Object`], per primitive:
-//!   - pick: uniform over the object's [`grasp_region`] (a superset of the graspable actions);
+//!   - pick: uniform over the object's [`grasp_core`] (the inner 80 % of the graspable actions);
 //!   - place: the object's centre over the part of the target that is in the workspace (the rack: its
 //!     inner 70 %), away from the other objects on it (the centre at least the held object's half
 //!     diagonal from their footprints), 0-1.5 cm above the target, any yaw;
 //!   - pull / push: uniform actions filtered by a kinematic sketch of the motion ([`tool_sketch`]): the
-//!     hook must come down on nothing, meet the target on its way, move it by more than the required
-//!     progress (plus 2 cm), leave it in the workspace (pull) or under the rack (push), and sweep past
-//!     the other objects. At most [`TOOL_DRAWS`] draws; the last is kept when none passes.
+//!     gripper's waypoints must be within reach, the hook must come down on nothing, meet the target on
+//!     its way (a pull: with its head first), move it by more than the required progress plus
+//!     [`TOOL_MARGIN_M`], leave it that far inside the workspace (pull) or under the rack (push), and
+//!     sweep past the other objects. At most [`TOOL_DRAWS`] draws; a uniform one when none passes.
+//! - [`Proposal::Local`]: a small Gaussian step ([`perturb`]) from an action that already succeeded in
+//!   the same scene (the generator's choice; successes cluster, so their neighbourhood is where the
+//!   boundary between success and failure is).
 
 use rand::Rng;
 use serde::{Deserialize, Serialize};
 
-use super::held::{grasp_region, sample_in_boxes};
+use super::held::{grasp_core, sample_in_boxes};
 use super::predicates::{WORKSPACE_MAX_RADIUS, WORKSPACE_MIN_X};
 use super::primitive::tool_hook_poses;
 use super::state::{ObjectKind, ObjectState, TableState, rect_distance};
@@ -27,6 +31,10 @@ use super::{Primitive, TableConfig};
 
 /// Filtered draws of a tool proposal before it gives up and keeps the last one.
 pub const TOOL_DRAWS: usize = 300;
+
+/// Margin of the tool sketch's predictions, metres: the predicted progress must exceed the required one
+/// by it, and a pulled box must end this far inside the workspace.
+pub const TOOL_MARGIN_M: f64 = 0.04;
 
 /// Which proposal drew an action (stored with each training tuple as its `u8` code).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
@@ -36,6 +44,9 @@ pub enum Proposal {
     Uniform,
     /// The primitive's object-relative proposal (code 1).
     Object,
+    /// A Gaussian perturbation of an earlier successful action in the same scene (code 2; see
+    /// [`perturb`]).
+    Local,
 }
 
 impl Proposal {
@@ -44,6 +55,16 @@ impl Proposal {
         match self {
             Self::Uniform => 0,
             Self::Object => 1,
+            Self::Local => 2,
+        }
+    }
+
+    /// The name used in tallies and reports (`uniform`, `object`, `local`).
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Uniform => "uniform",
+            Self::Object => "object",
+            Self::Local => "local",
         }
     }
 
@@ -52,12 +73,46 @@ impl Proposal {
         match code {
             0 => Some(Self::Uniform),
             1 => Some(Self::Object),
+            2 => Some(Self::Local),
             _ => None,
         }
     }
 }
 
-/// Draws one normalised action for `primitive` in `state` from `proposal`.
+/// Standard deviation of a [`Proposal::Local`] draw in each normalised action dimension.
+pub const LOCAL_SIGMA: f64 = 0.05;
+
+/// A [`Proposal::Local`] draw: `centre` plus independent normal noise of [`LOCAL_SIGMA`] per
+/// dimension, clamped to `[-1, 1]`.
+pub fn perturb(centre: &[f64; 4], rng: &mut impl Rng) -> [f64; 4] {
+    centre.map(|c| {
+        let n: f64 = rand_distr::Distribution::sample(&rand_distr::StandardNormal, rng);
+        (c + LOCAL_SIGMA * n).clamp(-1.0, 1.0)
+    })
+}
+
+/// For a pull or push: the first of up to `draws` uniform actions that the [`tool_sketch`] finds
+/// plausible (`None`: none was, or `primitive` is not a tool primitive).
+pub fn plausible_tool_action(
+    state: &TableState,
+    primitive: &Primitive,
+    draws: usize,
+    rng: &mut impl Rng,
+    table: &TableConfig,
+) -> Option<[f64; 4]> {
+    let (Primitive::Pull { obj, .. } | Primitive::Push { obj, .. }) = primitive else {
+        return None;
+    };
+    (0..draws).find_map(|_| {
+        let a = [0; 4].map(|_| rng.random_range(-1.0..=1.0));
+        tool_sketch(state, primitive, obj, &a, table)
+            .is_some_and(|s| s.plausible)
+            .then_some(a)
+    })
+}
+
+/// Draws one normalised action for `primitive` in `state` from `proposal` ([`Proposal::Local`] has
+/// no centre here and draws as [`Proposal::Object`]; the generator calls [`perturb`] itself).
 pub fn propose(
     state: &TableState,
     primitive: &Primitive,
@@ -71,19 +126,13 @@ pub fn propose(
     }
     match primitive {
         Primitive::Pick { obj } => match state.object(obj) {
-            Some(o) => sample_in_boxes(&grasp_region(o), rng),
+            Some(o) => sample_in_boxes(&grasp_core(o), rng),
             None => uniform(rng),
         },
         Primitive::Place { obj, target } => propose_place(state, obj, target, rng),
-        Primitive::Pull { obj, .. } | Primitive::Push { obj, .. } => {
-            let mut a = uniform(rng);
-            for _ in 0..TOOL_DRAWS {
-                if tool_sketch(state, primitive, obj, &a, table).is_some_and(|s| s.plausible) {
-                    break;
-                }
-                a = uniform(rng);
-            }
-            a
+        Primitive::Pull { .. } | Primitive::Push { .. } => {
+            plausible_tool_action(state, primitive, TOOL_DRAWS, rng, table)
+                .unwrap_or_else(|| uniform(rng))
         }
     }
 }
@@ -194,10 +243,23 @@ pub fn tool_sketch(
     let start = hook_at(0.0);
     let lands_on_something = overlaps(&start, obj)
         || others().any(|o| (o.kind == ObjectKind::Box || !push) && overlaps(&start, o));
+    // The gripper's own waypoints must be within the lift radius (the primitive's reach check).
+    let grip = state.grasp.as_ref()?.gripper_from_object.inverse();
+    let within_reach = [&reach, &end].iter().all(|hook_pose| {
+        let g = hook_pose.compose(&grip).position;
+        g[0].hypot(g[1]) < WORKSPACE_MAX_RADIUS
+    });
     const SAMPLES: usize = 20;
     let contact_at = (1..=SAMPLES)
         .map(|i| i as f64 / SAMPLES as f64)
         .find(|t| overlaps(&hook_at(*t), obj));
+    // A pull drags the box with the head (the segment across the motion); the first contact by the
+    // handle alone pushes the box sideways instead.
+    let head_first = push
+        || contact_at.is_some_and(|t| {
+            let parts = hook_at(t);
+            parts.len() < 2 || overlaps(&parts[1..], obj)
+        });
     let motion = [
         end.position[0] - reach.position[0],
         end.position[1] - reach.position[1],
@@ -222,7 +284,8 @@ pub fn tool_sketch(
                 && local[1] < hi[1] - half
         })
     } else {
-        p[0] >= WORKSPACE_MIN_X + 0.02 && p[0].hypot(p[1]) < WORKSPACE_MAX_RADIUS - 0.02
+        p[0] >= WORKSPACE_MIN_X + TOOL_MARGIN_M
+            && p[0].hypot(p[1]) < WORKSPACE_MAX_RADIUS - TOOL_MARGIN_M
     };
     // Sweeping: the hook and the carried target pass the other objects (the rack may be passed under
     // by a push).
@@ -240,9 +303,11 @@ pub fn tool_sketch(
             .filter(|o| o.kind == ObjectKind::Box || !push)
             .all(|o| !overlaps(&parts, o) && !overlaps(&carried_fp, o))
     });
-    let plausible = !lands_on_something
+    let plausible = within_reach
+        && !lands_on_something
         && contact_at.is_some()
-        && displacement_m > table.min_progress_m + 0.02
+        && head_first
+        && displacement_m > table.min_progress_m + TOOL_MARGIN_M
         && ends_well
         && sweeps_clear;
     Some(ToolSketch {

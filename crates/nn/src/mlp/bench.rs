@@ -14,8 +14,8 @@ use std::time::Instant;
 use serde::{Deserialize, Serialize};
 
 use super::{Mlp, MlpCache, MlpConfig};
+use crate::Result;
 use crate::optim::{AdamW, AdamWConfig};
-use crate::{NnError, Result};
 
 /// What a case measures.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -229,10 +229,7 @@ pub fn write_check_file(mlp: &Mlp, path: &Path, batch: usize, seed: u64) -> Resu
     tensors.push(("input.grad_out".into(), hbo.clone(), grad_out));
     tensors.push(("expected.output".into(), hbo, out));
     tensors.push(("expected.grad_input".into(), vec![batch, c.input_dim], gx));
-    let meta = std::collections::HashMap::from([(
-        "mlp_config".to_owned(),
-        super::config_json(c),
-    )]);
+    let meta = std::collections::HashMap::from([("mlp_config".to_owned(), super::config_json(c))]);
     crate::params::write_safetensors(path, &tensors, Some(meta))
 }
 
