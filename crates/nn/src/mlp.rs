@@ -542,15 +542,15 @@ impl Mlp {
         let batch = cache.batch;
         self.check_output("grad_out", grad_out.len(), batch)?;
         let d_in = self.config.input_dim;
-        if let Some(gx) = grad_input.as_deref() {
-            if gx.len() != batch * d_in {
-                return Err(NnError::InputLength {
-                    what: "grad_input",
-                    actual: gx.len(),
-                    expected: batch * d_in,
-                    layout: format!("B*in = {batch}*{d_in}"),
-                });
-            }
+        if let Some(gx) = grad_input.as_deref()
+            && gx.len() != batch * d_in
+        {
+            return Err(NnError::InputLength {
+                what: "grad_input",
+                actual: gx.len(),
+                expected: batch * d_in,
+                layout: format!("B*in = {batch}*{d_in}"),
+            });
         }
         let heads = self.config.heads;
         let want_input = grad_input.is_some();
@@ -709,7 +709,9 @@ mod tests {
                         .map(|o| bias[o] + (0..k).map(|i| w[o * k + i] * a[i]).sum::<f64>())
                         .collect();
                     if l + 1 < layers {
-                        y.iter_mut().for_each(|v| *v = v.max(0.0));
+                        for v in &mut y {
+                            *v = v.max(0.0);
+                        }
                     }
                     a = y;
                 }
@@ -1063,7 +1065,9 @@ mod tests {
                 })
                 .collect();
             losses.push(l);
-            grads.iter_mut().for_each(|g| g.fill(0.0));
+            for g in &mut grads {
+                g.fill(0.0);
+            }
             mlp.backward(&cache, &g, &mut grads, None).unwrap();
             opt.update(mlp.params_mut(), &grads, 1e-2);
         }

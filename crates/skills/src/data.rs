@@ -63,6 +63,7 @@ impl Tuples {
     }
 
     /// The tuples whose index `keep` accepts.
+    #[must_use]
     pub fn filter(&self, keep: impl Fn(usize) -> bool) -> Self {
         let d = POLICY_STATE_DIM;
         let mut out = Self::default();
@@ -137,7 +138,7 @@ impl SkillData {
             let path = chunk_path(dir, k);
             let bytes = std::fs::read(&path).map_err(|e| SkillError::io(&path, e))?;
             let h = Sha256::digest(&bytes);
-            let hex: String = h.iter().map(|b| format!("{b:02x}")).collect();
+            let hex = crate::generate::hex(&h);
             if summary.chunk_sha256.get(k) != Some(&hex) {
                 return Err(SkillError::bad_file(
                     &path,

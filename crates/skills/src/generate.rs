@@ -648,7 +648,7 @@ fn parse_chunk(bytes: &[u8], path: &Path, skill: Skill) -> Result<Chunk> {
     })
 }
 
-fn hex(bytes: &[u8]) -> String {
+pub(crate) fn hex(bytes: &[u8]) -> String {
     use std::fmt::Write as _;
     bytes.iter().fold(String::new(), |mut s, b| {
         let _ = write!(s, "{b:02x}");

@@ -236,7 +236,7 @@ impl SkillModel {
     /// [`SkillError::Dimension`] for wrong lengths, [`SkillError::InvalidConfig`] naming the first
     /// action value outside `[-1, 1]` or a non-finite value.
     pub fn check_inputs(states: &[f32], actions: &[f32]) -> Result<usize> {
-        if states.len() % POLICY_STATE_DIM != 0 {
+        if !states.len().is_multiple_of(POLICY_STATE_DIM) {
             return Err(SkillError::Dimension {
                 what: "states".into(),
                 actual: states.len(),
@@ -328,7 +328,7 @@ impl SkillModel {
     /// # Errors
     /// [`SkillError::Dimension`] for a wrong length.
     pub fn actor_gaussian(&self, states: &[f32]) -> Result<(Vec<f32>, Vec<f32>)> {
-        if states.len() % POLICY_STATE_DIM != 0 {
+        if !states.len().is_multiple_of(POLICY_STATE_DIM) {
             return Err(SkillError::Dimension {
                 what: "states".into(),
                 actual: states.len(),
@@ -397,7 +397,7 @@ mod tests {
     fn log_std_is_squashed_into_its_range() {
         assert!((squash_log_std(-100.0) - LOG_STD_MIN).abs() < 1e-5);
         assert!((squash_log_std(100.0) - LOG_STD_MAX).abs() < 1e-5);
-        assert!((squash_log_std(0.0) - (LOG_STD_MIN + LOG_STD_MAX) / 2.0).abs() < 1e-6);
+        assert!((squash_log_std(0.0) - f32::midpoint(LOG_STD_MIN, LOG_STD_MAX)).abs() < 1e-6);
     }
 
     #[test]

@@ -32,6 +32,9 @@ use super::{Primitive, TableConfig};
 /// Filtered draws of a tool proposal before it gives up and keeps the last one.
 pub const TOOL_DRAWS: usize = 300;
 
+/// Points along the motion at which the tool sketch checks contact and clearance.
+const SAMPLES: usize = 20;
+
 /// Margin of the tool sketch's predictions, metres: the predicted progress must exceed the required one
 /// by it, and a pulled box must end this far inside the workspace.
 pub const TOOL_MARGIN_M: f64 = 0.04;
@@ -157,8 +160,8 @@ fn propose_place(state: &TableState, obj: &str, target: &str, rng: &mut impl Rng
         ];
         let (x, y) = if t.kind == ObjectKind::Table {
             (
-                0.28 + (a[0] + 1.0) / 2.0 * 0.42,
-                -0.45 + (a[1] + 1.0) / 2.0 * 0.9,
+                0.28 + f64::midpoint(a[0], 1.0) * 0.42,
+                -0.45 + f64::midpoint(a[1], 1.0) * 0.9,
             )
         } else {
             let (lo, hi) = t.local_bounds();
@@ -249,7 +252,6 @@ pub fn tool_sketch(
         let g = hook_pose.compose(&grip).position;
         g[0].hypot(g[1]) < WORKSPACE_MAX_RADIUS
     });
-    const SAMPLES: usize = 20;
     let contact_at = (1..=SAMPLES)
         .map(|i| i as f64 / SAMPLES as f64)
         .find(|t| overlaps(&hook_at(*t), obj));
