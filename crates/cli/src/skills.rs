@@ -9,6 +9,7 @@ use serde_json::json;
 use vigil_skills::Skill;
 use vigil_skills::data::SkillData;
 use vigil_skills::generate::{GenerateConfig, RunOptions, generate, merge};
+use vigil_skills::models::SkillModel;
 use vigil_skills::train::{TrainConfig, train};
 
 use crate::util::print_json;
@@ -83,6 +84,37 @@ pub enum Command {
         #[arg(long)]
         threads: Option<usize>,
         /// Print JSON.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Evaluate trained skills on fresh feasible scenes: actor success (one try, mean action) against
+    /// random and heuristic baselines, Q precision / recall on held-out data, dynamics error, OOD.
+    Eval {
+        /// Model directory (of `vigil skills train`).
+        #[arg(long)]
+        models: PathBuf,
+        /// Dataset directory (for Q precision / recall on its held-out scenes); optional.
+        #[arg(long)]
+        data: Option<PathBuf>,
+        /// `pick`, `place`, `pull`, `push` or `all` (those with a model).
+        #[arg(long, default_value = "all")]
+        skill: String,
+        /// Fresh feasible scenes per skill.
+        #[arg(long, default_value_t = 500)]
+        scenes: usize,
+        /// Seed of the scenes.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Write each skill's OOD histogram here (`ood-<skill>.png`).
+        #[arg(long)]
+        plots: Option<PathBuf>,
+        /// Store each skill's OOD threshold in its model card (`model.json`).
+        #[arg(long)]
+        write_ood: bool,
+        /// Worker threads (default: all cores).
+        #[arg(long)]
+        threads: Option<usize>,
+        /// Print JSON (per skill: `success_rate` and the other figures).
         #[arg(long)]
         json: bool,
     },
@@ -215,6 +247,100 @@ pub fn run(command: Command) -> anyhow::Result<ExitCode> {
             }
             if json {
                 print_json(&json!({ "runs": reports }))?;
+            }
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Eval {
+            models,
+            data,
+            skill,
+            scenes,
+            seed,
+            plots,
+            write_ood,
+            threads,
+            json,
+        } => {
+            let config = vigil_skills::eval::EvalConfig {
+                scenes,
+                seed,
+                max_sampled: 20 * scenes.max(1),
+                ..Default::default()
+            };
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads.unwrap_or(0))
+                .build()
+                .context("building the worker pool")?;
+            let wanted = parse_skills(&skill)?;
+            let all = skill == "all";
+            let mut evals = Vec::new();
+            for s in wanted {
+                if all
+                    && !SkillModel::skill_dir(&models, s)
+                        .join("model.json")
+                        .exists()
+                {
+                    continue;
+                }
+                let mut model = SkillModel::load(&models, s)
+                    .with_context(|| format!("loading the {s} model from {}", models.display()))?;
+                let dataset = data
+                    .as_ref()
+                    .map(|d| {
+                        let dir = d.join(s.name());
+                        SkillData::open(&dir, Some(s))
+                            .with_context(|| format!("opening the {s} data in {}", dir.display()))
+                    })
+                    .transpose()?;
+                let e = pool
+                    .install(|| {
+                        vigil_skills::eval::evaluate_skill(&model, dataset.as_ref(), &config)
+                    })
+                    .with_context(|| format!("evaluating {s}"))?;
+                if let Some(dir) = &plots {
+                    std::fs::create_dir_all(dir)
+                        .with_context(|| format!("creating {}", dir.display()))?;
+                    vigil_skills::eval::write_ood_histogram(&e, &dir.join(format!("ood-{s}.png")))?;
+                }
+                if write_ood && let Some(o) = &e.ood {
+                    model.card.ood_threshold = Some(o.threshold_var as f32);
+                    model.save(&models)?;
+                }
+                if !json {
+                    let q = e.q.map_or_else(
+                        || "-".to_owned(),
+                        |q| format!("{:.3} / {:.3}", q.precision, q.recall),
+                    );
+                    eprintln!(
+                        "{s}: actor {:.3} [{:.3}, {:.3}] on {} feasible scenes ({} sampled); random {:.3}, heuristic {:.3}; Q precision / recall {q}; dynamics {} / {} over {}; OOD {}",
+                        e.actor.rate,
+                        e.actor.ci95_low,
+                        e.actor.ci95_high,
+                        e.actor.trials,
+                        e.scenes_sampled,
+                        e.random.rate,
+                        e.heuristic.rate,
+                        e.dynamics_position_error_m
+                            .map_or_else(|| "-".into(), |v| format!("{:.4} m", v)),
+                        e.dynamics_yaw_error_deg
+                            .map_or_else(|| "-".into(), |v| format!("{:.2} deg", v)),
+                        e.dynamics_n,
+                        e.ood.as_ref().map_or_else(
+                            || "-".into(),
+                            |o| format!(
+                                "threshold {:.5} flags {:.3} of invalid ({} valid, {} invalid)",
+                                o.threshold_var, o.invalid_flagged, o.valid, o.invalid
+                            )
+                        ),
+                    );
+                }
+                evals.push(e);
+            }
+            if evals.is_empty() {
+                bail!("no model found in {}", models.display());
+            }
+            if json {
+                print_json(&json!({ "config": config, "skills": evals }))?;
             }
             Ok(ExitCode::SUCCESS)
         }

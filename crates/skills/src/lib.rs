@@ -23,6 +23,7 @@ use serde::{Deserialize, Serialize};
 
 pub mod contexts;
 pub mod data;
+pub mod eval;
 pub mod generate;
 pub mod models;
 pub mod train;
