@@ -148,3 +148,39 @@ fn the_model_refuses_bad_inputs_and_damaged_files() -> anyhow::Result<()> {
     assert!(e.to_string().contains("q.safetensors"), "{e}");
     Ok(())
 }
+
+#[test]
+fn evaluation_is_deterministic_and_its_figures_are_consistent() -> anyhow::Result<()> {
+    use vigil_skills::eval::{EvalConfig, evaluate_skill};
+    let tmp = tempfile::tempdir()?;
+    let data = dataset(&tmp.path().join("data"))?;
+    let out = tmp.path().join("models");
+    train(&data, &out, &tiny(), |_| true)?;
+    let model = SkillModel::load(&out, Skill::Pick)?;
+    let config = EvalConfig {
+        scenes: 6,
+        seed: 5,
+        max_sampled: 60,
+        invalid_inputs: 12,
+    };
+    let a = evaluate_skill(&model, Some(&data), &config)?;
+    let b = evaluate_skill(&model, Some(&data), &config)?;
+    let strip = |mut e: vigil_skills::eval::SkillEval| {
+        e.seconds = 0.0;
+        e
+    };
+    assert_eq!(strip(a.clone()), strip(b));
+    assert_eq!(a.actor.trials, 6);
+    assert_eq!(a.random.trials, 6);
+    assert!(a.scenes_sampled >= 6);
+    assert_eq!(a.success_rate, a.actor.rate);
+    assert!(a.actor.ci95_low <= a.actor.rate && a.actor.rate <= a.actor.ci95_high);
+    assert_eq!(a.dynamics_n, a.actor.successes);
+    let q = a.q.expect("the dataset was given");
+    assert_eq!(q.tuples, data.holdout.len());
+    assert!((0.0..=1.0).contains(&q.precision) && (0.0..=1.0).contains(&q.recall));
+    let ood = a.ood.expect("pick has invalid inputs (the hand occupied)");
+    assert_eq!((ood.valid, ood.invalid), (6, 12));
+    assert!(ood.valid_flagged <= 0.2);
+    Ok(())
+}

@@ -1,0 +1,62 @@
+#!/usr/bin/env python3
+"""Writes results/skills.md from the JSON of `vigil skills eval --json`.
+
+Usage: python3 scripts/results/skills_eval.py EVAL.json --command "..." [--date YYYY-MM-DD] [--note TEXT]
+"""
+import argparse
+import datetime
+import json
+
+TARGET = {"pick": 0.90, "place": 0.85, "pull": 0.80, "push": 0.85}
+THESIS = {"pick": "99 %", "place": "90 %", "pull": "86 %", "push": "97 %"}
+THESIS_OOD = {"pick": 0.10, "place": 0.12, "pull": 0.10, "push": 0.06}
+
+
+def pct(x):
+    return "-" if x is None else f"{100 * x:.1f} %"
+
+
+def rate(r):
+    return f"{100 * r['rate']:.1f} % [{100 * r['ci95_low']:.1f}, {100 * r['ci95_high']:.1f}] ({r['successes']}/{r['trials']})"
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("eval_json")
+    ap.add_argument("--command", required=True)
+    ap.add_argument("--date", default=datetime.date.today().isoformat())
+    ap.add_argument("--note", default="")
+    a = ap.parse_args()
+    d = json.load(open(a.eval_json))
+    cfg = d["config"]
+    print("# Skill library evaluation (issue 14, section 3)\n")
+    print(f"Command: `{a.command}` (release build). Seed {cfg['seed']}, {cfg['scenes']} fresh feasible scenes per skill. "
+          f"Date: {a.date}. JSON: `results/skills.json`.\n")
+    if a.note:
+        print(a.note + "\n")
+    print("| skill | actor success (one try, mean action) [95 % CI] | target | thesis | random action | heuristic proposal | scenes sampled |")
+    print("|---|---|---|---|---|---|---|")
+    for s in d["skills"]:
+        k = s["skill"]
+        ok = "met" if s["actor"]["ci95_low"] >= TARGET[k] else ("point met" if s["actor"]["rate"] >= TARGET[k] else "**not met**")
+        print(f"| {k} | {rate(s['actor'])} | >= {100 * TARGET[k]:.0f} % ({ok}) | {THESIS[k]} | {rate(s['random'])} | {rate(s['heuristic'])} | {s['scenes_sampled']} |")
+    print("\n| skill | Q precision | Q recall | Q accuracy (held-out tuples) | dynamics: position error (median) | yaw error (median) | over |")
+    print("|---|---|---|---|---|---|---|")
+    for s in d["skills"]:
+        q = s.get("q")
+        pos = s.get("dynamics_position_error_m")
+        yaw = s.get("dynamics_yaw_error_deg")
+        print(f"| {s['skill']} | {pct(q and q['precision'])} | {pct(q and q['recall'])} | {pct(q and q['accuracy'])} ({q['tuples'] if q else '-'}) "
+              f"| {'-' if pos is None else f'{1000 * pos:.1f} mm'} | {'-' if yaw is None else f'{yaw:.2f} deg'} | {s['dynamics_n']} |")
+    print("\nTargets: Q precision / recall >= 90 %; dynamics <= 1 cm / <= 5 deg.\n")
+    print("| skill | OOD threshold (ensemble variance, 5 % false flags on valid) | invalid inputs flagged | valid / invalid inputs | thesis threshold |")
+    print("|---|---|---|---|---|")
+    for s in d["skills"]:
+        o = s.get("ood")
+        if o:
+            print(f"| {s['skill']} | {o['threshold_var']:.5f} | {pct(o['invalid_flagged'])} | {o['valid']} / {o['invalid']} | {THESIS_OOD[s['skill']]} |")
+    print("\nHistograms: `results/skills/ood-<skill>.png`.")
+
+
+if __name__ == "__main__":
+    main()
