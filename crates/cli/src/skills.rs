@@ -321,9 +321,9 @@ pub fn run(command: Command) -> anyhow::Result<ExitCode> {
                         e.random.rate,
                         e.heuristic.rate,
                         e.dynamics_position_error_m
-                            .map_or_else(|| "-".into(), |v| format!("{:.4} m", v)),
+                            .map_or_else(|| "-".into(), |v| format!("{v:.4} m")),
                         e.dynamics_yaw_error_deg
-                            .map_or_else(|| "-".into(), |v| format!("{:.2} deg", v)),
+                            .map_or_else(|| "-".into(), |v| format!("{v:.2} deg")),
                         e.dynamics_n,
                         e.ood.as_ref().map_or_else(
                             || "-".into(),

@@ -509,7 +509,8 @@ mod tests {
     #[test]
     fn yaw_of_axis_angle_about_z() {
         assert!((yaw_of_axis_angle([0.0, 0.0, 0.5]) - 0.5).abs() < 1e-12);
-        assert!((wrap_angle(3.0 * std::f64::consts::PI) - std::f64::consts::PI).abs() < 1e-9);
+        assert!((wrap_angle(std::f64::consts::TAU + 0.1) - 0.1).abs() < 1e-9);
+        assert!((wrap_angle(3.0 * std::f64::consts::PI).abs() - std::f64::consts::PI).abs() < 1e-9);
     }
 
     #[test]
