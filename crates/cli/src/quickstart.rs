@@ -3,7 +3,8 @@
 //! Today: collect scripted-expert demonstrations on PushT (with observation images), validate the dataset,
 //! replay the first episode from the dataset into a GIF, roll out the shipped diffusion policy in and out
 //! of distribution into GIFs, sample a scene for each table-domain task and render one, print where
-//! everything went. Later systems (STAC, CUPID, STAP, Text2Motion) extend it.
+//! everything went, then try the shipped skill models on fresh table scenes. Later systems (CUPID, STAP,
+//! Text2Motion) extend it.
 
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -30,6 +31,12 @@ pub struct Args {
     /// Policy rollouts per variation (in distribution, then `scale-ood`).
     #[arg(long, default_value_t = 2)]
     rollouts: usize,
+    /// The skill library to try (shipped in the repository, made by `vigil skills train`).
+    #[arg(long, default_value = "models/table-skills")]
+    skills: PathBuf,
+    /// Fresh feasible scenes per shipped skill in step 6.
+    #[arg(long, default_value_t = 20)]
+    skill_scenes: usize,
     /// Optionally a VLM beside STAC in step 4 (Sentinel); none by default, as none is reachable here.
     #[command(flatten)]
     vlm: crate::monitor_vlm::VlmArgs,
@@ -44,6 +51,7 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
     validate_and_replay(args, &demos)?;
     monitor_policy(args)?;
     sample_table_scenes(args)?;
+    try_skills(args)?;
     println!(
         "done in {:.1} s. Next: `vigil dataset info {}`",
         started.elapsed().as_secs_f64(),
@@ -56,7 +64,7 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
 fn collect_demos(args: &Args) -> anyhow::Result<PathBuf> {
     let demos = args.out.join("pusht-demos");
     println!(
-        "[1/5] collecting {} PushT demonstrations with the scripted expert (seeds {}..{})",
+        "[1/6] collecting {} PushT demonstrations with the scripted expert (seeds {}..{})",
         args.episodes,
         args.seed,
         args.seed + args.episodes as u64
@@ -88,14 +96,14 @@ fn collect_demos(args: &Args) -> anyhow::Result<PathBuf> {
 
 /// Steps 2 and 3: validate the demonstrations, replay episode 0 from the dataset into a GIF.
 fn validate_and_replay(args: &Args, demos: &Path) -> anyhow::Result<()> {
-    println!("[2/5] validating the dataset");
+    println!("[2/6] validating the dataset");
     let report = vigil_data::validate(demos)?;
     println!("      {report}");
     if !report.is_valid() {
         bail!("the dataset vigil just wrote does not validate");
     }
 
-    println!("[3/5] replaying episode 0 from the dataset (seed + recorded actions) into a GIF");
+    println!("[3/6] replaying episode 0 from the dataset (seed + recorded actions) into a GIF");
     let gif = args.out.join("pusht-episode-000000.gif");
     let replay = vigil_policy::collect::replay_episode_gif(demos, 0, &gif, 256)?;
     println!(
@@ -120,7 +128,7 @@ fn monitor_policy(args: &Args) -> anyhow::Result<()> {
         .with_context(|| format!("{}: config", calibration_path.display()))?;
     let batch = fitted.batch.unwrap_or(128);
     println!(
-        "[4/5] rolling out the diffusion policy in {} ({} episodes per variation, seeds from 100000) with STAC \
+        "[4/6] rolling out the diffusion policy in {} ({} episodes per variation, seeds from 100000) with STAC \
          live: {batch} sampled chunks per inference step, alarm when the cumulative MMD exceeds {:.3} \
          (calibrated on {} successful rollouts, delta {})",
         args.policy.display(),
@@ -209,7 +217,7 @@ fn print_detection_table(
 /// Step 5: a scene for each table-domain task, the first rendered.
 fn sample_table_scenes(args: &Args) -> anyhow::Result<()> {
     println!(
-        "[5/5] sampling a scene for each of the 16 table-domain tasks (STAP, Text2Motion), seed {}",
+        "[5/6] sampling a scene for each of the 16 table-domain tasks (STAP, Text2Motion), seed {}",
         args.seed
     );
     let tasks = vigil_envs::table::tasks::builtin_tasks()?;
@@ -231,6 +239,44 @@ fn sample_table_scenes(args: &Args) -> anyhow::Result<()> {
         vigil_envs::table::predicates::describe(scene).join(", ")
     );
 
+    Ok(())
+}
+
+/// Step 6: each shipped skill's actor, one try, on fresh feasible scenes, beside a random action.
+fn try_skills(args: &Args) -> anyhow::Result<()> {
+    println!(
+        "[6/6] the shipped skill library ({}): each actor's mean action, one try, on {} fresh feasible \
+         scenes (seed {}; the full evaluation: `vigil skills eval`, results/skills.md)",
+        args.skills.display(),
+        args.skill_scenes,
+        args.seed
+    );
+    let config = vigil_skills::eval::EvalConfig {
+        scenes: args.skill_scenes,
+        seed: args.seed,
+        max_sampled: 20 * args.skill_scenes.max(1),
+        invalid_inputs: args.skill_scenes,
+    };
+    let mut any = false;
+    for skill in vigil_skills::Skill::ALL {
+        let dir = vigil_skills::models::SkillModel::skill_dir(&args.skills, skill);
+        if !dir.join("model.json").exists() {
+            println!("      {skill}: not shipped yet");
+            continue;
+        }
+        any = true;
+        let model = vigil_skills::models::SkillModel::load(&args.skills, skill)
+            .with_context(|| format!("loading the {skill} model from {}", args.skills.display()))?;
+        let e = vigil_skills::eval::evaluate_skill(&model, None, &config)
+            .with_context(|| format!("trying the {skill} model"))?;
+        println!(
+            "      {skill}: actor {}/{} succeeded, a random action {}/{}",
+            e.actor.successes, e.actor.trials, e.random.successes, e.random.trials
+        );
+    }
+    if !any {
+        bail!("no skill model in {}", args.skills.display());
+    }
     Ok(())
 }
 

@@ -129,7 +129,7 @@ pub fn inputs(n: usize, seed: u64) -> Vec<f32> {
 /// untimed timing, the median per call.
 ///
 /// # Errors
-/// An invalid config ([`NnError::InvalidConfig`]).
+/// An invalid config ([`crate::NnError::InvalidConfig`]).
 pub fn time_case(case: &Case, repeats: usize) -> Result<Timing> {
     let mut mlp = Mlp::new(case.config.clone(), 0)?;
     let b = case.batch;
@@ -210,7 +210,7 @@ pub fn time_case(case: &Case, repeats: usize) -> Result<Timing> {
 /// in the metadata (`mlp_config`).
 ///
 /// # Errors
-/// [`NnError::Io`] naming the path.
+/// [`crate::NnError::Io`] naming the path.
 pub fn write_check_file(mlp: &Mlp, path: &Path, batch: usize, seed: u64) -> Result<()> {
     let c = mlp.config();
     let x = inputs(batch * c.input_dim, seed);
@@ -238,7 +238,7 @@ pub fn write_check_file(mlp: &Mlp, path: &Path, batch: usize, seed: u64) -> Resu
 /// two row blocks), written into `dir`.
 ///
 /// # Errors
-/// [`NnError::Io`] naming the path.
+/// [`crate::NnError::Io`] naming the path.
 pub fn write_check_files(dir: &Path) -> Result<Vec<std::path::PathBuf>> {
     let cases = skill_cases();
     let odd = MlpConfig {
