@@ -17,7 +17,7 @@ use crate::util::print_json;
 /// Skill-library commands.
 #[derive(Debug, Subcommand)]
 pub enum Command {
-    /// Generate training tuples for one skill or all four (into OUT/<skill>/): contexts from the 16
+    /// Generate training tuples for one skill or all four (into OUT/SKILL/): contexts from the 16
     /// tasks, a uniform + object-relative proposal mixture, simulated labels. Resumable; shardable.
     Generate {
         /// `pick`, `place`, `pull`, `push` or `all`.
@@ -56,7 +56,7 @@ pub enum Command {
         #[arg(long)]
         json: bool,
     },
-    /// Train one skill's models (or all four's) from DATA/<skill>/ into OUT/<skill>/: the Q-ensemble,
+    /// Train one skill's models (or all four's) from DATA/SKILL/ into OUT/SKILL/: the Q-ensemble,
     /// the actor, the dynamics. Resumes an interrupted run in OUT (same recipe and data).
     Train {
         /// `pick`, `place`, `pull`, `push` or `all`.
@@ -105,7 +105,7 @@ pub enum Command {
         /// Seed of the scenes.
         #[arg(long, default_value_t = 1)]
         seed: u64,
-        /// Write each skill's OOD histogram here (`ood-<skill>.png`).
+        /// Write each skill's OOD histogram here (`ood-SKILL.png`).
         #[arg(long)]
         plots: Option<PathBuf>,
         /// Store each skill's OOD threshold in its model card (`model.json`).
