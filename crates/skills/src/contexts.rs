@@ -67,6 +67,26 @@ impl Context {
     }
 }
 
+/// Seeds [`Context::sample_retrying`] tries before it gives up on an instance.
+pub const SAMPLE_TRIES: u64 = 8;
+
+impl Context {
+    /// The first instance that samples among the seeds `derive_seed(seed, 1..=SAMPLE_TRIES)` (`None`
+    /// when all fail).
+    pub fn sample_retrying(
+        &self,
+        seed: u64,
+        sampler: &SamplerConfig,
+        held: &HeldConfig,
+        table: &TableConfig,
+    ) -> Option<TableState> {
+        (1..=SAMPLE_TRIES).find_map(|t| {
+            self.sample(vigil_core::rng::derive_seed(seed, t), sampler, held, table)
+                .ok()
+        })
+    }
+}
+
 /// Whether `literal` (possibly `not ...`) names `object` among its arguments.
 fn names_object(literal: &str, object: &str) -> bool {
     let t = literal.trim();

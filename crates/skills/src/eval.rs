@@ -32,6 +32,7 @@ use crate::contexts::{Context, skill_contexts};
 use crate::data::SkillData;
 use crate::generate::{GenerateConfig, encode, other_rows};
 use crate::models::{ACTION_DIM, SkillModel};
+use crate::train::Confusion;
 use crate::{Result, Skill, SkillError};
 
 /// Simulated object-relative proposals that decide whether a scene is feasible.
@@ -205,16 +206,7 @@ fn feasible_scene(
     seed: u64,
     rng: &mut impl rand::Rng,
 ) -> Option<TableState> {
-    let state = (0..8).find_map(|t| {
-        context
-            .sample(
-                derive_seed(seed, 1 + t),
-                &config.sampler,
-                &config.held,
-                &config.table,
-            )
-            .ok()
-    })?;
+    let state = context.sample_retrying(seed, &config.sampler, &config.held, &config.table)?;
     let call = &context.call;
     if matches!(call, Primitive::Pull { .. } | Primitive::Push { .. })
         && plausible_tool_action(&state, call, TOOL_DRAWS, rng, &config.table).is_none()
@@ -235,7 +227,7 @@ fn feasible_scene(
 /// Model errors (a dimension mismatch).
 pub fn q_figures(model: &SkillModel, data: &SkillData) -> Result<QFigures> {
     let h = &data.holdout;
-    let (mut tp, mut fp, mut fn_, mut right) = (0usize, 0usize, 0usize, 0usize);
+    let mut c = Confusion::default();
     let n = h.len();
     let batch = 4096;
     for lo in (0..n).step_by(batch) {
@@ -243,22 +235,14 @@ pub fn q_figures(model: &SkillModel, data: &SkillData) -> Result<QFigures> {
         let states = &h.state[lo * POLICY_STATE_DIM..hi * POLICY_STATE_DIM];
         let actions = &h.action[lo * ACTION_DIM..hi * ACTION_DIM];
         for (i, s) in model.q_stats(states, actions)?.iter().enumerate() {
-            let predicted = s.mean > 0.5;
-            let actual = h.reward[lo + i] > 0.5;
-            match (predicted, actual) {
-                (true, true) => tp += 1,
-                (true, false) => fp += 1,
-                (false, true) => fn_ += 1,
-                (false, false) => {}
-            }
-            right += usize::from(predicted == actual);
+            c.add(s.mean > 0.5, h.reward[lo + i] > 0.5);
         }
     }
     Ok(QFigures {
         tuples: n,
-        precision: tp as f64 / (tp + fp).max(1) as f64,
-        recall: tp as f64 / (tp + fn_).max(1) as f64,
-        accuracy: right as f64 / n.max(1) as f64,
+        precision: c.precision(),
+        recall: c.recall(),
+        accuracy: c.accuracy(),
     })
 }
 

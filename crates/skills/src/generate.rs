@@ -383,17 +383,7 @@ pub fn scene_seed(config: &GenerateConfig, scene: u64) -> u64 {
     derive_seed(derive_seed(config.seed, 1000 + config.skill.index()), scene)
 }
 
-/// Samples scene `s`: its context index and state (`None` when 8 derived seeds all failed).
-pub fn sample_scene_of(
-    config: &GenerateConfig,
-    contexts: &[Context],
-    scene: u64,
-    rng: &mut impl rand::Rng,
-) -> Option<(usize, TableState)> {
-    sample_instance(config, contexts, scene, 0, rng)
-}
-
-/// Instance `attempt` of scene `s` (attempt 0 is [`sample_scene_of`]'s).
+/// Instance `attempt` of scene `s`: its context index and state (`None` when every seed failed).
 fn sample_instance(
     config: &GenerateConfig,
     contexts: &[Context],
@@ -403,17 +393,9 @@ fn sample_instance(
 ) -> Option<(usize, TableState)> {
     let seed = derive_seed(scene_seed(config, scene), 100 * attempt);
     let ci = rng.random_range(0..contexts.len());
-    (0..8).find_map(|t| {
-        contexts[ci]
-            .sample(
-                derive_seed(seed, 1 + t),
-                &config.sampler,
-                &config.held,
-                &config.table,
-            )
-            .ok()
-            .map(|s| (ci, s))
-    })
+    contexts[ci]
+        .sample_retrying(seed, &config.sampler, &config.held, &config.table)
+        .map(|s| (ci, s))
 }
 
 /// Scene `s`'s instance after the pull / push screening, and whether the sketch found a plausible
