@@ -49,12 +49,36 @@ def main() -> None:
         print(f"| {s['skill']} | {pct(q and q['precision'])} | {pct(q and q['recall'])} | {pct(q and q['accuracy'])} ({q['tuples'] if q else '-'}) "
               f"| {'-' if pos is None else f'{1000 * pos:.1f} mm'} | {'-' if yaw is None else f'{yaw:.2f} deg'} | {s['dynamics_n']} |")
     print("\nTargets: Q precision / recall >= 90 %; dynamics <= 1 cm / <= 5 deg.\n")
-    print("| skill | OOD threshold (ensemble variance, 5 % false flags on valid) | invalid inputs flagged | valid / invalid inputs | thesis threshold |")
+    print("Q per proposal of the held-out tuples (precision / recall, success share, tuples). The thesis validated on uniform "
+          "draws (upsampled successes aside); local draws sit on the decision boundary, the hardest part.\n")
+    print("| skill | uniform | object-relative | local |")
+    print("|---|---|---|---|")
+    for s in d["skills"]:
+        by = s.get("q_by_proposal") or {}
+        cells = []
+        for name in ("uniform", "object", "local"):
+            q = by.get(name)
+            cells.append("-" if not q else f"{pct(q['precision'])} / {pct(q['recall'])} ({pct(q['success_share'])}, {q['tuples']})")
+        print(f"| {s['skill']} | " + " | ".join(cells) + " |")
+    print("\nWhere the actor looks: the ensemble's mean Q at the actor's actions against the success they get, and the failure kinds of its failed tries.\n")
+    print("| skill | mean Q at the actor's action | actor success | failures of the actor | label flips of the heuristic action at sigma 0.01 / 0.05 |")
     print("|---|---|---|---|---|")
+    for s in d["skills"]:
+        fails = sorted((s.get("actor_failures") or {}).items(), key=lambda kv: -kv[1])
+        flips = s.get("label_flips") or {}
+        fl = " / ".join(rate(flips[k]) for k in ("0.01", "0.05") if k in flips) or "-"
+        print(f"| {s['skill']} | {pct(s.get('actor_q_mean'))} | {pct(s['actor']['rate'])} | {', '.join(f'{k} {v}' for k, v in fails) or '-'} | {fl} |")
+    print("\nLabel flips: the share of the feasible scenes in which the simulator's label of the one heuristic (object-relative) action "
+          "differs from that of the same action moved by N(0, sigma^2) per normalised dimension; a landscape this rough bounds how "
+          "sharp a Q of this state can be.")
+    print()
+    print("| skill | OOD threshold (ensemble variance, 5 % false flags on valid) | invalid inputs flagged | valid / invalid inputs | thesis threshold | mean Q valid / invalid | invalid with Q > 0.5 |")
+    print("|---|---|---|---|---|---|---|")
     for s in d["skills"]:
         o = s.get("ood")
         if o:
-            print(f"| {s['skill']} | {o['threshold_var']:.5f} | {pct(o['invalid_flagged'])} | {o['valid']} / {o['invalid']} | {THESIS_OOD[s['skill']]} |")
+            print(f"| {s['skill']} | {o['threshold_var']:.5f} | {pct(o['invalid_flagged'])} | {o['valid']} / {o['invalid']} | {THESIS_OOD[s['skill']]} "
+                  f"| {pct(o.get('valid_q_mean'))} / {pct(o.get('invalid_q_mean'))} | {pct(o.get('invalid_q_above_half'))} |")
     print("\nHistograms: `results/skills/ood-<skill>.png`.")
 
 

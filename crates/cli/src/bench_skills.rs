@@ -8,7 +8,7 @@ use std::process::ExitCode;
 use anyhow::Context as _;
 use serde::Serialize;
 use vigil_core::stats::median;
-use vigil_nn::mlp::bench::{Case, skill_cases, time_case, write_check_files};
+use vigil_nn::mlp::bench::{Case, SkillNets, skill_cases, time_case, write_check_files};
 
 use crate::util::print_json;
 
@@ -93,7 +93,16 @@ pub fn run(args: &SkillsArgs) -> anyhow::Result<ExitCode> {
             None
         }
     };
-    let mut cases = skill_cases();
+    // The shipped library's networks and the default recipe's training batches.
+    let recipe = vigil_skills::train::TrainConfig::default();
+    let shapes = vigil_skills::models::Shapes::new(&recipe.hidden);
+    let nets = SkillNets {
+        q: shapes.q,
+        q_batch: recipe.q.batch,
+        dynamics: shapes.dynamics,
+        dynamics_batch: recipe.dynamics.batch,
+    };
+    let mut cases = skill_cases(&nets);
     for c in &mut cases {
         if c.measure == vigil_nn::mlp::bench::Measure::Infer {
             c.batch = args.infer_batch;
@@ -102,7 +111,7 @@ pub fn run(args: &SkillsArgs) -> anyhow::Result<ExitCode> {
     let check_dir = std::env::temp_dir().join(format!("vigil-bench-skills-{}", std::process::id()));
     std::fs::create_dir_all(&check_dir)
         .with_context(|| format!("creating {}", check_dir.display()))?;
-    let check_files = write_check_files(&check_dir)?;
+    let check_files = write_check_files(&check_dir, &nets)?;
     let cases_json = serde_json::to_string(&cases)?;
     let pairs = args.pairs.max(1);
     let mut vigil_s = vec![Vec::new(); cases.len()];

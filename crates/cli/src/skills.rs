@@ -40,7 +40,18 @@ pub enum Command {
         /// pull/push 0.1.
         #[arg(long)]
         uniform_share: Option<f64>,
-        /// Seed.
+        /// Once a scene has a success, the share of its non-uniform draws that are local steps around
+        /// one. Default: pick/place 0.25, pull/push 0.9.
+        #[arg(long)]
+        local_share: Option<f64>,
+        /// A second round: draw actions from the actors of this model directory (of `vigil skills
+        /// train`; its `SKILL/actor.safetensors` sha256 is recorded in the config).
+        #[arg(long)]
+        actor_models: Option<PathBuf>,
+        /// With --actor-models: of the draws neither uniform nor local, the share from the actor.
+        #[arg(long, default_value_t = 0.7)]
+        actor_share: f64,
+        /// Seed (a second round's data takes another seed than the first's, for fresh scenes).
         #[arg(long, default_value_t = 0)]
         seed: u64,
         /// This process's shard `i/n` (chunks k with k % n == i); merge the shard directories after.
@@ -65,6 +76,10 @@ pub enum Command {
         /// Dataset directory (of `vigil skills generate`, one sub-directory per skill).
         #[arg(long)]
         data: PathBuf,
+        /// More dataset directories of the same layout, joined after --data (e.g. a second round's
+        /// on-policy data, `vigil skills generate --actor-models`); repeatable.
+        #[arg(long)]
+        extra_data: Vec<PathBuf>,
         /// Model directory (one sub-directory per skill).
         #[arg(long)]
         out: PathBuf,
@@ -199,6 +214,7 @@ pub fn run(command: Command) -> anyhow::Result<ExitCode> {
         Command::Train {
             skill,
             data,
+            extra_data,
             out,
             config,
             steps_scale,
@@ -214,9 +230,15 @@ pub fn run(command: Command) -> anyhow::Result<ExitCode> {
                 .context("building the worker pool")?;
             let mut reports = Vec::new();
             for s in parse_skills(&skill)? {
-                let dir = data.join(s.name());
-                let dataset = SkillData::open(&dir, Some(s))
-                    .with_context(|| format!("opening the {s} data in {}", dir.display()))?;
+                let dirs: Vec<PathBuf> = std::iter::once(&data)
+                    .chain(&extra_data)
+                    .map(|d| d.join(s.name()))
+                    .collect();
+                let dir_refs: Vec<&std::path::Path> = dirs.iter().map(PathBuf::as_path).collect();
+                let dataset = SkillData::open_all(&dir_refs, s).with_context(|| {
+                    let shown: Vec<String> = dirs.iter().map(|d| d.display().to_string()).collect();
+                    format!("opening the {s} data in {}", shown.join(", "))
+                })?;
                 let mut last = std::time::Instant::now();
                 let report = pool
                     .install(|| {
@@ -312,12 +334,13 @@ pub fn run(command: Command) -> anyhow::Result<ExitCode> {
                         |q| format!("{:.3} / {:.3}", q.precision, q.recall),
                     );
                     eprintln!(
-                        "{s}: actor {:.3} [{:.3}, {:.3}] on {} feasible scenes ({} sampled); random {:.3}, heuristic {:.3}; Q precision / recall {q}; dynamics {} / {} over {}; OOD {}",
+                        "{s}: actor {:.3} [{:.3}, {:.3}] on {} feasible scenes ({} sampled), mean Q there {:.3}; random {:.3}, heuristic {:.3}; Q precision / recall {q}; dynamics {} / {} over {}; OOD {}",
                         e.actor.rate,
                         e.actor.ci95_low,
                         e.actor.ci95_high,
                         e.actor.trials,
                         e.scenes_sampled,
+                        e.actor_q_mean,
                         e.random.rate,
                         e.heuristic.rate,
                         e.dynamics_position_error_m
@@ -351,6 +374,9 @@ pub fn run(command: Command) -> anyhow::Result<ExitCode> {
             actions_per_scene,
             scenes_per_chunk,
             uniform_share,
+            local_share,
+            actor_models,
+            actor_share,
             seed,
             shard,
             resume,
@@ -378,6 +404,19 @@ pub fn run(command: Command) -> anyhow::Result<ExitCode> {
                 }
                 if let Some(v) = uniform_share {
                     config.uniform_share = v;
+                }
+                if let Some(v) = local_share {
+                    config.local_share = v;
+                }
+                if let Some(models) = &actor_models {
+                    let path = models.join(s.name()).join("actor.safetensors");
+                    let bytes = std::fs::read(&path)
+                        .with_context(|| format!("reading the {s} actor {}", path.display()))?;
+                    config.actor = Some(vigil_skills::generate::ActorDraws {
+                        models: models.clone(),
+                        actor_sha256: vigil_skills::generate::sha256_hex(&bytes),
+                        share: actor_share,
+                    });
                 }
                 let dir = out.join(s.name());
                 let report = pool

@@ -147,6 +147,10 @@ fn config_json(c: &MlpConfig) -> String {
     )
 }
 
+/// One unit of [`Mlp::forward_cached`]: head, first row, its rows of every hidden activation, its
+/// rows of the output.
+type TrainUnit<'a> = (usize, usize, Vec<&'a mut [f32]>, &'a mut [f32]);
+
 /// Activations of a [`Mlp::forward_cached`], for [`Mlp::backward`]. Reusable: a later forward with the
 /// same shape overwrites its buffers without allocating.
 #[derive(Debug, Clone, Default)]
@@ -439,34 +443,48 @@ impl Mlp {
         let layers = self.config.layers();
         let MlpCache { x: cx, acts, .. } = cache;
         let cx: &[f32] = cx;
-        for l in 0..layers {
-            let (k, n) = (self.widths[l], self.widths[l + 1]);
-            let (done, rest) = acts.split_at_mut(l);
-            let prev: Option<&[f32]> = if l == 0 { None } else { Some(&done[l - 1]) };
-            let dst: &mut [f32] = if l + 1 == layers {
-                &mut out
-            } else {
-                &mut rest[0]
-            };
-            // dst [H, B, n] in units of one head and TILE_ROWS rows; the input is x [B, k] or
-            // the previous activation [H, B, k].
-            dst.par_chunks_mut(batch * n)
-                .enumerate()
-                .for_each(|(h, dst_h)| {
-                    dst_h
-                        .par_chunks_mut(TILE_ROWS * n)
-                        .enumerate()
-                        .for_each(|(t, dst_t)| {
-                            let rows = dst_t.len() / n;
-                            let r0 = t * TILE_ROWS;
-                            let input = match prev {
-                                None => &cx[r0 * k..(r0 + rows) * k],
-                                Some(p) => &p[(h * batch + r0) * k..(h * batch + r0 + rows) * k],
-                            };
-                            self.layer_rows(h, l, input, rows, dst_t);
-                        });
-                });
+        // Units of one head and at most TILE_ROWS rows, each through every layer on one thread (its
+        // activations stay in cache from one layer to the next), writing its rows of every hidden
+        // activation [H, B, n] and of the output.
+        let d_out = self.config.output_dim;
+        let mut units: Vec<TrainUnit<'_>> = out
+            .chunks_mut(batch * d_out)
+            .enumerate()
+            .flat_map(|(h, out_h)| {
+                out_h
+                    .chunks_mut(TILE_ROWS * d_out)
+                    .enumerate()
+                    .map(move |(t, out_t)| (h, t * TILE_ROWS, Vec::with_capacity(layers), out_t))
+            })
+            .collect();
+        for (l, act) in acts.iter_mut().enumerate() {
+            let n = self.widths[l + 1];
+            for (unit, rows) in units.iter_mut().zip(
+                act.chunks_mut(batch * n)
+                    .flat_map(|a_h| a_h.chunks_mut(TILE_ROWS * n)),
+            ) {
+                unit.2.push(rows);
+            }
         }
+        units
+            .into_par_iter()
+            .for_each(|(h, r0, mut hidden, out_t)| {
+                let rows = out_t.len() / d_out;
+                for l in 0..layers {
+                    let k = self.widths[l];
+                    let (done, rest) = hidden.split_at_mut(l);
+                    let input: &[f32] = if l == 0 {
+                        &cx[r0 * k..(r0 + rows) * k]
+                    } else {
+                        &done[l - 1][..]
+                    };
+                    if l + 1 == layers {
+                        self.layer_rows(h, l, input, rows, out_t);
+                    } else {
+                        self.layer_rows(h, l, input, rows, &mut rest[0][..]);
+                    }
+                }
+            });
         Ok(out)
     }
 

@@ -98,23 +98,33 @@ impl AdamW {
             decay: (1.0 - lr * c.weight_decay) as f32,
             eps: c.eps as f32,
         };
-        for (i, g) in grads.iter().enumerate() {
-            let p = params.get_mut(i);
-            let (m, v) = (&mut self.m[i], &mut self.v[i]);
-            if p.len() >= PAR_MIN {
-                p.par_chunks_mut(PAR_CHUNK)
-                    .zip(g.par_chunks(PAR_CHUNK))
-                    .zip(m.par_chunks_mut(PAR_CHUNK))
-                    .zip(v.par_chunks_mut(PAR_CHUNK))
-                    .for_each(|(((p, g), m), v)| k.apply(p, g, m, v));
-            } else {
+        // Every tensor cut into chunks of at most PAR_CHUNK values, all chunks of all tensors in one
+        // parallel pass (small tensors, e.g. biases and the first layers of an ensemble, no longer
+        // run serially one after another).
+        let total: usize = grads.iter().map(Vec::len).sum();
+        let units: Vec<_> = params
+            .values_mut()
+            .zip(grads)
+            .zip(self.m.iter_mut().zip(self.v.iter_mut()))
+            .flat_map(|((p, g), (m, v))| {
+                p.chunks_mut(PAR_CHUNK)
+                    .zip(g.chunks(PAR_CHUNK))
+                    .zip(m.chunks_mut(PAR_CHUNK).zip(v.chunks_mut(PAR_CHUNK)))
+            })
+            .collect();
+        if total >= PAR_MIN {
+            units
+                .into_par_iter()
+                .for_each(|((p, g), (m, v))| k.apply(p, g, m, v));
+        } else {
+            for ((p, g), (m, v)) in units {
                 k.apply(p, g, m, v);
             }
         }
     }
 }
 
-/// Tensors at least this long are updated in parallel chunks of [`PAR_CHUNK`].
+/// Parameter sets with at least this many values are updated in parallel chunks of [`PAR_CHUNK`].
 const PAR_MIN: usize = 1 << 15;
 const PAR_CHUNK: usize = 1 << 13;
 

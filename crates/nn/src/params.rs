@@ -117,6 +117,11 @@ impl ParamSet {
         &mut self.params[i].data
     }
 
+    /// Mutable values of every parameter, in registration order.
+    pub fn values_mut(&mut self) -> impl Iterator<Item = &mut [f32]> {
+        self.params.iter_mut().map(|p| p.data.as_mut_slice())
+    }
+
     /// Zero-filled buffers shaped like every parameter (for gradients, optimiser moments).
     pub fn zeros_like(&self) -> Vec<Vec<f32>> {
         self.params

@@ -79,6 +79,16 @@ impl Tuples {
         out
     }
 
+    /// Appends `other`'s tuples.
+    pub fn append(&mut self, other: &Self) {
+        self.state.extend_from_slice(&other.state);
+        self.next_state.extend_from_slice(&other.next_state);
+        self.action.extend_from_slice(&other.action);
+        self.reward.extend_from_slice(&other.reward);
+        self.scene.extend_from_slice(&other.scene);
+        self.proposal.extend_from_slice(&other.proposal);
+    }
+
     /// Share of rewards equal to 1.
     pub fn success_share(&self) -> f64 {
         self.reward.iter().filter(|r| **r > 0.5).count() as f64 / self.len().max(1) as f64
@@ -99,6 +109,34 @@ pub struct SkillData {
 }
 
 impl SkillData {
+    /// Opens the datasets of one skill in `dirs` and joins them, training tuples after training
+    /// tuples and held-out after held-out: a first round's data and the on-policy rounds generated
+    /// with its actor ([`crate::generate::ActorDraws`]). `config` and `summary` are the first
+    /// directory's, except `summary.data_sha256`: with more than one directory, the directories'
+    /// hashes joined by `+` (what the model card records). One directory is [`Self::open`].
+    ///
+    /// # Errors
+    /// As [`Self::open`] for each; [`SkillError::InvalidConfig`] for an empty list.
+    pub fn open_all(dirs: &[&Path], skill: Skill) -> Result<Self> {
+        let Some((first, rest)) = dirs.split_first() else {
+            return Err(SkillError::InvalidConfig {
+                field: "data",
+                value: "[]".into(),
+                reason: "at least one dataset directory".into(),
+            });
+        };
+        let mut data = Self::open(first, Some(skill))?;
+        let mut hashes = vec![data.summary.data_sha256.clone()];
+        for dir in rest {
+            let more = Self::open(dir, Some(skill))?;
+            data.train.append(&more.train);
+            data.holdout.append(&more.holdout);
+            hashes.push(more.summary.data_sha256);
+        }
+        data.summary.data_sha256 = hashes.join("+");
+        Ok(data)
+    }
+
     /// Opens the dataset in `dir`, checking that it is complete, of `skill` (when given), and that
     /// every chunk's sha256 matches the summary.
     ///

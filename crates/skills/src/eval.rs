@@ -3,20 +3,24 @@
 //! Per skill, on scenes the models never saw (their seeds come from the evaluation seed, not the
 //! dataset's):
 //! - **Q precision / recall** on the dataset's held-out scenes (`mean_h Q_h > 0.5` against the
-//!   simulator's label), when the dataset is given;
+//!   simulator's label), when the dataset is given, over all of them and per proposal (the uniform
+//!   draws alone are the thesis's kind of validation set; local draws sit on the decision boundary);
 //! - **actor success**: the actor's mean action, one try, on `scenes` fresh *feasible* scenes (a scene is
 //!   feasible when one of up to [`FEASIBILITY_TRIES`] object-relative proposals succeeds in simulation;
 //!   pull / push scenes whose tool sketch finds no plausible action in [`TOOL_DRAWS`] draws count as
 //!   infeasible without simulating), held objects from real picks, with a 95 % Wilson interval; the
 //!   random-action and heuristic-proposal baselines (one uniform draw, one object-relative draw) on the
-//!   same scenes;
+//!   same scenes; the mean Q the ensemble predicts at the actor's actions (against the rate it gets)
+//!   and the failure kinds of the actor's failed tries;
 //! - **dynamics error**: on the actor's successful executions, the distance between the predicted and
 //!   the simulated position of the skill's first argument, and the yaw difference (medians);
 //! - **OOD**: the variance of the Q-ensemble at the actor's action on those valid inputs and on
 //!   symbolically invalid ones (scenes of the other skills' contexts, where this skill's precondition on
 //!   the hand fails), the threshold at 5 % false flags on the valid ones and the share of invalid
-//!   inputs it flags.
+//!   inputs it flags; beside it the mean Q on both and the share of invalid inputs Q calls a success
+//!   (`mean_h Q_h > 0.5`), the error the thesis's OOD check guards against.
 
+use std::collections::BTreeMap;
 use std::path::Path;
 use std::time::Instant;
 
@@ -30,13 +34,18 @@ use vigil_envs::table::{
 
 use crate::contexts::{Context, skill_contexts};
 use crate::data::SkillData;
-use crate::generate::{GenerateConfig, encode, other_rows};
-use crate::models::{ACTION_DIM, SkillModel};
+use crate::generate::{GenerateConfig, encode, other_rows, proposal_name};
+use crate::models::{ACTION_DIM, QStats, SkillModel};
 use crate::train::Confusion;
 use crate::{Result, Skill, SkillError};
 
 /// Simulated object-relative proposals that decide whether a scene is feasible.
 pub const FEASIBILITY_TRIES: usize = 16;
+
+/// Standard deviations (normalised action units) of the perturbations in the label-sensitivity
+/// figure: how often the simulator's label of a heuristic action flips when the action moves by
+/// about this much (0.01 is a few millimetres or about a degree).
+pub const LABEL_FLIP_SIGMAS: [f64; 2] = [0.01, 0.05];
 
 /// The false-flag rate on valid inputs at which the OOD threshold is set.
 pub const OOD_FALSE_FLAGS: f64 = 0.05;
@@ -111,6 +120,22 @@ pub struct QFigures {
     pub recall: f64,
     /// Share classified right.
     pub accuracy: f64,
+    /// Share of the tuples that succeeded.
+    #[serde(default)]
+    pub success_share: f64,
+}
+
+impl QFigures {
+    fn of(c: &Confusion) -> Self {
+        let tuples = c.tp + c.fp + c.fn_ + c.tn;
+        Self {
+            tuples: tuples as usize,
+            precision: c.precision(),
+            recall: c.recall(),
+            accuracy: c.accuracy(),
+            success_share: (c.tp + c.fn_) as f64 / tuples.max(1) as f64,
+        }
+    }
 }
 
 /// The OOD figure.
@@ -126,6 +151,15 @@ pub struct OodFigures {
     pub invalid: usize,
     /// Share of the invalid inputs above the threshold.
     pub invalid_flagged: f64,
+    /// Mean of the ensemble-mean Q on the valid inputs.
+    #[serde(default)]
+    pub valid_q_mean: f64,
+    /// Mean of the ensemble-mean Q on the invalid inputs.
+    #[serde(default)]
+    pub invalid_q_mean: f64,
+    /// Share of the invalid inputs whose ensemble-mean Q is above 0.5 (Q calls them successes).
+    #[serde(default)]
+    pub invalid_q_above_half: f64,
     /// The variances of the valid inputs (for the histogram).
     #[serde(skip)]
     pub valid_var: Vec<f64>,
@@ -151,6 +185,22 @@ pub struct SkillEval {
     pub scenes_sampled: usize,
     /// Q on the held-out tuples (when the dataset was given).
     pub q: Option<QFigures>,
+    /// The same per proposal that drew the tuples' actions (`uniform`, `object`, `local`, `actor`).
+    #[serde(default)]
+    pub q_by_proposal: BTreeMap<String, QFigures>,
+    /// Mean over the feasible scenes of the ensemble-mean Q at the actor's action (compare with the
+    /// actor's success rate: the excess is Q's over-estimate where the actor looks).
+    #[serde(default)]
+    pub actor_q_mean: f64,
+    /// The actor's failed tries by failure kind.
+    #[serde(default)]
+    pub actor_failures: BTreeMap<String, usize>,
+    /// Label sensitivity, per perturbation σ of [`LABEL_FLIP_SIGMAS`] (keyed by its value): the share
+    /// of scenes in which the simulator's label of the heuristic action differs from that of the same
+    /// action perturbed by `N(0, σ²)` per dimension. High shares at small σ bound how sharp any Q can
+    /// be from this state representation.
+    #[serde(default)]
+    pub label_flips: BTreeMap<String, Rate>,
     /// Median distance between the predicted and the simulated position of the first argument,
     /// metres (over the actor's successes).
     pub dynamics_position_error_m: Option<f64>,
@@ -221,13 +271,17 @@ fn feasible_scene(
         .then_some(state)
 }
 
-/// Q's precision / recall on a dataset's held-out tuples.
+/// Q's precision / recall on a dataset's held-out tuples: over all of them, and per proposal.
 ///
 /// # Errors
 /// Model errors (a dimension mismatch).
-pub fn q_figures(model: &SkillModel, data: &SkillData) -> Result<QFigures> {
+pub fn q_figures(
+    model: &SkillModel,
+    data: &SkillData,
+) -> Result<(QFigures, BTreeMap<String, QFigures>)> {
     let h = &data.holdout;
-    let mut c = Confusion::default();
+    let mut all = Confusion::default();
+    let mut by: BTreeMap<u8, Confusion> = BTreeMap::new();
     let n = h.len();
     let batch = 4096;
     for lo in (0..n).step_by(batch) {
@@ -235,15 +289,22 @@ pub fn q_figures(model: &SkillModel, data: &SkillData) -> Result<QFigures> {
         let states = &h.state[lo * POLICY_STATE_DIM..hi * POLICY_STATE_DIM];
         let actions = &h.action[lo * ACTION_DIM..hi * ACTION_DIM];
         for (i, s) in model.q_stats(states, actions)?.iter().enumerate() {
-            c.add(s.mean > 0.5, h.reward[lo + i] > 0.5);
+            let (predicted, actual) = (s.mean > 0.5, h.reward[lo + i] > 0.5);
+            all.add(predicted, actual);
+            by.entry(h.proposal[lo + i])
+                .or_default()
+                .add(predicted, actual);
         }
     }
-    Ok(QFigures {
-        tuples: n,
-        precision: c.precision(),
-        recall: c.recall(),
-        accuracy: c.accuracy(),
-    })
+    let by_name = by
+        .iter()
+        .map(|(code, c)| {
+            let name =
+                proposal_name(*code).map_or_else(|| format!("proposal_{code}"), ToOwned::to_owned);
+            (name, QFigures::of(c))
+        })
+        .collect();
+    Ok((QFigures::of(&all), by_name))
 }
 
 /// Symbolically invalid inputs for `skill`: states of the other skills' contexts, re-encoded for a call
@@ -318,10 +379,18 @@ fn invalid_inputs(
 }
 
 /// The variance threshold at `OOD_FALSE_FLAGS` false flags on `valid`, and the figures.
-fn ood_figures(valid: Vec<f64>, invalid: Vec<f64>) -> Option<OodFigures> {
-    if valid.is_empty() || invalid.is_empty() {
+fn mean_of(values: impl ExactSizeIterator<Item = f64>) -> f64 {
+    let n = values.len();
+    values.sum::<f64>() / n.max(1) as f64
+}
+
+/// The OOD figures of the Q statistics at the actor's action on valid and on invalid inputs.
+fn ood_figures(valid_stats: &[QStats], invalid_stats: &[QStats]) -> Option<OodFigures> {
+    if valid_stats.is_empty() || invalid_stats.is_empty() {
         return None;
     }
+    let var = |s: &[QStats]| s.iter().map(|s| f64::from(s.var)).collect::<Vec<_>>();
+    let (valid, invalid) = (var(valid_stats), var(invalid_stats));
     let mut sorted = valid.clone();
     sorted.sort_by(f64::total_cmp);
     let k = ((1.0 - OOD_FALSE_FLAGS) * sorted.len() as f64).ceil() as usize;
@@ -333,6 +402,10 @@ fn ood_figures(valid: Vec<f64>, invalid: Vec<f64>) -> Option<OodFigures> {
         valid_flagged: share(&valid),
         invalid: invalid.len(),
         invalid_flagged: share(&invalid),
+        valid_q_mean: mean_of(valid_stats.iter().map(|s| f64::from(s.mean))),
+        invalid_q_mean: mean_of(invalid_stats.iter().map(|s| f64::from(s.mean))),
+        invalid_q_above_half: invalid_stats.iter().filter(|s| s.mean > 0.5).count() as f64
+            / invalid_stats.len() as f64,
         valid_var: valid,
         invalid_var: invalid,
     })
@@ -378,10 +451,15 @@ pub fn evaluate_skill(
     let stats = model.q_stats(&states, &actions)?;
     let (mut actor, mut random, mut heuristic) = (0, 0, 0);
     let (mut pos_err, mut yaw_err) = (Vec::new(), Vec::new());
+    let mut actor_failures: BTreeMap<String, usize> = BTreeMap::new();
+    let mut flips = [0usize; LABEL_FLIP_SIGMAS.len()];
     for (i, (ci, state)) in scenes.iter().enumerate() {
         let call = &contexts[*ci].call;
         let a = action_of(&actions[i * ACTION_DIM..(i + 1) * ACTION_DIM]);
         let r = execute(state, call, &a, &generate.table);
+        if let Some(f) = &r.failure {
+            *actor_failures.entry(f.kind().to_owned()).or_default() += 1;
+        }
         if r.success {
             actor += 1;
             let arg = call.arguments()[0];
@@ -406,7 +484,18 @@ pub fn evaluate_skill(
         let u = propose(state, call, Proposal::Uniform, &mut rng, &generate.table);
         random += usize::from(execute(state, call, &u, &generate.table).success);
         let h = propose(state, call, Proposal::Object, &mut rng, &generate.table);
-        heuristic += usize::from(execute(state, call, &h, &generate.table).success);
+        let h_success = execute(state, call, &h, &generate.table).success;
+        heuristic += usize::from(h_success);
+        let mut noise = seeded(derive_seed(derive_seed(base, 2 << 40), i as u64));
+        for (k, sigma) in LABEL_FLIP_SIGMAS.iter().enumerate() {
+            let moved = h.map(|c| {
+                let n: f64 =
+                    rand_distr::Distribution::sample(&rand_distr::StandardNormal, &mut noise);
+                (c + sigma * n).clamp(-1.0, 1.0)
+            });
+            flips[k] +=
+                usize::from(execute(state, call, &moved, &generate.table).success != h_success);
+        }
     }
     let invalid = invalid_inputs(skill, config, &generate)?;
     let ood = if invalid.is_empty() {
@@ -415,12 +504,16 @@ pub fn evaluate_skill(
         let flat: Vec<f32> = invalid.concat();
         let inv_actions = model.act(&flat)?;
         let inv = model.q_stats(&flat, &inv_actions)?;
-        ood_figures(
-            stats.iter().map(|s| f64::from(s.var)).collect(),
-            inv.iter().map(|s| f64::from(s.var)).collect(),
-        )
+        ood_figures(&stats, &inv)
     };
-    let q = data.map(|d| q_figures(model, d)).transpose()?;
+    let (q, q_by_proposal) = match data {
+        Some(d) => {
+            let (q, by) = q_figures(model, d)?;
+            (Some(q), by)
+        }
+        None => (None, BTreeMap::new()),
+    };
+    let actor_q_mean = mean_of(stats.iter().map(|s| f64::from(s.mean)));
     let n = scenes.len();
     let dynamics_n = pos_err.len();
     let actor_rate = Rate::new(actor, n);
@@ -432,6 +525,14 @@ pub fn evaluate_skill(
         heuristic: Rate::new(heuristic, n),
         scenes_sampled: sampled,
         q,
+        q_by_proposal,
+        actor_q_mean,
+        actor_failures,
+        label_flips: LABEL_FLIP_SIGMAS
+            .iter()
+            .zip(flips)
+            .map(|(sigma, f)| (sigma.to_string(), Rate::new(f, n)))
+            .collect(),
         dynamics_position_error_m: vigil_core::stats::median(&mut pos_err),
         dynamics_yaw_error_deg: vigil_core::stats::median(&mut yaw_err),
         dynamics_n,
@@ -499,11 +600,23 @@ mod tests {
 
     #[test]
     fn ood_threshold_flags_five_percent_of_valid() {
-        let valid: Vec<f64> = (0..100).map(f64::from).collect();
-        let invalid = vec![50.0, 96.0, 200.0, 300.0];
-        let f = ood_figures(valid, invalid).unwrap();
+        let stats = |mean: f32, var: f32| QStats {
+            mean,
+            min: mean,
+            var,
+        };
+        let valid: Vec<QStats> = (0..100u8).map(|v| stats(0.8, f32::from(v))).collect();
+        let invalid: Vec<QStats> = [50.0, 96.0, 200.0, 300.0]
+            .iter()
+            .zip([0.9, 0.1, 0.6, 0.2])
+            .map(|(v, m)| stats(m, *v))
+            .collect();
+        let f = ood_figures(&valid, &invalid).unwrap();
         assert_eq!(f.threshold_var, 94.0);
         assert!((f.valid_flagged - 0.05).abs() < 1e-12);
         assert!((f.invalid_flagged - 0.75).abs() < 1e-12);
+        assert!((f.valid_q_mean - 0.8).abs() < 1e-6);
+        assert!((f.invalid_q_mean - 0.45).abs() < 1e-6);
+        assert!((f.invalid_q_above_half - 0.5).abs() < 1e-12);
     }
 }

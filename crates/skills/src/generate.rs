@@ -5,7 +5,10 @@
 //! (the held object from a real pick), draws one shuffle of the rows of the objects that are not the
 //! skill's arguments, and executes [`GenerateConfig::actions_per_scene`] actions from the same state,
 //! each drawn from the proposal mixture: uniform with probability [`GenerateConfig::uniform_share`], else
-//! the primitive's object-relative proposal ([`vigil_envs::table::proposal`]). Each execution gives one
+//! the primitive's object-relative proposal ([`vigil_envs::table::proposal`]), a local step around
+//! one of the scene's earlier successes, or (a second round, [`GenerateConfig::actor`]) a draw from an
+//! earlier round's trained actor, so that the simulator labels the actions that actor and the
+//! Q-ensemble it maximised favour (where Q over-estimates). Each execution gives one
 //! tuple; its reward is the simulator's, never relabelled. All randomness of scene `s` comes from
 //! `derive_seed(derive_seed(seed, 1000 + skill), s)`.
 //!
@@ -20,7 +23,7 @@
 //!
 //! Chunk tensors: `state` f32 `[N, 96]`, `action` f32 `[N, 4]`, `reward` f32 `[N]`, `next_state` f32
 //! `[N, 96]`, `scene` i64 `[N]`, `context` i32 `[N]` (index into the config's contexts), `proposal` u8
-//! `[N]` ([`Proposal::code`]).
+//! `[N]` ([`Proposal::code`], or [`ACTOR_PROPOSAL_CODE`]; [`proposal_name`]).
 
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
@@ -42,10 +45,39 @@ use vigil_envs::table::{
 };
 
 use crate::contexts::{Context, skill_contexts};
+use crate::models::SkillModel;
 use crate::{Result, Skill, SkillError};
 
 /// Instances a pull / push scene draws before it keeps one regardless of the screening.
 pub const SCREEN_TRIES: u64 = 16;
+
+/// The proposal code of actions drawn from an earlier round's actor ([`ActorDraws`]); the domain's
+/// [`Proposal`]s use 0-2.
+pub const ACTOR_PROPOSAL_CODE: u8 = 3;
+
+/// The name of a stored proposal code (`uniform`, `object`, `local`, `actor`).
+pub fn proposal_name(code: u8) -> Option<&'static str> {
+    if code == ACTOR_PROPOSAL_CODE {
+        Some("actor")
+    } else {
+        Proposal::from_code(code).map(Proposal::name)
+    }
+}
+
+/// A second round's on-policy draws: actions from the Gaussian of a trained actor of the same skill
+/// (`tanh(mean + std * eps)`), labelled by the simulator like every other draw.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ActorDraws {
+    /// The model directory (of `vigil skills train`) holding this skill's actor.
+    pub models: PathBuf,
+    /// sha256 of its `SKILL/actor.safetensors`, checked when generation starts (the data depend on
+    /// exactly these weights).
+    pub actor_sha256: String,
+    /// Of the draws that are neither uniform nor local, the share drawn from the actor (the rest
+    /// object-relative).
+    pub share: f64,
+}
 
 /// The data format's name, in `config.json` and each chunk's metadata.
 pub const FORMAT: &str = "vigil-skill-data/1";
@@ -88,6 +120,9 @@ pub struct GenerateConfig {
     /// Domain settings.
     #[serde(default)]
     pub table: TableConfig,
+    /// On-policy draws from an earlier round's actor (none by default).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub actor: Option<ActorDraws>,
 }
 
 impl GenerateConfig {
@@ -118,6 +153,7 @@ impl GenerateConfig {
             sampler: SamplerConfig::default(),
             held: HeldConfig::default(),
             table: TableConfig::default(),
+            actor: None,
         }
     }
 
@@ -156,6 +192,15 @@ impl GenerateConfig {
             if !(0.0..=1.0).contains(&v) {
                 return bad(field, v.to_string(), "a probability in [0, 1]");
             }
+        }
+        if let Some(a) = &self.actor
+            && !(0.0..=1.0).contains(&a.share)
+        {
+            return bad(
+                "actor.share",
+                a.share.to_string(),
+                "a probability in [0, 1]",
+            );
         }
         if self.holdout_every < 2 {
             return bad(
@@ -426,8 +471,44 @@ fn screened_instance(
     None
 }
 
-/// Generates chunk `k` (deterministic in the config and `k`).
-pub fn generate_chunk(config: &GenerateConfig, contexts: &[Context], k: usize) -> Chunk {
+/// Loads the actor of [`GenerateConfig::actor`] and checks its sha256 (`None` without one).
+///
+/// # Errors
+/// Model errors naming the file; [`SkillError::BadFile`] when the weights are not the recorded ones.
+pub fn load_actor(config: &GenerateConfig) -> Result<Option<SkillModel>> {
+    let Some(a) = &config.actor else {
+        return Ok(None);
+    };
+    let path = SkillModel::skill_dir(&a.models, config.skill).join("actor.safetensors");
+    let bytes = std::fs::read(&path).map_err(|e| SkillError::io(&path, e))?;
+    let got = sha256_hex(&bytes);
+    if got != a.actor_sha256 {
+        return Err(SkillError::bad_file(
+            &path,
+            "actor_sha256",
+            format!("{got}, the config records {}", a.actor_sha256),
+        ));
+    }
+    SkillModel::load(&a.models, config.skill).map(Some)
+}
+
+/// The lowercase hex sha256 of `bytes` (as the summaries and model cards record hashes).
+pub fn sha256_hex(bytes: &[u8]) -> String {
+    hex(&Sha256::digest(bytes))
+}
+
+/// Generates chunk `k` (deterministic in the config, `k` and the actor's weights); `actor` is
+/// [`load_actor`]'s.
+///
+/// # Errors
+/// [`SkillError::Dimension`] if the actor does not take this state.
+pub fn generate_chunk(
+    config: &GenerateConfig,
+    contexts: &[Context],
+    k: usize,
+    actor: Option<&SkillModel>,
+) -> Result<Chunk> {
+    let actor_share = config.actor.as_ref().map_or(0.0, |a| a.share);
     let mut c = Chunk::default();
     let lo = k * config.scenes_per_chunk;
     let hi = ((k + 1) * config.scenes_per_chunk).min(config.scenes);
@@ -443,6 +524,7 @@ pub fn generate_chunk(config: &GenerateConfig, contexts: &[Context], k: usize) -
         let mut perm: Vec<usize> = (0..other_rows(&state, call)).collect();
         perm.shuffle(&mut rng);
         let encoded = encode(&state, call, &perm);
+        let gaussian = actor.map(|m| m.actor_gaussian(&encoded)).transpose()?;
         let mut successes: Vec<[f64; 4]> = Vec::new();
         for _ in 0..config.actions_per_scene {
             let proposal = if rng.random_range(0.0..1.0) < config.uniform_share {
@@ -452,10 +534,26 @@ pub fn generate_chunk(config: &GenerateConfig, contexts: &[Context], k: usize) -
             } else {
                 Proposal::Object
             };
-            let action = if proposal == Proposal::Local {
+            // Only a config with an actor draws this extra number: without one, the stream (and
+            // the data) are those of the rounds before actors existed.
+            let from_actor = proposal == Proposal::Object
+                && gaussian.is_some()
+                && rng.random_range(0.0..1.0) < actor_share;
+            let action = if let (true, Some((mean, log_std))) = (from_actor, &gaussian) {
+                [0, 1, 2, 3].map(|j| {
+                    let eps: f64 =
+                        rand_distr::Distribution::sample(&rand_distr::StandardNormal, &mut rng);
+                    (f64::from(mean[j]) + f64::from(log_std[j]).exp() * eps).tanh()
+                })
+            } else if proposal == Proposal::Local {
                 perturb(&successes[rng.random_range(0..successes.len())], &mut rng)
             } else {
                 propose(&state, call, proposal, &mut rng, &config.table)
+            };
+            let (code, name) = if from_actor {
+                (ACTOR_PROPOSAL_CODE, "actor")
+            } else {
+                (proposal.code(), proposal.name())
             };
             let r = execute(&state, call, &action, &config.table);
             if r.success {
@@ -468,25 +566,21 @@ pub fn generate_chunk(config: &GenerateConfig, contexts: &[Context], k: usize) -
             c.reward.push(if r.success { 1.0 } else { 0.0 });
             c.scene.push(s as i64);
             c.context.push(ci as i32);
-            c.proposal.push(proposal.code());
+            c.proposal.push(code);
             c.counts.tuples += 1;
             c.counts.successes += u64::from(r.success);
-            let tally = c
-                .counts
-                .by_proposal
-                .entry(proposal.name().to_owned())
-                .or_default();
+            let tally = c.counts.by_proposal.entry(name.to_owned()).or_default();
             tally.tuples += 1;
             tally.successes += u64::from(r.success);
             if let Some(f) = &r.failure {
                 *c.counts
                     .failures
-                    .entry(format!("{}/{}", proposal.name(), f.kind()))
+                    .entry(format!("{name}/{}", f.kind()))
                     .or_default() += 1;
             }
         }
     }
-    c
+    Ok(c)
 }
 
 fn le_bytes<T: Copy, const N: usize>(v: &[T], f: impl Fn(T) -> [u8; N]) -> Vec<u8> {
@@ -785,6 +879,8 @@ pub fn generate(config: &GenerateConfig, dir: &Path, options: RunOptions) -> Res
         config: config.clone(),
         contexts: contexts.clone(),
     };
+    // The actor first: wrong weights are refused before anything is written.
+    let actor = load_actor(config)?;
     prepare(dir, &wanted, options.resume)?;
     let start = Instant::now();
     let mine: Vec<usize> = (0..config.chunks()).filter(|k| k % n == i).collect();
@@ -796,7 +892,7 @@ pub fn generate(config: &GenerateConfig, dir: &Path, options: RunOptions) -> Res
     let tuples: Vec<Result<u64>> = todo
         .par_iter()
         .map(|&k| {
-            let chunk = generate_chunk(config, &contexts, k);
+            let chunk = generate_chunk(config, &contexts, k, actor.as_ref())?;
             let path = chunk_path(dir, k);
             vigil_core::fs::write_atomic(&path, &chunk_bytes(&chunk, config.skill, k))
                 .map_err(|e| SkillError::io(&path, e))?;

@@ -182,5 +182,105 @@ fn evaluation_is_deterministic_and_its_figures_are_consistent() -> anyhow::Resul
     let ood = a.ood.expect("pick has invalid inputs (the hand occupied)");
     assert_eq!((ood.valid, ood.invalid), (6, 12));
     assert!(ood.valid_flagged <= 0.2);
+    assert!((0.0..=1.0).contains(&ood.invalid_q_mean) && (0.0..=1.0).contains(&ood.valid_q_mean));
+    assert!(
+        (ood.valid_q_mean - a.actor_q_mean).abs() < 1e-12,
+        "both are Q at the actor's action"
+    );
+    // Per proposal: the held-out tuples split by the proposal column, counts adding up.
+    let by: usize = a.q_by_proposal.values().map(|f| f.tuples).sum();
+    assert_eq!(by, data.holdout.len());
+    for (name, f) in &a.q_by_proposal {
+        let code = ["uniform", "object", "local", "actor"]
+            .iter()
+            .position(|n| n == name)
+            .expect("a known proposal name") as u8;
+        let n: usize = data
+            .holdout
+            .proposal
+            .iter()
+            .map(|p| usize::from(*p == code))
+            .sum();
+        assert_eq!(f.tuples, n, "{name}");
+    }
+    // Every failed try of the actor has its failure kind counted.
+    let failures: usize = a.actor_failures.values().sum();
+    assert_eq!(failures, a.actor.trials - a.actor.successes);
+    for r in a.label_flips.values() {
+        assert_eq!(r.trials, 6);
+    }
+    assert_eq!(
+        a.label_flips.len(),
+        vigil_skills::eval::LABEL_FLIP_SIGMAS.len()
+    );
+    Ok(())
+}
+
+#[test]
+fn a_second_round_draws_from_the_actor_and_joins_the_first() -> anyhow::Result<()> {
+    use vigil_skills::generate::{ACTOR_PROPOSAL_CODE, ActorDraws, sha256_hex};
+    let tmp = tempfile::tempdir()?;
+    let first = tmp.path().join("r1");
+    let data = dataset(&first)?;
+    let models = tmp.path().join("models");
+    train(&data, &models, &tiny(), |_| true)?;
+    let actor_file = models.join("pick").join("actor.safetensors");
+    let mut c = GenerateConfig::for_skill(Skill::Pick);
+    c.scenes = 8;
+    c.scenes_per_chunk = 4;
+    c.actions_per_scene = 4;
+    c.seed = 4;
+    c.actor = Some(ActorDraws {
+        models: models.clone(),
+        actor_sha256: sha256_hex(&std::fs::read(&actor_file)?),
+        share: 1.0,
+    });
+    let (a, b) = (tmp.path().join("r2a"), tmp.path().join("r2b"));
+    generate(&c, &a, RunOptions::default())?;
+    generate(&c, &b, RunOptions::default())?;
+    for k in 0..2 {
+        let chunk = |d: &Path| std::fs::read(vigil_skills::generate::chunk_path(d, k)).unwrap();
+        assert_eq!(
+            chunk(&a),
+            chunk(&b),
+            "chunk {k}: the same actor gives the same bytes"
+        );
+    }
+    let second = SkillData::open(&a, Some(Skill::Pick))?;
+    let all = second.train.proposal.iter().chain(&second.holdout.proposal);
+    let actor_draws: usize = all.map(|p| usize::from(*p == ACTOR_PROPOSAL_CODE)).sum();
+    assert!(
+        actor_draws > 0,
+        "share 1.0: the object-relative draws come from the actor"
+    );
+    assert!(second.summary.counts.by_proposal.contains_key("actor"));
+    for v in second.train.action.iter().chain(&second.holdout.action) {
+        assert!((-1.0..=1.0).contains(v), "actions stay in [-1, 1]: {v}");
+    }
+
+    // Joined: the first round's tuples, then the second's; the hashes of both recorded.
+    let joined = SkillData::open_all(&[first.as_path(), a.as_path()], Skill::Pick)?;
+    assert_eq!(joined.train.len(), data.train.len() + second.train.len());
+    assert_eq!(
+        joined.holdout.len(),
+        data.holdout.len() + second.holdout.len()
+    );
+    assert_eq!(
+        joined.train.state[..data.train.state.len()],
+        data.train.state[..]
+    );
+    assert_eq!(
+        joined.summary.data_sha256,
+        format!(
+            "{}+{}",
+            data.summary.data_sha256, second.summary.data_sha256
+        )
+    );
+
+    // Other weights than the recorded ones: refused, the file named.
+    std::fs::write(&actor_file, b"not the actor")?;
+    let err = generate(&c, &tmp.path().join("r2c"), RunOptions::default()).unwrap_err();
+    assert!(matches!(err, SkillError::BadFile { .. }), "{err}");
+    assert!(err.to_string().contains("actor.safetensors"), "{err}");
     Ok(())
 }

@@ -3,10 +3,11 @@
 //!
 //! A [`Case`] is one network, batch and measurement: inference (one [`Mlp::forward`] over the batch)
 //! or a training step (zeroed gradients, [`Mlp::forward_cached`], the loss gradient, [`Mlp::backward`]
-//! and an Adam update). [`skill_cases`] are the four of issue 14: the 8-head Q-ensemble
-//! `[100 -> 256 -> 256 -> 1]` at the CEM batch (10,000 candidates) and its training step (batch 128,
-//! BCE on the logits), the dynamics MLP `[100 -> 256 -> 256 -> 96]` at 10,000 and its training step
-//! (batch 512, MSE). The same cases, as JSON, drive the PyTorch script.
+//! and an Adam update). [`skill_cases`] are the four of issue 14, on the networks and batches given in
+//! [`SkillNets`] (`vigil bench skills` passes the skill library's: the 8-head Q-ensemble
+//! `[100 -> 256 -> 256 -> 1]` and the dynamics MLP `[100 -> 256 -> 256 -> 48]` at their training
+//! batches): each network at the CEM batch (10,000 candidates) and its training step (BCE on the
+//! logits for Q, MSE for the dynamics). The same cases, as JSON, drive the PyTorch script.
 
 use std::path::Path;
 use std::time::Instant;
@@ -64,13 +65,24 @@ impl Case {
     }
 }
 
-/// The four networks and batches of issue 14, section 4 (see the [module docs](self)).
-pub fn skill_cases() -> Vec<Case> {
-    let q = MlpConfig {
-        heads: 8,
-        ..MlpConfig::new(100, 1)
-    };
-    let dynamics = MlpConfig::new(100, 96);
+/// The networks and training batches [`skill_cases`] benchmarks.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct SkillNets {
+    /// The Q-ensemble.
+    pub q: MlpConfig,
+    /// Its training batch.
+    pub q_batch: usize,
+    /// The dynamics MLP.
+    pub dynamics: MlpConfig,
+    /// Its training batch.
+    pub dynamics_batch: usize,
+}
+
+/// The four cases of issue 14, section 4 on `nets` (see the [module docs](self)); inference at
+/// 10,000 rows.
+pub fn skill_cases(nets: &SkillNets) -> Vec<Case> {
+    let q = nets.q.clone();
+    let dynamics = nets.dynamics.clone();
     vec![
         Case {
             name: "q_infer".into(),
@@ -83,7 +95,7 @@ pub fn skill_cases() -> Vec<Case> {
         Case {
             name: "q_train".into(),
             config: q,
-            batch: 128,
+            batch: nets.q_batch,
             measure: Measure::TrainBce,
             iters: 50,
             lr: 1e-4,
@@ -99,7 +111,7 @@ pub fn skill_cases() -> Vec<Case> {
         Case {
             name: "dynamics_train".into(),
             config: dynamics,
-            batch: 512,
+            batch: nets.dynamics_batch,
             measure: Measure::TrainMse,
             iters: 30,
             lr: 5e-4,
@@ -234,13 +246,12 @@ pub fn write_check_file(mlp: &Mlp, path: &Path, batch: usize, seed: u64) -> Resu
 }
 
 /// The check files `vigil bench skills` has PyTorch compare: the Q-ensemble and the dynamics MLP of
-/// [`skill_cases`] (batch 64) and a 3-head network with three hidden layers of odd widths (batch 300,
-/// two row blocks), written into `dir`.
+/// `nets` (batch 64) and a 3-head network with three hidden layers of odd widths (batch 300, two row
+/// blocks), written into `dir`.
 ///
 /// # Errors
 /// [`crate::NnError::Io`] naming the path.
-pub fn write_check_files(dir: &Path) -> Result<Vec<std::path::PathBuf>> {
-    let cases = skill_cases();
+pub fn write_check_files(dir: &Path, nets: &SkillNets) -> Result<Vec<std::path::PathBuf>> {
     let odd = MlpConfig {
         input_dim: 13,
         hidden: vec![31, 64, 17],
@@ -248,8 +259,8 @@ pub fn write_check_files(dir: &Path) -> Result<Vec<std::path::PathBuf>> {
         heads: 3,
     };
     let nets = [
-        ("q_ensemble", cases[0].config.clone(), 64),
-        ("dynamics", cases[2].config.clone(), 64),
+        ("q_ensemble", nets.q.clone(), 64),
+        ("dynamics", nets.dynamics.clone(), 64),
         ("odd_3_heads", odd, 300),
     ];
     let mut paths = Vec::new();
@@ -266,9 +277,21 @@ pub fn write_check_files(dir: &Path) -> Result<Vec<std::path::PathBuf>> {
 mod tests {
     use super::*;
 
+    fn nets() -> SkillNets {
+        SkillNets {
+            q: MlpConfig {
+                heads: 8,
+                ..MlpConfig::new(100, 1)
+            },
+            q_batch: 256,
+            dynamics: MlpConfig::new(100, 48),
+            dynamics_batch: 512,
+        }
+    }
+
     #[test]
     fn cases_time_and_check_files_hold_what_the_script_reads() {
-        let mut cases = skill_cases();
+        let mut cases = skill_cases(&nets());
         assert_eq!(cases.len(), 4);
         assert_eq!(cases[0].config.heads, 8);
         for c in &mut cases {
@@ -278,7 +301,7 @@ mod tests {
             assert!(t.median_s > 0.0 && t.gflops > 0.0, "{}", c.name);
         }
         let dir = tempfile::tempdir().unwrap();
-        let paths = write_check_files(dir.path()).unwrap();
+        let paths = write_check_files(dir.path(), &nets()).unwrap();
         let (t, meta) = crate::params::read_safetensors(&paths[2]).unwrap();
         assert_eq!(t["input.x"].0, [300, 13]);
         assert_eq!(t["expected.output"].0, [3, 300, 5]);
