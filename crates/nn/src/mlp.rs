@@ -27,9 +27,9 @@
 //! product. [`Mlp::forward`] (inference) runs a unit through all the layers at once, its activations in
 //! two reusable tile buffers that stay in cache (no `[H, B, 256]` activation ever goes to memory), so
 //! 10,000 candidates through 8 heads cost `8 x 40` cache-resident units and no allocation but the
-//! output. [`Mlp::forward_cached`] (training) runs layer by layer over the same units and keeps every
-//! hidden activation in an [`MlpCache`]; the two compute bit-identical outputs (same products on the
-//! same rows). [`Mlp::backward`] runs the heads in parallel (each head's products on one thread) or,
+//! output. [`Mlp::forward_cached`] (training) runs the same units through all the layers too, writing
+//! every hidden activation into an [`MlpCache`] instead of reusing tile buffers; the two compute
+//! bit-identical outputs (same products on the same rows). [`Mlp::backward`] runs the heads in parallel (each head's products on one thread) or,
 //! with one head, splits each large product over the pool.
 
 use std::path::Path;

@@ -82,8 +82,9 @@ impl AdamW {
 
     /// One update with learning rate `lr`.
     ///
-    /// Elementwise in one pass per tensor (the compiler vectorises it), large tensors split over the
-    /// rayon pool; each value's arithmetic is the same whatever the split.
+    /// Elementwise (the compiler vectorises it), every tensor cut into chunks and all chunks of all
+    /// tensors spread over the rayon pool in one pass (serially for small sets); each value's
+    /// arithmetic is the same whatever the split.
     pub fn update(&mut self, params: &mut ParamSet, grads: &[Vec<f32>], lr: f64) {
         self.step += 1;
         let c = &self.config;
