@@ -61,12 +61,12 @@ def main() -> None:
             cells.append("-" if not q else f"{pct(q['precision'])} / {pct(q['recall'])} ({pct(q['success_share'])}, {q['tuples']})")
         print(f"| {s['skill']} | " + " | ".join(cells) + " |")
     print("\nWhere the actor looks: the ensemble's mean Q at the actor's actions against the success they get, and the failure kinds of its failed tries.\n")
-    print("| skill | mean Q at the actor's action | actor success | failures of the actor | label flips of the heuristic action at sigma 0.01 / 0.05 |")
+    print("| skill | mean Q at the actor's action | actor success | failures of the actor | label flips of the heuristic action at sigma 0.002 / 0.01 / 0.05 |")
     print("|---|---|---|---|---|")
     for s in d["skills"]:
         fails = sorted((s.get("actor_failures") or {}).items(), key=lambda kv: -kv[1])
         flips = s.get("label_flips") or {}
-        fl = " / ".join(rate(flips[k]) for k in ("0.01", "0.05") if k in flips) or "-"
+        fl = " / ".join(rate(flips[k]) for k in sorted(flips, key=float)) or "-"
         print(f"| {s['skill']} | {pct(s.get('actor_q_mean'))} | {pct(s['actor']['rate'])} | {', '.join(f'{k} {v}' for k, v in fails) or '-'} | {fl} |")
     print("\nLabel flips: the share of the feasible scenes in which the simulator's label of the one heuristic (object-relative) action "
           "differs from that of the same action moved by N(0, sigma^2) per normalised dimension; a landscape this rough bounds how "

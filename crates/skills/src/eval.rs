@@ -44,8 +44,8 @@ pub const FEASIBILITY_TRIES: usize = 16;
 
 /// Standard deviations (normalised action units) of the perturbations in the label-sensitivity
 /// figure: how often the simulator's label of a heuristic action flips when the action moves by
-/// about this much (0.01 is a few millimetres or about a degree).
-pub const LABEL_FLIP_SIGMAS: [f64; 2] = [0.01, 0.05];
+/// about this much (0.01 is a few millimetres or about a degree; 0.002 about a millimetre).
+pub const LABEL_FLIP_SIGMAS: [f64; 3] = [0.002, 0.01, 0.05];
 
 /// The false-flag rate on valid inputs at which the OOD threshold is set.
 pub const OOD_FALSE_FLAGS: f64 = 0.05;
@@ -486,8 +486,12 @@ pub fn evaluate_skill(
         let h = propose(state, call, Proposal::Object, &mut rng, &generate.table);
         let h_success = execute(state, call, &h, &generate.table).success;
         heuristic += usize::from(h_success);
-        let mut noise = seeded(derive_seed(derive_seed(base, 2 << 40), i as u64));
         for (k, sigma) in LABEL_FLIP_SIGMAS.iter().enumerate() {
+            // One stream per sigma (keyed by its value): adding a sigma leaves the others' draws.
+            let mut noise = seeded(derive_seed(
+                derive_seed(derive_seed(base, 2 << 40), sigma.to_bits()),
+                i as u64,
+            ));
             let moved = h.map(|c| {
                 let n: f64 =
                     rand_distr::Distribution::sample(&rand_distr::StandardNormal, &mut noise);
