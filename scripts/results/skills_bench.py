@@ -3,27 +3,20 @@
 
 Usage: python3 scripts/results/skills_bench.py BENCH.json --command "..." [--date YYYY-MM-DD] [--note TEXT]
 """
-import argparse
-import datetime
 import json
+
+from report import header, parse_args
 
 TARGET = 1.5
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser()
-    ap.add_argument("bench_json")
-    ap.add_argument("--command", required=True)
-    ap.add_argument("--date", default=datetime.date.today().isoformat())
-    ap.add_argument("--note", default="")
-    a = ap.parse_args()
+    a = parse_args("bench_json", "the output of `vigil bench skills --json`")
     d = json.load(open(a.bench_json))
-    print("# Skill-library network speed against PyTorch (issue 14, section 4)\n")
-    print(f"Command: `{a.command}` (release build). Date: {a.date}. {d['pairs']} paired runs (vigil, then PyTorch, in each), "
-          f"{d['repeats']} timings per case per run; {d['threads']} threads for both (PyTorch {d['torch_version']}, "
-          f"{d['torch_threads']} intra-op threads). Target: PyTorch's time / vigil's >= {TARGET}.\n")
-    if a.note:
-        print(a.note + "\n")
+    header("Skill-library network speed against PyTorch (issue 14, section 4)",
+           f"Command: `{a.command}` (release build). Date: {a.date}. {d['pairs']} paired runs (vigil, then PyTorch, in each), "
+           f"{d['repeats']} timings per case per run; {d['threads']} threads for both (PyTorch {d['torch_version']}, "
+           f"{d['torch_threads']} intra-op threads). Target: PyTorch's time / vigil's >= {TARGET}.", a.note)
     print("| case | network | batch | vigil (median) | PyTorch (median; faster implementation) | speed-up median [min, max over pairs] | vigil GFLOP/s | target |")
     print("|---|---|---|---|---|---|---|---|")
     for c in d["cases"]:

@@ -4,20 +4,16 @@
 Usage: python3 scripts/results/skills_data.py DATA_DIR [--date YYYY-MM-DD] [--note TEXT] > results/skills-data.md
 Reads DATA_DIR/<skill>/{summary.json,config.json,runs.jsonl}; prints markdown.
 """
-import argparse
-import datetime
 import json
 import pathlib
+
+from report import header, parse_args
 
 SKILLS = ["pick", "place", "pull", "push"]
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser()
-    ap.add_argument("data")
-    ap.add_argument("--date", default=datetime.date.today().isoformat())
-    ap.add_argument("--note", default="")
-    a = ap.parse_args()
+    a = parse_args("data", "a `vigil skills generate` output directory", command=False)
     root = pathlib.Path(a.data)
     rows, fails, cfgs = [], [], []
     for s in SKILLS:
@@ -42,11 +38,9 @@ def main() -> None:
         cfgs.append(
             f"| {s} | {cfg['scenes']:,} x {cfg['actions_per_scene']} | {cfg['uniform_share']} | {cfg['local_share']} | {cfg['screen_keep']} | {cfg['seed']} |"
         )
-    print("# Skill training data (issue 14, section 1)\n")
-    print(f"Command: `vigil skills generate --skill all --out DATA` (release build, defaults, seed 0), then "
-          f"`python3 scripts/results/skills_data.py DATA`. Date: {a.date}. Machine: 2-core CPU, 2 worker threads.\n")
-    if a.note:
-        print(a.note + "\n")
+    header("Skill training data (issue 14, section 1)",
+           f"Command: `vigil skills generate --skill all --out DATA` (release build, defaults, seed 0), then "
+           f"`python3 scripts/results/skills_data.py DATA`. Date: {a.date}. Machine: 2-core CPU, 2 worker threads.", a.note)
     print("| skill | tuples | success share | uniform (n) | object-relative (n) | local (n) | screened / kept implausible | tuples/s | data sha256 |")
     print("|---|---|---|---|---|---|---|---|---|")
     print("\n".join(rows))

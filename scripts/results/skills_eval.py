@@ -3,9 +3,9 @@
 
 Usage: python3 scripts/results/skills_eval.py EVAL.json --command "..." [--date YYYY-MM-DD] [--note TEXT]
 """
-import argparse
-import datetime
 import json
+
+from report import header, parse_args
 
 TARGET = {"pick": 0.90, "place": 0.85, "pull": 0.80, "push": 0.85}
 THESIS = {"pick": "99 %", "place": "90 %", "pull": "86 %", "push": "97 %"}
@@ -21,19 +21,12 @@ def rate(r):
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser()
-    ap.add_argument("eval_json")
-    ap.add_argument("--command", required=True)
-    ap.add_argument("--date", default=datetime.date.today().isoformat())
-    ap.add_argument("--note", default="")
-    a = ap.parse_args()
+    a = parse_args("eval_json", "the output of `vigil skills eval --json`")
     d = json.load(open(a.eval_json))
     cfg = d["config"]
-    print("# Skill library evaluation (issue 14, section 3)\n")
-    print(f"Command: `{a.command}` (release build). Seed {cfg['seed']}, {cfg['scenes']} fresh feasible scenes per skill. "
-          f"Date: {a.date}. JSON: `results/skills.json`.\n")
-    if a.note:
-        print(a.note + "\n")
+    header("Skill library evaluation (issue 14, section 3)",
+           f"Command: `{a.command}` (release build). Seed {cfg['seed']}, {cfg['scenes']} fresh feasible scenes per skill. "
+           f"Date: {a.date}. JSON: `results/skills.json`.", a.note)
     print("| skill | actor success (one try, mean action) [95 % CI] | target | thesis | random action | heuristic proposal | scenes sampled |")
     print("|---|---|---|---|---|---|---|")
     for s in d["skills"]:

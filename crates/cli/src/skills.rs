@@ -234,8 +234,7 @@ pub fn run(command: Command) -> anyhow::Result<ExitCode> {
                     .chain(&extra_data)
                     .map(|d| d.join(s.name()))
                     .collect();
-                let dir_refs: Vec<&std::path::Path> = dirs.iter().map(PathBuf::as_path).collect();
-                let dataset = SkillData::open_all(&dir_refs, s).with_context(|| {
+                let dataset = SkillData::open_all(&dirs, s).with_context(|| {
                     let shown: Vec<String> = dirs.iter().map(|d| d.display().to_string()).collect();
                     format!("opening the {s} data in {}", shown.join(", "))
                 })?;
@@ -409,14 +408,11 @@ pub fn run(command: Command) -> anyhow::Result<ExitCode> {
                     config.local_share = v;
                 }
                 if let Some(models) = &actor_models {
-                    let path = models.join(s.name()).join("actor.safetensors");
-                    let bytes = std::fs::read(&path)
-                        .with_context(|| format!("reading the {s} actor {}", path.display()))?;
-                    config.actor = Some(vigil_skills::generate::ActorDraws {
-                        models: models.clone(),
-                        actor_sha256: vigil_skills::generate::sha256_hex(&bytes),
-                        share: actor_share,
-                    });
+                    config.actor = Some(vigil_skills::generate::ActorDraws::of(
+                        models,
+                        s,
+                        actor_share,
+                    )?);
                 }
                 let dir = out.join(s.name());
                 let report = pool

@@ -29,8 +29,9 @@
 //! 10,000 candidates through 8 heads cost `8 x 40` cache-resident units and no allocation but the
 //! output. [`Mlp::forward_cached`] (training) runs the same units through all the layers too, writing
 //! every hidden activation into an [`MlpCache`] instead of reusing tile buffers; the two compute
-//! bit-identical outputs (same products on the same rows). [`Mlp::backward`] runs the heads in parallel (each head's products on one thread) or,
-//! with one head, splits each large product over the pool.
+//! bit-identical outputs (same products on the same rows). [`Mlp::backward`] runs the heads in
+//! parallel (each head's products on one thread) or, with one head, splits each large product over
+//! the pool.
 
 use std::path::Path;
 use std::sync::{Mutex, PoisonError};

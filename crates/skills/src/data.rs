@@ -2,7 +2,6 @@
 
 use std::path::Path;
 
-use sha2::{Digest as _, Sha256};
 use vigil_envs::table::POLICY_STATE_DIM;
 
 use crate::generate::{Chunk, DatasetConfig, Summary, chunk_path, read_chunk, read_config};
@@ -117,7 +116,7 @@ impl SkillData {
     ///
     /// # Errors
     /// As [`Self::open`] for each; [`SkillError::InvalidConfig`] for an empty list.
-    pub fn open_all(dirs: &[&Path], skill: Skill) -> Result<Self> {
+    pub fn open_all(dirs: &[impl AsRef<Path>], skill: Skill) -> Result<Self> {
         let Some((first, rest)) = dirs.split_first() else {
             return Err(SkillError::InvalidConfig {
                 field: "data",
@@ -125,10 +124,10 @@ impl SkillData {
                 reason: "at least one dataset directory".into(),
             });
         };
-        let mut data = Self::open(first, Some(skill))?;
+        let mut data = Self::open(first.as_ref(), Some(skill))?;
         let mut hashes = vec![data.summary.data_sha256.clone()];
         for dir in rest {
-            let more = Self::open(dir, Some(skill))?;
+            let more = Self::open(dir.as_ref(), Some(skill))?;
             data.train.append(&more.train);
             data.holdout.append(&more.holdout);
             hashes.push(more.summary.data_sha256);
@@ -175,8 +174,7 @@ impl SkillData {
         for k in 0..config.config.chunks() {
             let path = chunk_path(dir, k);
             let bytes = std::fs::read(&path).map_err(|e| SkillError::io(&path, e))?;
-            let h = Sha256::digest(&bytes);
-            let hex = crate::generate::hex(&h);
+            let hex = crate::generate::sha256_hex(&bytes);
             if summary.chunk_sha256.get(k) != Some(&hex) {
                 return Err(SkillError::bad_file(
                     &path,

@@ -79,6 +79,27 @@ pub struct ActorDraws {
     pub share: f64,
 }
 
+impl ActorDraws {
+    /// Draws from the actor of `skill` in `models`, recording the sha256 of its weights now.
+    ///
+    /// # Errors
+    /// [`SkillError::Io`] naming the actor's file.
+    pub fn of(models: &Path, skill: Skill, share: f64) -> Result<Self> {
+        let path = actor_path(models, skill);
+        let bytes = std::fs::read(&path).map_err(|e| SkillError::io(&path, e))?;
+        Ok(Self {
+            models: models.to_path_buf(),
+            actor_sha256: sha256_hex(&bytes),
+            share,
+        })
+    }
+}
+
+/// `models/SKILL/actor.safetensors`.
+fn actor_path(models: &Path, skill: Skill) -> PathBuf {
+    SkillModel::skill_dir(models, skill).join("actor.safetensors")
+}
+
 /// The data format's name, in `config.json` and each chunk's metadata.
 pub const FORMAT: &str = "vigil-skill-data/1";
 
@@ -479,9 +500,8 @@ pub fn load_actor(config: &GenerateConfig) -> Result<Option<SkillModel>> {
     let Some(a) = &config.actor else {
         return Ok(None);
     };
-    let path = SkillModel::skill_dir(&a.models, config.skill).join("actor.safetensors");
-    let bytes = std::fs::read(&path).map_err(|e| SkillError::io(&path, e))?;
-    let got = sha256_hex(&bytes);
+    let path = actor_path(&a.models, config.skill);
+    let got = sha256_hex(&std::fs::read(&path).map_err(|e| SkillError::io(&path, e))?);
     if got != a.actor_sha256 {
         return Err(SkillError::bad_file(
             &path,

@@ -38,6 +38,14 @@ fn tiny() -> TrainConfig {
     }
 }
 
+/// Pick's dataset in `root/data` and its models, trained with [`tiny`], in `root/models`.
+fn trained(root: &Path) -> anyhow::Result<(SkillData, std::path::PathBuf)> {
+    let data = dataset(&root.join("data"))?;
+    let out = root.join("models");
+    train(&data, &out, &tiny(), |_| true)?;
+    Ok((data, out))
+}
+
 fn model_bytes(dir: &Path) -> Vec<Vec<u8>> {
     ["q", "actor", "dynamics"]
         .iter()
@@ -101,9 +109,7 @@ fn a_killed_run_resumes_to_the_same_bytes() -> anyhow::Result<()> {
 #[test]
 fn the_model_refuses_bad_inputs_and_damaged_files() -> anyhow::Result<()> {
     let tmp = tempfile::tempdir()?;
-    let data = dataset(&tmp.path().join("data"))?;
-    let out = tmp.path().join("models");
-    train(&data, &out, &tiny(), |_| true)?;
+    let (data, out) = trained(tmp.path())?;
     let model = SkillModel::load(&out, Skill::Pick)?;
 
     let states = data.holdout.state[..2 * 96].to_vec();
@@ -153,9 +159,7 @@ fn the_model_refuses_bad_inputs_and_damaged_files() -> anyhow::Result<()> {
 fn evaluation_is_deterministic_and_its_figures_are_consistent() -> anyhow::Result<()> {
     use vigil_skills::eval::{EvalConfig, evaluate_skill};
     let tmp = tempfile::tempdir()?;
-    let data = dataset(&tmp.path().join("data"))?;
-    let out = tmp.path().join("models");
-    train(&data, &out, &tiny(), |_| true)?;
+    let (data, out) = trained(tmp.path())?;
     let model = SkillModel::load(&out, Skill::Pick)?;
     let config = EvalConfig {
         scenes: 6,
@@ -220,21 +224,20 @@ fn evaluation_is_deterministic_and_its_figures_are_consistent() -> anyhow::Resul
 fn a_second_round_draws_from_the_actor_and_joins_the_first() -> anyhow::Result<()> {
     use vigil_skills::generate::{ACTOR_PROPOSAL_CODE, ActorDraws, sha256_hex};
     let tmp = tempfile::tempdir()?;
-    let first = tmp.path().join("r1");
-    let data = dataset(&first)?;
-    let models = tmp.path().join("models");
-    train(&data, &models, &tiny(), |_| true)?;
+    let (data, models) = trained(tmp.path())?;
+    let first = tmp.path().join("data");
     let actor_file = models.join("pick").join("actor.safetensors");
     let mut c = GenerateConfig::for_skill(Skill::Pick);
     c.scenes = 8;
     c.scenes_per_chunk = 4;
     c.actions_per_scene = 4;
     c.seed = 4;
-    c.actor = Some(ActorDraws {
-        models: models.clone(),
-        actor_sha256: sha256_hex(&std::fs::read(&actor_file)?),
-        share: 1.0,
-    });
+    c.actor = Some(ActorDraws::of(&models, Skill::Pick, 1.0)?);
+    assert_eq!(
+        c.actor.as_ref().map(|a| a.actor_sha256.clone()),
+        Some(sha256_hex(&std::fs::read(&actor_file)?)),
+        "the recorded hash is the weights'"
+    );
     let (a, b) = (tmp.path().join("r2a"), tmp.path().join("r2b"));
     generate(&c, &a, RunOptions::default())?;
     generate(&c, &b, RunOptions::default())?;
@@ -259,7 +262,7 @@ fn a_second_round_draws_from_the_actor_and_joins_the_first() -> anyhow::Result<(
     }
 
     // Joined: the first round's tuples, then the second's; the hashes of both recorded.
-    let joined = SkillData::open_all(&[first.as_path(), a.as_path()], Skill::Pick)?;
+    let joined = SkillData::open_all(&[&first, &a], Skill::Pick)?;
     assert_eq!(joined.train.len(), data.train.len() + second.train.len());
     assert_eq!(
         joined.holdout.len(),
