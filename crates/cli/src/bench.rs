@@ -11,9 +11,32 @@ use serde_json::json;
 
 use crate::util::print_json;
 
-// `vigil bench skills` lives beside this file (`src/bench_skills.rs`).
+// `vigil bench skills` and `vigil bench stap` live beside this file (`src/bench_skills.rs`,
+// `src/bench_stap.rs`).
 #[path = "bench_skills.rs"]
 mod bench_skills;
+#[path = "bench_stap.rs"]
+mod bench_stap;
+
+/// The PyTorch venv's python (`given`, else `.venv-torch/bin/python`), or `None` (with a note on
+/// stderr) when it is absent or `skip` is set.
+pub fn torch_python(given: Option<&PathBuf>, skip: bool) -> Option<PathBuf> {
+    if skip {
+        return None;
+    }
+    let python = given
+        .cloned()
+        .unwrap_or_else(|| PathBuf::from(".venv-torch/bin/python"));
+    if python.exists() {
+        Some(python)
+    } else {
+        eprintln!(
+            "note: {} not found, PyTorch baseline skipped (make it with `bash scripts/bench/setup_torch.sh`)",
+            python.display()
+        );
+        None
+    }
+}
 
 /// Benchmarks.
 #[derive(Debug, Subcommand)]
@@ -38,6 +61,9 @@ pub enum Command {
     /// their training steps, against PyTorch (CPU, through the torch venv) on the same networks and
     /// batches in paired runs, plus PyTorch's check of vigil's forward and backward.
     Skills(bench_skills::SkillsArgs),
+    /// STAP's policy CEM (10 x 10,000 candidates, the shipped skills) with and without exact pruning,
+    /// against PyTorch running the same CEM on the same networks in paired runs.
+    Stap(bench_stap::StapArgs),
 }
 
 /// `vigil bench stac` options.
@@ -201,6 +227,7 @@ pub fn run(command: Command) -> anyhow::Result<ExitCode> {
         Command::Llm(args) => return run_llm(&args),
         Command::Stac(args) => return run_stac(&args),
         Command::Skills(args) => return bench_skills::run(&args),
+        Command::Stap(args) => return bench_stap::run(&args),
     };
     run_pusht(&args)
 }

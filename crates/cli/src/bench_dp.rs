@@ -41,23 +41,7 @@ pub struct DpArgs {
 
 /// Runs `vigil bench dp`.
 pub fn run(args: &DpArgs) -> anyhow::Result<ExitCode> {
-    let torch_python = if args.no_torch {
-        None
-    } else {
-        let python = args
-            .torch_python
-            .clone()
-            .unwrap_or_else(|| PathBuf::from(".venv-torch/bin/python"));
-        if python.exists() {
-            Some(python)
-        } else {
-            eprintln!(
-                "note: {} not found, PyTorch baseline skipped (make it with `bash scripts/bench/setup_torch.sh`)",
-                python.display()
-            );
-            None
-        }
-    };
+    let torch_python = crate::bench::torch_python(args.torch_python.as_ref(), args.no_torch);
     let report = vigil_policy::bench::bench_dp(&vigil_policy::bench::DpBenchOptions {
         down_dims: args.down_dims.clone(),
         dsed: args.dsed,

@@ -76,23 +76,7 @@ fn med(values: &[f64]) -> Option<f64> {
 /// Runs `vigil bench skills`.
 pub fn run(args: &SkillsArgs) -> anyhow::Result<ExitCode> {
     let threads = std::thread::available_parallelism().map_or(1, std::num::NonZero::get);
-    let python = if args.no_torch {
-        None
-    } else {
-        let python = args
-            .torch_python
-            .clone()
-            .unwrap_or_else(|| PathBuf::from(".venv-torch/bin/python"));
-        if python.exists() {
-            Some(python)
-        } else {
-            eprintln!(
-                "note: {} not found, PyTorch baseline skipped (make it with `bash scripts/bench/setup_torch.sh`)",
-                python.display()
-            );
-            None
-        }
-    };
+    let python = crate::bench::torch_python(args.torch_python.as_ref(), args.no_torch);
     // The shipped library's networks and the default recipe's training batches.
     let recipe = vigil_skills::train::TrainConfig::default();
     let shapes = vigil_skills::models::Shapes::new(&recipe.hidden);

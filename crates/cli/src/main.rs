@@ -11,6 +11,7 @@ mod lerobot;
 mod llm;
 mod monitor;
 mod monitor_vlm;
+mod plan;
 mod policy;
 mod pusht;
 mod quickstart;
@@ -55,6 +56,12 @@ enum Command {
     /// The skill library of the table domain: training data (and, next, models and their evaluation).
     #[command(subcommand)]
     Skills(skills::Command),
+    /// STAP: plan a task's skill parameters with the learned skill models and execute them
+    /// (`vigil plan TASK`), or evaluate planners over many instances (`vigil plan eval`).
+    Plan(plan::PlanArgs),
+    /// TAMP: skeletons reaching a goal by symbolic search (PDDL), each planned with STAP; the one
+    /// with the highest predicted success is executed.
+    Tamp(plan::TampArgs),
     /// Collect demonstrations with a scripted expert.
     #[command(subcommand)]
     Collect(collect::CollectCommand),
@@ -109,6 +116,8 @@ fn run(command: Command) -> anyhow::Result<ExitCode> {
         Command::Pusht(c) => pusht::run(c),
         Command::Table(c) => table::run(c),
         Command::Skills(c) => skills::run(c),
+        Command::Plan(a) => plan::run(a),
+        Command::Tamp(a) => plan::run_tamp(&a),
         Command::Collect(c) => collect::run_collect(c),
         Command::Expert(c) => collect::run_expert(c),
         Command::Train(c) => policy::run_train(c),

@@ -52,6 +52,7 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
     monitor_policy(args)?;
     sample_table_scenes(args)?;
     try_skills(args)?;
+    plan_task(args)?;
     println!(
         "done in {:.1} s. Next: `vigil dataset info {}`",
         started.elapsed().as_secs_f64(),
@@ -64,7 +65,7 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
 fn collect_demos(args: &Args) -> anyhow::Result<PathBuf> {
     let demos = args.out.join("pusht-demos");
     println!(
-        "[1/6] collecting {} PushT demonstrations with the scripted expert (seeds {}..{})",
+        "[1/7] collecting {} PushT demonstrations with the scripted expert (seeds {}..{})",
         args.episodes,
         args.seed,
         args.seed + args.episodes as u64
@@ -96,14 +97,14 @@ fn collect_demos(args: &Args) -> anyhow::Result<PathBuf> {
 
 /// Steps 2 and 3: validate the demonstrations, replay episode 0 from the dataset into a GIF.
 fn validate_and_replay(args: &Args, demos: &Path) -> anyhow::Result<()> {
-    println!("[2/6] validating the dataset");
+    println!("[2/7] validating the dataset");
     let report = vigil_data::validate(demos)?;
     println!("      {report}");
     if !report.is_valid() {
         bail!("the dataset vigil just wrote does not validate");
     }
 
-    println!("[3/6] replaying episode 0 from the dataset (seed + recorded actions) into a GIF");
+    println!("[3/7] replaying episode 0 from the dataset (seed + recorded actions) into a GIF");
     let gif = args.out.join("pusht-episode-000000.gif");
     let replay = vigil_policy::collect::replay_episode_gif(demos, 0, &gif, 256)?;
     println!(
@@ -128,7 +129,7 @@ fn monitor_policy(args: &Args) -> anyhow::Result<()> {
         .with_context(|| format!("{}: config", calibration_path.display()))?;
     let batch = fitted.batch.unwrap_or(128);
     println!(
-        "[4/6] rolling out the diffusion policy in {} ({} episodes per variation, seeds from 100000) with STAC \
+        "[4/7] rolling out the diffusion policy in {} ({} episodes per variation, seeds from 100000) with STAC \
          live: {batch} sampled chunks per inference step, alarm when the cumulative MMD exceeds {:.3} \
          (calibrated on {} successful rollouts, delta {})",
         args.policy.display(),
@@ -217,7 +218,7 @@ fn print_detection_table(
 /// Step 5: a scene for each table-domain task, the first rendered.
 fn sample_table_scenes(args: &Args) -> anyhow::Result<()> {
     println!(
-        "[5/6] sampling a scene for each of the 16 table-domain tasks (STAP, Text2Motion), seed {}",
+        "[5/7] sampling a scene for each of the 16 table-domain tasks (STAP, Text2Motion), seed {}",
         args.seed
     );
     let tasks = vigil_envs::table::tasks::builtin_tasks()?;
@@ -245,7 +246,7 @@ fn sample_table_scenes(args: &Args) -> anyhow::Result<()> {
 /// Step 6: each shipped skill's actor, one try, on fresh feasible scenes, beside a random action.
 fn try_skills(args: &Args) -> anyhow::Result<()> {
     println!(
-        "[6/6] the shipped skill library ({}): each actor's mean action, one try, on {} fresh feasible \
+        "[6/7] the shipped skill library ({}): each actor's mean action, one try, on {} fresh feasible \
          scenes (seed {}; the full evaluation: `vigil skills eval`, results/skills.md)",
         args.skills.display(),
         args.skill_scenes,
@@ -277,6 +278,53 @@ fn try_skills(args: &Args) -> anyhow::Result<()> {
     if !any {
         bail!("no skill model in {}", args.skills.display());
     }
+    Ok(())
+}
+
+/// Step 7: STAP plans Hook Reach 0 with the shipped skills (policy CEM) and executes the plan into a
+/// GIF.
+fn plan_task(args: &Args) -> anyhow::Result<()> {
+    use vigil_plan::run::{Runner, sample_instance, skeleton_of};
+    let task = vigil_envs::table::tasks::builtin_task("hook_reach_0")?;
+    let skeleton = skeleton_of(&task, None)?;
+    let library = vigil_plan::SkillLibrary::load_all(&args.skills)?;
+    let table = vigil_envs::table::TableConfig::default();
+    let runner = Runner {
+        library: &library,
+        planner: vigil_plan::PlannerConfig::default().resolved(),
+        closed_loop: false,
+        table,
+    };
+    println!(
+        "[7/7] STAP: policy CEM (10 x 10,000 candidates) plans {} on scene seed {} with the shipped \
+         skills, then the simulator executes the plan (all tasks and methods: `vigil plan eval`, \
+         results/stap.md)",
+        task.name, args.seed
+    );
+    let state = sample_instance(&task, args.seed, &table)?;
+    let (ep, visited) = runner.run_episode(&task, &state, &skeleton, args.seed)?;
+    for s in &ep.steps {
+        println!(
+            "      {:<24} predicted Q {:.2}: {}",
+            s.call,
+            s.predicted_q,
+            s.failure.as_deref().unwrap_or("ok")
+        );
+    }
+    let gif = args.out.join("stap_hook_reach_0.gif");
+    let frames: Vec<_> = visited
+        .iter()
+        .map(|s| vigil_envs::table::render(s, 256))
+        .collect();
+    vigil_envs::pusht::write_gif(&gif, &frames, 1.0)
+        .with_context(|| format!("writing {}", gif.display()))?;
+    println!(
+        "      predicted success {:.2}, planned in {:.1} s: {} -> {}",
+        ep.predicted_success,
+        ep.plan_secs,
+        ep.outcome.name(),
+        gif.display()
+    );
     Ok(())
 }
 

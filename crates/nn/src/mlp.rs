@@ -377,6 +377,48 @@ impl Mlp {
         Ok(())
     }
 
+    /// Inference of head `h` only: `x` `[B, in]` -> `out` `[B, out]`, bit-identical to head `h`'s rows
+    /// of [`Self::forward`] (the same units on the same rows). A planner that bounds a min over heads
+    /// evaluates the heads one at a time and stops early.
+    ///
+    /// # Errors
+    /// [`NnError::InputLength`] if `x` or `out` has the wrong length, [`NnError::InvalidConfig`] if
+    /// `h` is not a head.
+    pub fn forward_head_into(
+        &self,
+        h: usize,
+        x: &[f32],
+        batch: usize,
+        out: &mut [f32],
+    ) -> Result<()> {
+        self.check_input(x, batch)?;
+        if h >= self.config.heads {
+            return Err(NnError::InvalidConfig {
+                field: "head",
+                value: h.to_string(),
+                reason: format!("the network has {} heads", self.config.heads),
+            });
+        }
+        let (d_in, d_out) = (self.config.input_dim, self.config.output_dim);
+        if out.len() != batch * d_out {
+            return Err(NnError::InputLength {
+                what: "out",
+                actual: out.len(),
+                expected: batch * d_out,
+                layout: format!("B*out = {batch}*{d_out}"),
+            });
+        }
+        let widest = self.config.hidden.iter().copied().max().unwrap_or(0);
+        out.par_chunks_mut(TILE_ROWS * d_out)
+            .enumerate()
+            .for_each(|(t, out_t)| {
+                let rows = out_t.len() / d_out;
+                let r0 = t * TILE_ROWS;
+                self.unit_all_layers(h, &x[r0 * d_in..(r0 + rows) * d_in], rows, out_t, widest);
+            });
+        Ok(())
+    }
+
     /// One head through every layer on `rows` rows, the hidden activations in two pooled tile buffers.
     fn unit_all_layers(&self, h: usize, x: &[f32], rows: usize, out: &mut [f32], widest: usize) {
         let layers = self.config.layers();
@@ -1096,5 +1138,56 @@ mod tests {
             losses[0],
             losses[399]
         );
+    }
+    /// A row's output does not depend on which other rows share its batch, and one head alone equals
+    /// that head's rows of the full forward, bit for bit, on the skill library's shapes: a planner that
+    /// prunes candidates (evaluates subsets, one head at a time) keeps exactly the values it would
+    /// have had without pruning.
+    #[test]
+    fn rows_and_heads_evaluate_bit_identically_in_any_subset() {
+        for (out_dim, heads) in [(1, 8), (48, 1)] {
+            let c = MlpConfig {
+                input_dim: 100,
+                hidden: vec![256, 256],
+                output_dim: out_dim,
+                heads,
+            };
+            let mlp = Mlp::new(c, 3).unwrap();
+            let batch = 700;
+            let x = values(batch * 100, 5);
+            let full = mlp.forward(&x, batch).unwrap(); // [H, B, out]
+            for rows in [
+                vec![0usize],
+                vec![3, 9],
+                (0..17).collect(),
+                (100..357).collect(),
+                (0..batch).step_by(3).collect::<Vec<_>>(),
+            ] {
+                let sub: Vec<f32> = rows
+                    .iter()
+                    .flat_map(|&r| x[r * 100..(r + 1) * 100].iter().copied())
+                    .collect();
+                for h in 0..heads {
+                    let mut out = vec![0.0; rows.len() * out_dim];
+                    mlp.forward_head_into(h, &sub, rows.len(), &mut out)
+                        .unwrap();
+                    for (i, &r) in rows.iter().enumerate() {
+                        let want = &full[(h * batch + r) * out_dim..(h * batch + r + 1) * out_dim];
+                        let got = &out[i * out_dim..(i + 1) * out_dim];
+                        assert!(
+                            want.iter()
+                                .zip(got)
+                                .all(|(a, b)| a.to_bits() == b.to_bits()),
+                            "head {h}, row {r} of a {}-row subset differs",
+                            rows.len()
+                        );
+                    }
+                }
+            }
+            let e = mlp
+                .forward_head_into(heads, &x, batch, &mut vec![0.0; batch * out_dim])
+                .unwrap_err();
+            assert!(e.to_string().contains("head"), "{e}");
+        }
     }
 }
