@@ -92,6 +92,7 @@ def main():
     for k in ["h1", "h2", "uq", "closed", "full", "tamp"]:
         ap.add_argument(f"--{k}", nargs="*", default=[])
     ap.add_argument("--bench", default=None, help="`vigil bench stap --json` output")
+    ap.add_argument("--readings", default=None, help="a Markdown file appended at the end")
     ap.add_argument("--out-json", required=True)
     ap.add_argument("--date", default=datetime.date.today().isoformat())
     a = ap.parse_args()
@@ -235,6 +236,9 @@ def main():
               f"{100 * b['pruned_q_rows_share']:.0f} % of the Q-head rows; the plan is the same with and "
               f"without it (tested). Predicted success of the plan: vigil {b['vigil_predicted_success']:.3f}, "
               f"PyTorch {b.get('torch_predicted_success') or float('nan'):.3f} (its own random stream).\n")
+
+    if a.readings:
+        print(open(a.readings).read().rstrip() + "\n")
 
     out = {
         "generated": a.date,

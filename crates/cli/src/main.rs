@@ -42,7 +42,8 @@ struct Cli {
 #[derive(Debug, Subcommand)]
 enum Command {
     /// The most complete end-to-end pipeline so far, on the embedded defaults: collect expert
-    /// demonstrations on PushT, validate the dataset, replay it into a GIF, sample the table-domain tasks.
+    /// demonstrations on PushT, validate the dataset, replay it into a GIF, watch the shipped policy
+    /// with STAC, sample the table-domain tasks, try the shipped skills, plan and execute a STAP task.
     Quickstart(quickstart::Args),
     /// Inspect and validate datasets (LeRobot v2.1 layout).
     #[command(subcommand)]
