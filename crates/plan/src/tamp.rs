@@ -4,7 +4,7 @@
 //! - [`SymbolicDomain::table`]: the parsed domain, checked against what this search supports (typed
 //!   STRIPS actions with negative, universal and existential preconditions, equality, and `forall`
 //!   effects; no `when`, no fluents).
-//! - [`SymbolicState::observe`]: the true scene's atoms (`on`, `inhand`, `inworkspace`,
+//! - [`SymbolicDomain::observe`]: the true scene's atoms (`on`, `inhand`, `inworkspace`,
 //!   `beyondworkspace`, `under` over every typed tuple of its objects), as
 //!   [`vigil_envs::table::predicates`] evaluates them. The objects' types come from their kinds: the
 //!   hook is a `tool`, the rack a `rack`, boxes `box`, the table the constant `table`.
