@@ -18,23 +18,37 @@ mod bench_skills;
 #[path = "bench_stap.rs"]
 mod bench_stap;
 
-/// The PyTorch venv's python (`given`, else `.venv-torch/bin/python`), or `None` (with a note on
-/// stderr) when it is absent or `skip` is set.
-pub fn torch_python(given: Option<&PathBuf>, skip: bool) -> Option<PathBuf> {
-    if skip {
-        return None;
-    }
-    let python = given
-        .cloned()
-        .unwrap_or_else(|| PathBuf::from(".venv-torch/bin/python"));
-    if python.exists() {
-        Some(python)
-    } else {
-        eprintln!(
-            "note: {} not found, PyTorch baseline skipped (make it with `bash scripts/bench/setup_torch.sh`)",
-            python.display()
-        );
-        None
+/// Where a benchmark's PyTorch baseline runs.
+#[derive(Debug, Clone, clap::Args)]
+pub struct TorchArgs {
+    /// Python of the PyTorch venv (default: .venv-torch/bin/python; made by
+    /// `bash scripts/bench/setup_torch.sh`).
+    #[arg(long)]
+    torch_python: Option<PathBuf>,
+    /// Skip the PyTorch baseline (and its checks).
+    #[arg(long)]
+    no_torch: bool,
+}
+
+impl TorchArgs {
+    /// The venv's python, or `None` (with a note on stderr) when it is absent or skipped.
+    pub fn python(&self) -> Option<PathBuf> {
+        if self.no_torch {
+            return None;
+        }
+        let python = self
+            .torch_python
+            .clone()
+            .unwrap_or_else(|| PathBuf::from(".venv-torch/bin/python"));
+        if python.exists() {
+            Some(python)
+        } else {
+            eprintln!(
+                "note: {} not found, PyTorch baseline skipped (make it with `bash scripts/bench/setup_torch.sh`)",
+                python.display()
+            );
+            None
+        }
     }
 }
 

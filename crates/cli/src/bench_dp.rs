@@ -1,7 +1,6 @@
 //! `vigil bench dp`: diffusion-policy batch sampling and training throughput, against PyTorch running
 //! the same network, scheduler and batch in the same run (`vigil_policy::bench`).
 
-use std::path::PathBuf;
 use std::process::ExitCode;
 
 use crate::util::print_json;
@@ -27,13 +26,8 @@ pub struct DpArgs {
     /// Timings per measurement; medians are reported.
     #[arg(long, default_value_t = 3)]
     repeats: usize,
-    /// Python of the PyTorch venv (default: .venv-torch/bin/python; made by
-    /// `bash scripts/bench/setup_torch.sh`).
-    #[arg(long)]
-    torch_python: Option<PathBuf>,
-    /// Skip the PyTorch baseline.
-    #[arg(long)]
-    no_torch: bool,
+    #[command(flatten)]
+    torch: crate::bench::TorchArgs,
     /// Print JSON.
     #[arg(long)]
     json: bool,
@@ -41,7 +35,7 @@ pub struct DpArgs {
 
 /// Runs `vigil bench dp`.
 pub fn run(args: &DpArgs) -> anyhow::Result<ExitCode> {
-    let torch_python = crate::bench::torch_python(args.torch_python.as_ref(), args.no_torch);
+    let torch_python = args.torch.python();
     let report = vigil_policy::bench::bench_dp(&vigil_policy::bench::DpBenchOptions {
         down_dims: args.down_dims.clone(),
         dsed: args.dsed,

@@ -2,7 +2,6 @@
 //! networks and batches in the same run (`scripts/bench/mlp_torch.py`), in paired runs (vigil, then
 //! PyTorch, in each), and PyTorch's check of vigil's forward and backward.
 
-use std::path::PathBuf;
 use std::process::ExitCode;
 
 use anyhow::Context as _;
@@ -24,13 +23,8 @@ pub struct SkillsArgs {
     /// Rows of the inference timings (STAP's candidates per CEM iteration).
     #[arg(long, default_value_t = 10_000)]
     infer_batch: usize,
-    /// Python of the PyTorch venv (default: .venv-torch/bin/python; made by
-    /// `bash scripts/bench/setup_torch.sh`).
-    #[arg(long)]
-    torch_python: Option<PathBuf>,
-    /// Skip the PyTorch baseline and check.
-    #[arg(long)]
-    no_torch: bool,
+    #[command(flatten)]
+    torch: crate::bench::TorchArgs,
     /// Print JSON.
     #[arg(long)]
     json: bool,
@@ -76,7 +70,7 @@ fn med(values: &[f64]) -> Option<f64> {
 /// Runs `vigil bench skills`.
 pub fn run(args: &SkillsArgs) -> anyhow::Result<ExitCode> {
     let threads = std::thread::available_parallelism().map_or(1, std::num::NonZero::get);
-    let python = crate::bench::torch_python(args.torch_python.as_ref(), args.no_torch);
+    let python = args.torch.python();
     // The shipped library's networks and the default recipe's training batches.
     let recipe = vigil_skills::train::TrainConfig::default();
     let shapes = vigil_skills::models::Shapes::new(&recipe.hidden);

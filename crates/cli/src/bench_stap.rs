@@ -34,12 +34,8 @@ pub struct StapArgs {
     /// Timed plans per implementation in each run (each run keeps their median).
     #[arg(long, default_value_t = 3)]
     repeats: usize,
-    /// Python of the PyTorch venv (default: .venv-torch/bin/python).
-    #[arg(long)]
-    torch_python: Option<PathBuf>,
-    /// Skip the PyTorch baseline.
-    #[arg(long)]
-    no_torch: bool,
+    #[command(flatten)]
+    torch: crate::bench::TorchArgs,
     /// Print JSON.
     #[arg(long)]
     json: bool,
@@ -98,7 +94,7 @@ fn timed_median(
 /// Runs `vigil bench stap`.
 pub fn run(args: &StapArgs) -> anyhow::Result<ExitCode> {
     let threads = std::thread::available_parallelism().map_or(1, std::num::NonZero::get);
-    let python = crate::bench::torch_python(args.torch_python.as_ref(), args.no_torch);
+    let python = args.torch.python();
     let table = TableConfig::default();
     let task = builtin_task(&args.task)?;
     let skeleton = skeleton_of(&task, None)?;

@@ -101,7 +101,7 @@ impl PlannerArgs {
 /// `vigil plan TASK`.
 #[derive(Debug, Args)]
 struct OneArgs {
-    /// Task name (see `vigil table tasks`).
+    /// Task name (see `vigil table tasks`) or a task file (`*.toml`).
     task: Option<String>,
     /// Seed of the scene (and of the planner's samples).
     #[arg(long, default_value_t = 0)]
@@ -144,6 +144,19 @@ struct EvalArgs {
     json: Option<PathBuf>,
 }
 
+/// A built-in task by name, or a task file (`*.toml`, the format of `crates/envs/tasks/`).
+fn load_task(name: &str) -> anyhow::Result<vigil_envs::table::tasks::Task> {
+    let path = std::path::Path::new(name);
+    if path
+        .extension()
+        .is_some_and(|e| e.eq_ignore_ascii_case("toml"))
+    {
+        Ok(vigil_envs::table::tasks::Task::from_file(path)?)
+    } else {
+        Ok(builtin_task(name)?)
+    }
+}
+
 /// Runs `vigil plan`.
 ///
 /// # Errors
@@ -171,7 +184,7 @@ fn one(a: &OneArgs) -> anyhow::Result<ExitCode> {
     let Some(task_name) = a.task.as_deref() else {
         bail!("give a task (see `vigil table tasks`) or a subcommand (`vigil plan eval`)");
     };
-    let task = builtin_task(task_name)?;
+    let task = load_task(task_name)?;
     let skeleton = skeleton_of(&task, a.skeleton.as_deref())?;
     let config = a.planner.config(&a.method)?;
     let library = library_for(&a.planner.models, &skeleton)?;
@@ -232,11 +245,29 @@ fn one(a: &OneArgs) -> anyhow::Result<ExitCode> {
     })
 }
 
+/// Writes `{"command", "seed", "instances", "closed_loop", "reports"}` to `path` atomically.
+fn write_reports(
+    path: &std::path::Path,
+    seed: u64,
+    instances: usize,
+    closed_loop: bool,
+    reports: &impl serde::Serialize,
+) -> anyhow::Result<()> {
+    let text = serde_json::to_string_pretty(&json!({
+        "command": std::env::args().collect::<Vec<_>>().join(" "),
+        "seed": seed,
+        "instances": instances,
+        "closed_loop": closed_loop,
+        "reports": reports,
+    }))? + "\n";
+    crate::util::write_atomic(path, text.as_bytes())
+}
+
 fn eval(a: &EvalArgs) -> anyhow::Result<ExitCode> {
     let table = TableConfig::default();
     let mut reports = Vec::new();
     for name in &a.tasks {
-        let task = builtin_task(name)?;
+        let task = load_task(name)?;
         let skeleton = skeleton_of(&task, None)?;
         let library = library_for(&a.planner.models, &skeleton)?;
         for m in &a.methods {
@@ -266,14 +297,7 @@ fn eval(a: &EvalArgs) -> anyhow::Result<ExitCode> {
         }
     }
     if let Some(path) = &a.json {
-        let text = serde_json::to_string_pretty(&json!({
-            "command": std::env::args().collect::<Vec<_>>().join(" "),
-            "seed": a.seed,
-            "instances": a.instances,
-            "closed_loop": a.planner.closed_loop,
-            "reports": reports,
-        }))? + "\n";
-        crate::util::write_atomic(path, text.as_bytes())?;
+        write_reports(path, a.seed, a.instances, a.planner.closed_loop, &reports)?;
     }
     Ok(ExitCode::SUCCESS)
 }
@@ -342,7 +366,8 @@ fn calibration(a: &CalibrationArgs) -> anyhow::Result<ExitCode> {
 /// `vigil tamp`: skeletons from a goal by symbolic search, each planned with STAP, the best executed.
 #[derive(Debug, Args)]
 pub struct TampArgs {
-    /// Task names, comma-separated (their initial scenes; their goals unless --goal is given).
+    /// Task names or task files (`*.toml`), comma-separated (their initial scenes; their goals unless
+    /// --goal is given).
     #[arg(long, value_delimiter = ',', required = true)]
     task: Vec<String>,
     /// Instances per task: with more than 1, prints one line per task (and with `--out FILE` writes
@@ -430,7 +455,7 @@ pub fn run_tamp(a: &TampArgs) -> anyhow::Result<ExitCode> {
     if a.instances > 1 || a.task.len() > 1 {
         return tamp_eval(a, &runner, given_goal.as_deref());
     }
-    let task = builtin_task(&a.task[0])?;
+    let task = load_task(&a.task[0])?;
     let state = sample_instance(&task, a.seed, &table)?;
     let goal = match given_goal {
         Some(g) => g,
@@ -502,7 +527,7 @@ fn tamp_eval(
 ) -> anyhow::Result<ExitCode> {
     let mut reports = Vec::new();
     for name in &a.task {
-        let task = builtin_task(name)?;
+        let task = load_task(name)?;
         let bar = crate::util::progress(a.instances as u64, &format!("tamp {name}"));
         let r = runner.tamp_evaluate(
             &task,
@@ -529,13 +554,7 @@ fn tamp_eval(
         reports.push(r);
     }
     if let Some(path) = &a.out {
-        let text = serde_json::to_string_pretty(&json!({
-            "command": std::env::args().collect::<Vec<_>>().join(" "),
-            "seed": a.seed,
-            "instances": a.instances,
-            "reports": reports,
-        }))? + "\n";
-        crate::util::write_atomic(path, text.as_bytes())?;
+        write_reports(path, a.seed, a.instances, a.planner.closed_loop, &reports)?;
     }
     Ok(ExitCode::SUCCESS)
 }

@@ -15,7 +15,8 @@
     (on ?a - physobj ?b - physobj)
     (inworkspace ?a - physobj)
     (beyondworkspace ?a - physobj)
-    (under ?a - movable ?b - unmovable))
+    (under ?a - movable ?b - unmovable)
+    (infront ?a - physobj ?r - rack))
 
   ; Pick a supported object within reach; the hand is empty and nothing rests on it.
   (:action pick
@@ -29,7 +30,8 @@
       (forall (?s - physobj) (not (on ?a ?s)))
       (forall (?r - unmovable) (not (under ?a ?r)))))
 
-  ; Place the held object on the table or the rack (within the workspace).
+  ; Place the held object on the table or the rack (within the workspace). STAP chooses where; the
+  ; symbolic effect assumes a place out of the way of the rack (not in front of it).
   (:action place
     :parameters (?a - movable ?b - unmovable)
     :precondition (and (inhand ?a) (not (= ?a ?b)))
@@ -37,7 +39,8 @@
       (not (inhand ?a))
       (on ?a ?b)
       (inworkspace ?a)
-      (not (beyondworkspace ?a))))
+      (not (beyondworkspace ?a))
+      (forall (?r - rack) (not (infront ?a ?r)))))
 
   ; Pull a box on the table towards the robot with the held tool.
   (:action pull
@@ -45,9 +48,11 @@
     :precondition (and (inhand ?t) (on ?a table) (not (inworkspace ?a)))
     :effect (and (inworkspace ?a) (not (beyondworkspace ?a))))
 
-  ; Push a box on the table under the rack with the held tool.
+  ; Push a box on the table under the rack with the held tool; no other box may stand in front of
+  ; the rack (it would block the push).
   (:action push
     :parameters (?a - box ?t - tool ?r - rack)
-    :precondition (and (inhand ?t) (on ?a table) (inworkspace ?a) (not (under ?a ?r)))
+    :precondition (and (inhand ?t) (on ?a table) (inworkspace ?a) (not (under ?a ?r))
+      (forall (?b - box) (or (= ?b ?a) (not (infront ?b ?r)))))
     :effect (under ?a ?r))
 )

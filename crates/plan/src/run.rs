@@ -282,7 +282,51 @@ impl Runner<'_> {
         seed: u64,
         progress: &mut dyn FnMut(&Episode),
     ) -> Result<TaskReport> {
-        evaluate(self, task, skeleton, instances, seed, progress)
+        let (runner, planner, closed_loop, table) =
+            (self, &self.planner, self.closed_loop, &self.table);
+        let mut episodes = Vec::with_capacity(instances);
+        for i in 0..instances {
+            let scene_seed = seed.wrapping_add(i as u64);
+            let state = sample_instance(task, scene_seed, table)?;
+            let (ep, _) = runner.run_episode(task, &state, skeleton, scene_seed)?;
+            progress(&ep);
+            episodes.push(ep);
+        }
+        let n = episodes.len().max(1) as f64;
+        let count = |o: Outcome| episodes.iter().filter(|e| e.outcome == o).count();
+        let mut secs: Vec<f64> = episodes.iter().map(|e| e.plan_secs).collect();
+        secs.sort_by(f64::total_cmp);
+        let median = if secs.is_empty() {
+            0.0
+        } else if secs.len() % 2 == 1 {
+            secs[secs.len() / 2]
+        } else {
+            f64::midpoint(secs[secs.len() / 2 - 1], secs[secs.len() / 2])
+        };
+        Ok(TaskReport {
+            task: task.name.clone(),
+            planner: planner.resolved(),
+            closed_loop,
+            success: Rate::new(count(Outcome::Success), episodes.len()),
+            planning_failures: count(Outcome::PlanningFailure),
+            execution_failures: count(Outcome::ExecutionFailure),
+            mean_predicted_success: episodes
+                .iter()
+                .map(|e| f64::from(e.predicted_success))
+                .sum::<f64>()
+                / n,
+            mean_steps_completed: episodes
+                .iter()
+                .map(|e| {
+                    e.steps.iter().filter(|s| s.success).count() as f64
+                        / skeleton.len().max(1) as f64
+                })
+                .sum::<f64>()
+                / n,
+            median_plan_secs: median,
+            mean_plan_secs: secs.iter().sum::<f64>() / n,
+            episodes,
+        })
     }
 }
 
@@ -500,59 +544,6 @@ pub struct TaskReport {
     pub mean_plan_secs: f64,
     /// Every episode.
     pub episodes: Vec<Episode>,
-}
-
-fn evaluate(
-    runner: &Runner<'_>,
-    task: &Task,
-    skeleton: &[Primitive],
-    instances: usize,
-    seed: u64,
-    progress: &mut dyn FnMut(&Episode),
-) -> Result<TaskReport> {
-    let (planner, closed_loop, table) = (&runner.planner, runner.closed_loop, &runner.table);
-    let mut episodes = Vec::with_capacity(instances);
-    for i in 0..instances {
-        let scene_seed = seed.wrapping_add(i as u64);
-        let state = sample_instance(task, scene_seed, table)?;
-        let (ep, _) = runner.run_episode(task, &state, skeleton, scene_seed)?;
-        progress(&ep);
-        episodes.push(ep);
-    }
-    let n = episodes.len().max(1) as f64;
-    let count = |o: Outcome| episodes.iter().filter(|e| e.outcome == o).count();
-    let mut secs: Vec<f64> = episodes.iter().map(|e| e.plan_secs).collect();
-    secs.sort_by(f64::total_cmp);
-    let median = if secs.is_empty() {
-        0.0
-    } else if secs.len() % 2 == 1 {
-        secs[secs.len() / 2]
-    } else {
-        f64::midpoint(secs[secs.len() / 2 - 1], secs[secs.len() / 2])
-    };
-    Ok(TaskReport {
-        task: task.name.clone(),
-        planner: planner.resolved(),
-        closed_loop,
-        success: Rate::new(count(Outcome::Success), episodes.len()),
-        planning_failures: count(Outcome::PlanningFailure),
-        execution_failures: count(Outcome::ExecutionFailure),
-        mean_predicted_success: episodes
-            .iter()
-            .map(|e| f64::from(e.predicted_success))
-            .sum::<f64>()
-            / n,
-        mean_steps_completed: episodes
-            .iter()
-            .map(|e| {
-                e.steps.iter().filter(|s| s.success).count() as f64 / skeleton.len().max(1) as f64
-            })
-            .sum::<f64>()
-            / n,
-        median_plan_secs: median,
-        mean_plan_secs: secs.iter().sum::<f64>() / n,
-        episodes,
-    })
 }
 
 /// One bin of a reliability diagram: the episodes whose first plan predicted a success in

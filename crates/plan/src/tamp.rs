@@ -333,6 +333,21 @@ impl SymbolicDomain {
 }
 
 impl SymbolicDomain {
+    /// Every binding of the typed variables `vars` to objects of their types.
+    fn extensions(&self, vars: &TypedVariables, objects: &[TypedObject]) -> Result<Vec<Binding>> {
+        let vars = typed_vars(vars)?;
+        let choices: Vec<Vec<&str>> = vars.iter().map(|(_, t)| self.of_type(objects, t)).collect();
+        Ok(cartesian(&choices)
+            .into_iter()
+            .map(|tuple| {
+                vars.iter()
+                    .zip(&tuple)
+                    .map(|((v, _), o)| (v.clone(), (*o).to_owned()))
+                    .collect()
+            })
+            .collect())
+    }
+
     /// `forall` (`all`) or `exists` over the typed variables `vars`.
     fn quantified(
         &self,
@@ -343,15 +358,9 @@ impl SymbolicDomain {
         objects: &[TypedObject],
         all: bool,
     ) -> Result<bool> {
-        let vars = typed_vars(vars)?;
-        let choices: Vec<Vec<&str>> = vars.iter().map(|(_, t)| self.of_type(objects, t)).collect();
-        for tuple in cartesian(&choices) {
+        for ext in self.extensions(vars, objects)? {
             let n = b.len();
-            b.extend(
-                vars.iter()
-                    .zip(&tuple)
-                    .map(|((v, _), o)| (v.clone(), (*o).to_owned())),
-            );
+            b.extend(ext);
             let h = self.holds_gd(g, s, b, objects);
             b.truncate(n);
             if h? != all {
@@ -384,16 +393,9 @@ impl SymbolicDomain {
                 }
                 ConditionalEffect::Effect(_) => return Err(unsupported("fluent effects")),
                 ConditionalEffect::Forall(fa) => {
-                    let vars = typed_vars(&fa.variables)?;
-                    let choices: Vec<Vec<&str>> =
-                        vars.iter().map(|(_, t)| self.of_type(objects, t)).collect();
-                    for tuple in cartesian(&choices) {
+                    for ext in self.extensions(&fa.variables, objects)? {
                         let n = b.len();
-                        b.extend(
-                            vars.iter()
-                                .zip(&tuple)
-                                .map(|((v, _), o)| (v.clone(), (*o).to_owned())),
-                        );
+                        b.extend(ext);
                         let r = self.apply(&fa.effects, b, objects, add, del);
                         b.truncate(n);
                         r?;

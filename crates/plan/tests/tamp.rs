@@ -92,6 +92,42 @@ fn skeletons_reach_the_goal_shortest_first_and_include_the_tasks_own() {
     assert_ne!(found[0], found[1]);
 }
 
+/// H3's blocking case: in lh_1 the yellow and blue boxes stand in front of the rack, so the push of the
+/// cyan box needs them moved first; and the crowded-rack scene file loads and samples.
+#[test]
+fn boxes_in_front_of_the_rack_must_move_before_a_push_and_task_files_load() {
+    let d = SymbolicDomain::table().unwrap();
+    let table = TableConfig::default();
+    let task = builtin_task("lh_1").unwrap();
+    let state = sample_instance(&task, 0, &table).unwrap();
+    let start = d.observe(&state).unwrap();
+    assert!(
+        start.0.contains(&atom("infront", &["yellow_box", "rack"])),
+        "{start:?}"
+    );
+    let goal = default_goal(&task, &state).unwrap();
+    assert_eq!(goal, vec![atom("under", &["cyan_box", "rack"])]);
+    let found = d.skeletons(&state, &start, &goal, 5, 8).unwrap();
+    assert!(!found.is_empty());
+    for sk in &found {
+        let calls: Vec<String> = sk.iter().map(ToString::to_string).collect();
+        assert_eq!(calls.len(), 6, "{calls:?}");
+        for b in ["yellow_box", "blue_box"] {
+            assert!(
+                calls.contains(&format!("pick({b})")),
+                "{b} not moved: {calls:?}"
+            );
+        }
+        assert_eq!(calls.last().unwrap(), "push(cyan_box, hook, rack)");
+    }
+    let file = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tasks/h3_crowded_rack.toml");
+    let crowded = vigil_envs::table::tasks::Task::from_file(&file).unwrap();
+    let state = sample_instance(&crowded, 0, &table).unwrap();
+    let start = d.observe(&state).unwrap();
+    assert!(start.0.contains(&atom("on", &["blue_box", "rack"])));
+    assert!(start.0.contains(&atom("on", &["cyan_box", "rack"])));
+}
+
 #[test]
 fn bad_goals_are_named() {
     let d = SymbolicDomain::table().unwrap();
