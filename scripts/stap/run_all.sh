@@ -20,9 +20,14 @@ $V plan eval --tasks $ALL --methods greedy,policy-cem,random-cem --samples 100 -
 $V plan eval --tasks $H1 --methods policy-cem --instances 100 --seed 0 --json "$OUT/h1-full.json"
 $V tamp --task $H1 --instances 100 --samples 100 --seed 0 --out "$OUT/tamp-none.json"
 $V tamp --task $H1 --instances 100 --samples 100 --uq lcb --seed 0 --out "$OUT/tamp-lcb.json"
+H3=lh_1,crates/plan/tasks/h3_crowded_rack.toml
+$V tamp --task $H3 --instances 100 --samples 100 --seed 0 --out "$OUT/h3-none.json"
+$V tamp --task $H3 --instances 100 --samples 100 --uq threshold --seed 0 --out "$OUT/h3-threshold.json"
+$V tamp --task $H3 --instances 100 --samples 100 --uq lcb --seed 0 --out "$OUT/h3-lcb.json"
 $V bench stap --pairs 5 --repeats 3 --json > results/stap-bench.json
 $V plan calibration "$OUT/h1-b.json" "$OUT/h2.json" "$OUT/h1-full.json" --methods greedy,policy-cem,random-cem --png results/stap-calibration.png
 python3 scripts/results/stap.py --h1 "$OUT/h1-a.json" "$OUT/h1-b.json" --full "$OUT/h1-full.json" --h2 "$OUT/h2.json" \
     --uq "$OUT/uq-threshold.json" "$OUT/uq-lcb.json" --closed "$OUT/closed.json" \
-    --tamp "$OUT/tamp-none.json" "$OUT/tamp-lcb.json" --bench results/stap-bench.json \
+    --tamp "$OUT/tamp-none.json" "$OUT/tamp-lcb.json" \
+    --h3 "$OUT/h3-none.json" "$OUT/h3-threshold.json" "$OUT/h3-lcb.json" --bench results/stap-bench.json \
     --readings results/stap-readings.md --out-json results/stap.json > results/stap.md
