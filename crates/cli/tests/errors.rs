@@ -76,6 +76,22 @@ fn missing_inputs_name_the_path_once() {
         &["eval", "pusht", "--policy", missing, "--episodes", "1"],
         &["missing", "No such file"],
     );
+    // The skill library: STAP, TAMP and the skills' evaluation.
+    assert_each_cause_once(
+        &["plan", "hook_reach_0", "--models", missing],
+        &["missing", "model.json", "No such file"],
+    );
+    assert_each_cause_once(
+        &["tamp", "--task", "hook_reach_0", "--models", missing],
+        &["missing", "model.json", "No such file"],
+    );
+    let task_file = tmp.path().join("missing.toml");
+    assert_each_cause_once(
+        &["plan", task_file.to_str().unwrap()],
+        &["missing.toml", "No such file"],
+    );
+    let o = vigil(&["plan", task_file.to_str().unwrap()]);
+    assert!(!stderr(&o).contains("writing"), "a read is not a write");
 }
 
 #[test]

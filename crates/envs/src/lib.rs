@@ -67,8 +67,8 @@ pub enum EnvError {
         /// What is allowed.
         reason: &'static str,
     },
-    /// Writing a file (GIF, PNG) failed.
-    #[error("writing {}", path.display())]
+    /// Reading or writing a file (a task file, a GIF, a PNG) failed.
+    #[error("{}", path.display())]
     Io {
         /// The file.
         path: std::path::PathBuf,
