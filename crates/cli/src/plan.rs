@@ -3,12 +3,10 @@
 use std::path::PathBuf;
 use std::process::ExitCode;
 
-use anyhow::{Context as _, bail};
+use anyhow::bail;
 use clap::{Args, Subcommand};
 use serde_json::json;
-use vigil_envs::pusht::write_gif;
 use vigil_envs::table::TableConfig;
-use vigil_envs::table::render;
 use vigil_envs::table::tasks::builtin_task;
 use vigil_plan::run::{Runner, sample_instance, skeleton_of};
 use vigil_plan::{Method, PlannerConfig, SkillLibrary, UqMode};
@@ -144,6 +142,16 @@ struct EvalArgs {
     json: Option<PathBuf>,
 }
 
+/// `35.0 % [26.4, 44.7]`: a rate and its 95 % interval.
+fn rate_text(r: &vigil_skills::eval::Rate) -> String {
+    format!(
+        "{:5.1} % [{:.1}, {:.1}]",
+        100.0 * r.rate,
+        100.0 * r.ci95_low,
+        100.0 * r.ci95_high
+    )
+}
+
 /// A built-in task by name, or a task file (`*.toml`, the format of `crates/envs/tasks/`).
 fn load_task(name: &str) -> anyhow::Result<vigil_envs::table::tasks::Task> {
     let path = std::path::Path::new(name);
@@ -198,8 +206,7 @@ fn one(a: &OneArgs) -> anyhow::Result<ExitCode> {
     };
     let (ep, visited) = runner.run_episode(&task, &state, &skeleton, a.seed)?;
     if let Some(path) = &a.gif {
-        let frames: Vec<_> = visited.iter().map(|s| render(s, 256)).collect();
-        write_gif(path, &frames, 1.0).with_context(|| format!("writing {}", path.display()))?;
+        crate::util::write_table_gif(path, &visited)?;
     }
     if a.json {
         print_json(&json!({
@@ -282,12 +289,10 @@ fn eval(a: &EvalArgs) -> anyhow::Result<ExitCode> {
             let r = runner.evaluate(&task, &skeleton, a.instances, a.seed, &mut |_| bar.inc(1))?;
             bar.finish_and_clear();
             println!(
-                "{:<24} {:<16} success {:5.1} % [{:.1}, {:.1}]  predicted {:5.1} %  planning fail {:3}  execution fail {:3}  median {:.3} s/plan",
+                "{:<24} {:<16} success {}  predicted {:5.1} %  planning fail {:3}  execution fail {:3}  median {:.3} s/plan",
                 r.task,
                 m,
-                100.0 * r.success.rate,
-                100.0 * r.success.ci95_low,
-                100.0 * r.success.ci95_high,
+                rate_text(&r.success),
                 100.0 * r.mean_predicted_success,
                 r.planning_failures,
                 r.execution_failures,
@@ -463,8 +468,7 @@ pub fn run_tamp(a: &TampArgs) -> anyhow::Result<ExitCode> {
     };
     let (ep, visited) = runner.tamp(&task, &state, &goal, a.max_skeletons, a.max_depth, a.seed)?;
     if let Some(path) = &a.gif {
-        let frames: Vec<_> = visited.iter().map(|s| render(s, 256)).collect();
-        write_gif(path, &frames, 1.0).with_context(|| format!("writing {}", path.display()))?;
+        crate::util::write_table_gif(path, &visited)?;
     }
     if a.json {
         print_json(&json!({
@@ -540,13 +544,11 @@ fn tamp_eval(
         )?;
         bar.finish_and_clear();
         println!(
-            "{:<24} tamp {:<12} uq {:<9} success {:5.1} % [{:.1}, {:.1}]  skeletons {:.1}  shortest chosen {:3}  {:.2} s/instance",
+            "{:<24} tamp {:<12} uq {:<9} success {}  skeletons {:.1}  shortest chosen {:3}  {:.2} s/instance",
             r.task,
             r.planner.method.name(),
             format!("{:?}", r.planner.uq).to_lowercase(),
-            100.0 * r.success.rate,
-            100.0 * r.success.ci95_low,
-            100.0 * r.success.ci95_high,
+            rate_text(&r.success),
             r.mean_skeletons,
             r.chose_shortest,
             r.mean_secs

@@ -312,12 +312,7 @@ fn plan_task(args: &Args) -> anyhow::Result<()> {
         );
     }
     let gif = args.out.join("stap_hook_reach_0.gif");
-    let frames: Vec<_> = visited
-        .iter()
-        .map(|s| vigil_envs::table::render(s, 256))
-        .collect();
-    vigil_envs::pusht::write_gif(&gif, &frames, 1.0)
-        .with_context(|| format!("writing {}", gif.display()))?;
+    crate::util::write_table_gif(&gif, &visited)?;
     println!(
         "      predicted success {:.2}, planned in {:.1} s: {} -> {}",
         ep.predicted_success,

@@ -6,7 +6,6 @@ use std::process::ExitCode;
 use anyhow::{Context as _, bail};
 use clap::Subcommand;
 use serde_json::json;
-use vigil_envs::pusht::write_gif;
 use vigil_envs::table::oracle::{OracleConfig, TaskOracleReport, evaluate_task};
 use vigil_envs::table::predicates::describe;
 use vigil_envs::table::sampler::{SamplerConfig, sample_scene};
@@ -214,7 +213,7 @@ fn execute(
         checked.push(action);
     }
     let mut env = TableEnv::new(TableConfig::default(), sample(&task, seed)?);
-    let mut frames = vec![render(env.state(), 256)];
+    let mut states = vec![env.state().clone()];
     let mut out = std::io::stdout().lock();
     for (i, (step, action)) in steps.iter().zip(checked).enumerate() {
         let r = env.execute(step, &action);
@@ -230,10 +229,10 @@ fn execute(
         });
         serde_json::to_writer(&mut out, &line)?;
         std::io::Write::write_all(&mut out, b"\n")?;
-        frames.push(render(env.state(), 256));
+        states.push(env.state().clone());
     }
     if let Some(path) = gif {
-        write_gif(path, &frames, 1.0)?;
+        crate::util::write_table_gif(path, &states)?;
     }
     Ok(())
 }

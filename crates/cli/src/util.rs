@@ -30,6 +30,20 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> anyhow::Result<()> {
     vigil_core::fs::write_atomic(path, bytes).with_context(|| format!("writing {}", path.display()))
 }
 
+/// Writes table-domain scenes (an episode's initial state and the state after each step) as a GIF,
+/// one frame per second.
+pub fn write_table_gif(
+    path: &Path,
+    states: &[vigil_envs::table::TableState],
+) -> anyhow::Result<()> {
+    let frames: Vec<_> = states
+        .iter()
+        .map(|s| vigil_envs::table::render(s, 256))
+        .collect();
+    vigil_envs::pusht::write_gif(path, &frames, 1.0)
+        .with_context(|| format!("writing {}", path.display()))
+}
+
 /// Prints one JSON value on stdout.
 pub fn print_json(value: &impl serde::Serialize) -> anyhow::Result<()> {
     let mut out = std::io::stdout().lock();

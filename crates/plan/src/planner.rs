@@ -274,12 +274,7 @@ fn plan_of(
     let score = ev.scores[i].unwrap_or(0.0);
     Plan {
         method: method.into(),
-        actions: (0..t_steps)
-            .map(|t| {
-                let a = (i * t_steps + t) * ACTION_DIM;
-                [0, 1, 2, 3].map(|j| actions[a + j])
-            })
-            .collect(),
+        actions: candidate(actions, i, t_steps),
         step_q: ev.step_scores[i * t_steps..(i + 1) * t_steps].to_vec(),
         step_mean_q: ev.step_mean_q[i * t_steps..(i + 1) * t_steps].to_vec(),
         ood: ev.ood[i * t_steps..(i + 1) * t_steps].to_vec(),
@@ -289,6 +284,14 @@ fn plan_of(
         q_head_rows: ev.q_head_rows,
         plan_secs: start.elapsed().as_secs_f64(),
     }
+}
+
+/// Candidate `i`'s `[T]` actions out of `[N, T, 4]`.
+fn candidate(actions: &[f32], i: usize, t_steps: usize) -> Vec<[f32; ACTION_DIM]> {
+    actions[i * t_steps * ACTION_DIM..(i + 1) * t_steps * ACTION_DIM]
+        .chunks_exact(ACTION_DIM)
+        .map(|a| [a[0], a[1], a[2], a[3]])
+        .collect()
 }
 
 fn flatten(actions: &[[f32; ACTION_DIM]]) -> Vec<f32> {
@@ -483,12 +486,7 @@ impl Planner for Oracle {
         let solved = done == t_steps;
         Ok(Plan {
             method: self.name().into(),
-            actions: (0..t_steps)
-                .map(|t| {
-                    let a = (c * t_steps + t) * ACTION_DIM;
-                    [0, 1, 2, 3].map(|j| actions[a + j])
-                })
-                .collect(),
+            actions: candidate(&actions, c, t_steps),
             step_q: (0..t_steps)
                 .map(|t| if t < done { 1.0 } else { 0.0 })
                 .collect(),

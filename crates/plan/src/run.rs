@@ -117,19 +117,7 @@ impl Runner<'_> {
         skeleton: &[Primitive],
         scene_seed: u64,
     ) -> Result<(Episode, Vec<TableState>)> {
-        let (library, planner, closed_loop, table) =
-            (self.library, &self.planner, self.closed_loop, &self.table);
-        run_episode(
-            library,
-            task,
-            state,
-            skeleton,
-            planner,
-            closed_loop,
-            table,
-            scene_seed,
-            None,
-        )
+        self.execute(task, state, skeleton, scene_seed, None)
     }
 
     /// TAMP: up to `max_skeletons` skeletons reaching `goal` from the scene's symbolic state
@@ -175,14 +163,10 @@ impl Runner<'_> {
         let plan_secs: f64 = candidates.iter().map(|p| p.plan_secs).sum();
         let (episode, visited) = match chosen {
             Some(c) => {
-                let (mut ep, visited) = run_episode(
-                    self.library,
+                let (mut ep, visited) = self.execute(
                     task,
                     state,
                     &skeletons[c],
-                    &self.planner,
-                    self.closed_loop,
-                    &self.table,
                     scene_seed,
                     Some(candidates[c].clone()),
                 )?;
@@ -270,6 +254,85 @@ impl Runner<'_> {
         })
     }
 
+    /// Plans (unless `first` is the plan already made for `state`) and executes `skeleton`, open or
+    /// closed loop.
+    fn execute(
+        &self,
+        task: &Task,
+        state: &TableState,
+        skeleton: &[Primitive],
+        scene_seed: u64,
+        first: Option<Plan>,
+    ) -> Result<(Episode, Vec<TableState>)> {
+        let (library, planner, closed_loop, table) =
+            (self.library, &self.planner, self.closed_loop, &self.table);
+        let built = planner.build()?;
+        let mut rng = seeded(derive_seed(scene_seed, 21));
+        let first = if let Some(p) = first {
+            p
+        } else {
+            let problem = Problem::new(library, state, skeleton, planner.step_score(), table)?;
+            built.plan(&problem, &mut rng)?
+        };
+        let mut plan = first.clone();
+        let mut plan_offset = 0; // skeleton index of `plan`'s step 0
+        let (mut plans, mut plan_secs) = (1, first.plan_secs);
+        let mut current = state.clone();
+        let mut visited = vec![current.clone()];
+        let mut steps = Vec::with_capacity(skeleton.len());
+        let mut all_ok = true;
+        for (t, call) in skeleton.iter().enumerate() {
+            if closed_loop && t > 0 {
+                let rest = &skeleton[t..];
+                let warm = plan.actions[t - plan_offset..].to_vec();
+                let p = Problem::new(library, &current, rest, planner.step_score(), table)?
+                    .with_warm_start(warm);
+                plan = built.plan(&p, &mut rng)?;
+                plan_offset = t;
+                plans += 1;
+                plan_secs += plan.plan_secs;
+            }
+            let k = t - plan_offset;
+            let action = plan.actions[k];
+            let r = execute(&current, call, &action.map(f64::from), table);
+            steps.push(StepRecord {
+                call: call.to_string(),
+                action,
+                predicted_q: plan.step_q[k],
+                success: r.success,
+                failure: r.failure.as_ref().map(|f| f.kind().to_owned()),
+            });
+            current = r.state;
+            visited.push(current.clone());
+            if !r.success {
+                all_ok = false;
+                break;
+            }
+        }
+        let success = all_ok && (task.goal.is_empty() || task.goal_reached(&current)?);
+        let outcome = if success {
+            Outcome::Success
+        } else if first.predicted_success < FEASIBLE_PREDICTION {
+            Outcome::PlanningFailure
+        } else {
+            Outcome::ExecutionFailure
+        };
+        Ok((
+            Episode {
+                task: task.name.clone(),
+                scene_seed,
+                predicted_success: first.predicted_success,
+                plan: first,
+                steps,
+                success,
+                outcome,
+                plans,
+                plan_secs,
+            },
+            visited,
+        ))
+    }
+
     /// Runs instances `0..instances` of `task` (scene seeds `seed + i`); `progress` after each.
     ///
     /// # Errors
@@ -282,13 +345,12 @@ impl Runner<'_> {
         seed: u64,
         progress: &mut dyn FnMut(&Episode),
     ) -> Result<TaskReport> {
-        let (runner, planner, closed_loop, table) =
-            (self, &self.planner, self.closed_loop, &self.table);
+        let (planner, closed_loop, table) = (&self.planner, self.closed_loop, &self.table);
         let mut episodes = Vec::with_capacity(instances);
         for i in 0..instances {
             let scene_seed = seed.wrapping_add(i as u64);
             let state = sample_instance(task, scene_seed, table)?;
-            let (ep, _) = runner.run_episode(task, &state, skeleton, scene_seed)?;
+            let (ep, _) = self.run_episode(task, &state, skeleton, scene_seed)?;
             progress(&ep);
             episodes.push(ep);
         }
@@ -328,85 +390,6 @@ impl Runner<'_> {
             episodes,
         })
     }
-}
-
-#[allow(clippy::too_many_arguments)]
-fn run_episode(
-    library: &SkillLibrary,
-    task: &Task,
-    state: &TableState,
-    skeleton: &[Primitive],
-    planner: &PlannerConfig,
-    closed_loop: bool,
-    table: &TableConfig,
-    scene_seed: u64,
-    first: Option<Plan>,
-) -> Result<(Episode, Vec<TableState>)> {
-    let built = planner.build()?;
-    let mut rng = seeded(derive_seed(scene_seed, 21));
-    let first = if let Some(p) = first {
-        p
-    } else {
-        let problem = Problem::new(library, state, skeleton, planner.step_score(), table)?;
-        built.plan(&problem, &mut rng)?
-    };
-    let mut plan = first.clone();
-    let mut plan_offset = 0; // skeleton index of `plan`'s step 0
-    let (mut plans, mut plan_secs) = (1, first.plan_secs);
-    let mut current = state.clone();
-    let mut visited = vec![current.clone()];
-    let mut steps = Vec::with_capacity(skeleton.len());
-    let mut all_ok = true;
-    for (t, call) in skeleton.iter().enumerate() {
-        if closed_loop && t > 0 {
-            let rest = &skeleton[t..];
-            let warm = plan.actions[t - plan_offset..].to_vec();
-            let p = Problem::new(library, &current, rest, planner.step_score(), table)?
-                .with_warm_start(warm);
-            plan = built.plan(&p, &mut rng)?;
-            plan_offset = t;
-            plans += 1;
-            plan_secs += plan.plan_secs;
-        }
-        let k = t - plan_offset;
-        let action = plan.actions[k];
-        let r = execute(&current, call, &action.map(f64::from), table);
-        steps.push(StepRecord {
-            call: call.to_string(),
-            action,
-            predicted_q: plan.step_q[k],
-            success: r.success,
-            failure: r.failure.as_ref().map(|f| f.kind().to_owned()),
-        });
-        current = r.state;
-        visited.push(current.clone());
-        if !r.success {
-            all_ok = false;
-            break;
-        }
-    }
-    let success = all_ok && (task.goal.is_empty() || task.goal_reached(&current)?);
-    let outcome = if success {
-        Outcome::Success
-    } else if first.predicted_success < FEASIBLE_PREDICTION {
-        Outcome::PlanningFailure
-    } else {
-        Outcome::ExecutionFailure
-    };
-    Ok((
-        Episode {
-            task: task.name.clone(),
-            scene_seed,
-            predicted_success: first.predicted_success,
-            plan: first,
-            steps,
-            success,
-            outcome,
-            plans,
-            plan_secs,
-        },
-        visited,
-    ))
 }
 
 /// One TAMP instance: the skeletons found, STAP's prediction for each, the one executed.
