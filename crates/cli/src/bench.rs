@@ -139,6 +139,8 @@ fn run_llm(args: &LlmArgs) -> anyhow::Result<ExitCode> {
             gguf: args.gguf.clone(),
             weights: w.parse::<WeightFormat>()?,
             seed: 0,
+            // The bench times prefills: no prompt may be served from the previous call's cache.
+            reuse_prefix: false,
         };
         let start = std::time::Instant::now();
         let model = LocalModel::from_config(&local).context("loading the local model")?;

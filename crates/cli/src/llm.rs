@@ -128,13 +128,14 @@ impl BackendArgs {
         c
     }
 
-    fn build(&self) -> anyhow::Result<Box<dyn LanguageModel>> {
+    pub(crate) fn build(&self) -> anyhow::Result<Box<dyn LanguageModel>> {
         Ok(match self.backend {
             Backend::Local => {
                 let config = LocalConfig {
                     gguf: self.gguf.clone(),
                     weights: self.weights.parse::<WeightFormat>()?,
                     seed: self.seed.unwrap_or(0),
+                    ..LocalConfig::default()
                 };
                 Box::new(LocalModel::from_config(&config).context("loading the local model")?)
             }

@@ -7,6 +7,7 @@ mod bench;
 mod bench_dp;
 mod collect;
 mod dataset;
+mod instruct;
 mod lerobot;
 mod llm;
 mod monitor;
@@ -63,6 +64,9 @@ enum Command {
     /// TAMP: skeletons reaching a goal by symbolic search (PDDL), each planned with STAP; the one
     /// with the highest predicted success is executed.
     Tamp(plan::TampArgs),
+    /// Text2Motion: a language instruction to a skill plan (LLM goal prediction and proposals,
+    /// verified by STAP), executed in the table domain; or an evaluation over tasks and seeds.
+    Instruct(Box<instruct::InstructArgs>),
     /// Collect demonstrations with a scripted expert.
     #[command(subcommand)]
     Collect(collect::CollectCommand),
@@ -119,6 +123,7 @@ fn run(command: Command) -> anyhow::Result<ExitCode> {
         Command::Skills(c) => skills::run(c),
         Command::Plan(a) => plan::run(a),
         Command::Tamp(a) => plan::run_tamp(&a),
+        Command::Instruct(a) => instruct::run(&a),
         Command::Collect(c) => collect::run_collect(c),
         Command::Expert(c) => collect::run_expert(c),
         Command::Train(c) => policy::run_train(c),

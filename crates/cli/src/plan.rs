@@ -143,7 +143,7 @@ struct EvalArgs {
 }
 
 /// `35.0 % [26.4, 44.7]`: a rate and its 95 % interval.
-fn rate_text(r: &vigil_skills::eval::Rate) -> String {
+pub(crate) fn rate_text(r: &vigil_skills::eval::Rate) -> String {
     format!(
         "{:5.1} % [{:.1}, {:.1}]",
         100.0 * r.rate,
@@ -153,7 +153,7 @@ fn rate_text(r: &vigil_skills::eval::Rate) -> String {
 }
 
 /// A built-in task by name, or a task file (`*.toml`, the format of `crates/envs/tasks/`).
-fn load_task(name: &str) -> anyhow::Result<vigil_envs::table::tasks::Task> {
+pub(crate) fn load_task(name: &str) -> anyhow::Result<vigil_envs::table::tasks::Task> {
     let path = std::path::Path::new(name);
     if path
         .extension()

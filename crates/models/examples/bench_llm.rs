@@ -21,6 +21,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     for f in formats {
         let local = vigil_models::LocalConfig {
             weights: f.parse()?,
+            reuse_prefix: false,
             ..Default::default()
         };
         let model = vigil_models::LocalModel::from_config(&local)?;

@@ -122,6 +122,8 @@ fn prompt_ids(model: &LocalModel, tokens: usize) -> Result<Vec<u32>> {
 /// # Errors
 /// Model errors from the forward passes.
 pub fn run(model: &LocalModel, config: &BenchConfig) -> Result<BenchReport> {
+    // Every timed prefill starts from nothing: no prompt is served from the previous call's cache.
+    let model = &model.clone().with_prefix_reuse(false);
     let repeats = config.repeats.max(1);
     let prompt = prompt_ids(model, config.prompt_tokens)?;
     let conts: Vec<Vec<u32>> = CANDIDATES

@@ -170,6 +170,21 @@ impl KvCache {
     pub fn is_empty(&self) -> bool {
         self.len == 0
     }
+
+    /// The cache of the first `len` tokens only (a view; `len` is capped at [`Self::len`]). Feeding
+    /// tokens after it gives what feeding them after those `len` tokens from scratch gives.
+    ///
+    /// # Errors
+    /// candle errors.
+    pub fn truncated(&self, len: usize) -> Result<Self> {
+        let len = len.min(self.len);
+        let layers = self
+            .layers
+            .iter()
+            .map(|(k, v)| Ok((k.narrow(1, 0, len)?, v.narrow(1, 0, len)?)))
+            .collect::<Result<_>>()?;
+        Ok(Self { layers, len })
+    }
 }
 
 /// Llama weights loaded from a GGUF file.

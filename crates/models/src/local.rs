@@ -2,6 +2,7 @@
 
 use std::fs::File;
 use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex, PoisonError};
 
 use candle_core::Tensor;
 use candle_core::quantized::gguf_file::Content;
@@ -19,7 +20,7 @@ use crate::tokenizer::GgufTokenizer;
 use crate::{ModelError, Result};
 
 /// Options of a [`LocalModel`].
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct LocalConfig {
     /// A GGUF file to load instead of the embedded default (no sha256 check: it is the caller's file).
@@ -29,20 +30,53 @@ pub struct LocalConfig {
     pub weights: WeightFormat,
     /// Seed of sampling when `temperature > 0`; every call starts from it. Default 0.
     pub seed: u64,
+    /// Keep the last prompt's KV cache and start the next call from the tokens both prompts share
+    /// (Text2Motion's prompts share their in-context examples, ~2,000 tokens). Default true.
+    pub reuse_prefix: bool,
+}
+
+impl Default for LocalConfig {
+    fn default() -> Self {
+        Self {
+            gguf: None,
+            weights: WeightFormat::default(),
+            seed: 0,
+            reuse_prefix: true,
+        }
+    }
+}
+
+/// Prompts sharing fewer tokens than this with the cached one are prefilled from scratch.
+const MIN_REUSED_TOKENS: usize = 8;
+
+/// The last prompt's tokens and their KV cache ([`LocalConfig::reuse_prefix`]).
+#[derive(Debug, Default)]
+struct PrefixCache {
+    tokens: Vec<u32>,
+    cache: KvCache,
+    /// Prompt tokens served from the cache, over all calls.
+    reused: usize,
+    /// Prompt tokens fed through the network, over all calls.
+    computed: usize,
 }
 
 /// A llama GGUF model running on the CPU with candle: generation and continuation scoring.
 ///
 /// Scoring prefills the shared prompt once, then feeds every continuation in one more forward pass
-/// over the prompt's KV cache (a block-causal mask keeps continuations from seeing each other). The prompt and each continuation are tokenized separately (the boundary between them
-/// is a token boundary), as lm-evaluation-harness does; the continuation's token log-probabilities
-/// are summed.
+/// over the prompt's KV cache (a block-causal mask keeps continuations from seeing each other). The
+/// prompt and each continuation are tokenized separately (the boundary between them is a token
+/// boundary), as lm-evaluation-harness does; the continuation's token log-probabilities are summed.
+///
+/// With [`LocalConfig::reuse_prefix`] (the default) the model keeps the last prompt's KV cache: a
+/// call whose prompt starts with the same tokens feeds only the tokens after them. Clones share that
+/// cache (behind a mutex).
 #[derive(Debug, Clone)]
 pub struct LocalModel {
     llama: Llama,
     tokenizer: GgufTokenizer,
     path: PathBuf,
     seed: u64,
+    prefix: Option<Arc<Mutex<PrefixCache>>>,
 }
 
 /// Per-token log-probabilities of one continuation (token ids and their log-probabilities).
@@ -69,6 +103,9 @@ impl LocalModel {
         };
         let mut model = Self::load(&path, config.weights)?;
         model.seed = config.seed;
+        model.prefix = config
+            .reuse_prefix
+            .then(|| Arc::new(Mutex::new(PrefixCache::default())));
         Ok(model)
     }
 
@@ -93,7 +130,58 @@ impl LocalModel {
             tokenizer,
             path: path.to_path_buf(),
             seed: 0,
+            prefix: None,
         })
+    }
+
+    /// The same model with prompt-prefix reuse on or off ([`LocalConfig::reuse_prefix`]; a model
+    /// from [`LocalModel::load`] starts without).
+    #[must_use]
+    pub fn with_prefix_reuse(mut self, on: bool) -> Self {
+        self.prefix = on.then(|| Arc::new(Mutex::new(PrefixCache::default())));
+        self
+    }
+
+    /// Prompt tokens served from the prefix cache and fed through the network over all calls so far
+    /// (`(0, 0)` without prefix reuse).
+    pub fn prefix_stats(&self) -> (usize, usize) {
+        self.prefix.as_ref().map_or((0, 0), |p| {
+            let p = p.lock().unwrap_or_else(PoisonError::into_inner);
+            (p.reused, p.computed)
+        })
+    }
+
+    /// [`Self::prefill`], starting from the cached prompt's KV for the tokens both share.
+    fn prefill_prompt(&self, tokens: &[u32]) -> Result<(KvCache, Vec<f32>)> {
+        let Some(prefix) = &self.prefix else {
+            return self.prefill(tokens);
+        };
+        if tokens.is_empty() {
+            return Err(ModelError::EmptyPrompt);
+        }
+        let mut p = prefix.lock().unwrap_or_else(PoisonError::into_inner);
+        let shared = p
+            .tokens
+            .iter()
+            .zip(tokens)
+            .take_while(|(a, b)| a == b)
+            .count()
+            .min(tokens.len() - 1); // at least one token to feed, for the last logits
+        let (cache, last) = if shared >= MIN_REUSED_TOKENS {
+            let mut cache = p.cache.truncated(shared)?;
+            let logits = self
+                .llama
+                .forward(&tokens[shared..], &mut cache, Logits::Last)?;
+            p.reused += shared;
+            p.computed += tokens.len() - shared;
+            (cache, last_row(&logits)?)
+        } else {
+            p.computed += tokens.len();
+            self.prefill(tokens)?
+        };
+        p.tokens = tokens.to_vec();
+        p.cache = cache.clone();
+        Ok((cache, last))
     }
 
     /// The tokenizer.
@@ -162,7 +250,7 @@ impl LocalModel {
                 })
                 .collect();
         }
-        let (cache, last) = self.prefill(prompt)?;
+        let (cache, last) = self.prefill_prompt(prompt)?;
 
         // Every continuation but its last token, all in one pass after the shared prompt.
         let branches: Vec<&[u32]> = continuations
@@ -225,7 +313,7 @@ impl LanguageModel for LocalModel {
         let mut finish = FinishReason::Length;
         let mut text = String::new();
         if max_tokens > 0 {
-            let (mut cache, mut logits) = self.prefill(&ids)?;
+            let (mut cache, mut logits) = self.prefill_prompt(&ids)?;
             loop {
                 let next = Self::sample(&logits, sampler.as_mut())?;
                 if self.is_end(next) {

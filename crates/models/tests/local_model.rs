@@ -118,3 +118,36 @@ fn empty_prompt_is_a_typed_error() {
         Err(ModelError::EmptyPrompt)
     ));
 }
+
+#[test]
+fn prefix_reuse_gives_the_scores_and_text_of_a_fresh_prefill() {
+    use vigil_models::LanguageModel as _;
+    let fresh = common::model().clone().with_prefix_reuse(false);
+    let reusing = common::model().clone().with_prefix_reuse(true);
+    let shared = "Available primitives: ['pick(a)', 'place(a, b)', 'pull(a, hook)', 'push(a, hook, rack)']\nObject relationships: ['on(red box, table)', 'on(rack, table)']\n";
+    let prompts = [
+        format!("{shared}Human instruction: put the red box on the rack.\nExecuted action:"),
+        format!("{shared}Human instruction: put the red box on the table.\nExecuted action:"),
+        format!("{shared}Executed action:"),
+    ];
+    let candidates = vec![
+        " pick(red box)".to_string(),
+        " place(red box, rack)".to_string(),
+    ];
+    for p in &prompts {
+        let a = fresh.score(p, &candidates).unwrap();
+        let b = reusing.score(p, &candidates).unwrap();
+        for (x, y) in a.iter().zip(&b) {
+            assert!((x - y).abs() < 1e-3, "{p:?}: fresh {x} vs reused {y}");
+        }
+        let ga = fresh.generate(p, &["\n".into()], 8, 0.0).unwrap();
+        let gb = reusing.generate(p, &["\n".into()], 8, 0.0).unwrap();
+        assert_eq!(ga.text, gb.text, "{p:?}");
+    }
+    let (reused, computed) = reusing.prefix_stats();
+    assert!(
+        reused > computed,
+        "reused {reused} tokens, computed {computed}"
+    );
+    assert_eq!(fresh.prefix_stats(), (0, 0));
+}

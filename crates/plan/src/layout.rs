@@ -10,8 +10,10 @@
 //! ([`WorldLayout::scatter`]). Rows the policy state has no room for (more than 7 objects besides the
 //! gripper) are never seen by the networks and keep their values.
 
-use vigil_envs::table::{ObjectKind, TableState, policy_state};
-use vigil_envs::table::{POLICY_FEATURES, POLICY_MAX_OBJECTS, POLICY_STATE_DIM, Primitive};
+use vigil_envs::table::{ObjectKind, Pose3, TableState, policy_state};
+use vigil_envs::table::{
+    POLICY_FEATURE_BOUNDS, POLICY_FEATURES, POLICY_MAX_OBJECTS, POLICY_STATE_DIM, Primitive,
+};
 
 use crate::{PlanError, Result};
 
@@ -93,6 +95,37 @@ impl WorldLayout {
             let s = policy_state(state, &[n.as_str()]);
             for j in 0..POLICY_FEATURES {
                 out[(1 + i) * POLICY_FEATURES + j] = s[POLICY_FEATURES + j] as f32;
+            }
+        }
+        out
+    }
+
+    /// The scene a world vector describes: `template` (the state the layout was made from: names,
+    /// kinds, sizes) with every object's and the gripper's pose read from `world` `[dim]` (positions
+    /// and axis-angle rotations, de-normalised). No object is held (`grasp` is `None`); the
+    /// predicates read `inhand` from an object's height, so a predicted lifted object is in hand.
+    /// Values the policy state clamps (a position outside [`POLICY_FEATURE_BOUNDS`]) stay clamped.
+    /// The table is never moved. This is what a plan's goal check reads: the symbolic description
+    /// of a *predicted* state.
+    pub fn decode(&self, template: &TableState, world: &[f32]) -> TableState {
+        let value = |row: usize, j: usize| {
+            let (lo, hi) = POLICY_FEATURE_BOUNDS[j];
+            lo + (f64::from(world[row * POLICY_FEATURES + j]) + 0.5) * (hi - lo)
+        };
+        let pose = |row: usize| {
+            Pose3::from_axis_angle(
+                [value(row, 0), value(row, 1), value(row, 2)],
+                [value(row, 3), value(row, 4), value(row, 5)],
+            )
+        };
+        let mut out = template.clone();
+        out.grasp = None;
+        out.gripper = pose(0);
+        for (i, name) in self.names.iter().enumerate() {
+            if let Some(o) = out.objects.iter_mut().find(|o| &o.name == name)
+                && o.kind != ObjectKind::Table
+            {
+                o.pose = pose(1 + i);
             }
         }
         out
@@ -182,6 +215,34 @@ mod tests {
                 assert_eq!(a, b, "index {i}");
             }
         }
+    }
+
+    /// Decoding an encoded state gives back its poses and its symbolic description.
+    #[test]
+    fn decode_inverts_encode_and_keeps_the_relations() {
+        let state = scene();
+        let plan = parse_plan("pick(red_box)").unwrap();
+        let layout = WorldLayout::new(&state, &plan).unwrap();
+        let back = layout.decode(&state, &layout.encode(&state));
+        for (a, b) in state.objects.iter().zip(&back.objects) {
+            assert_eq!(a.name, b.name);
+            assert!(a.pose.distance_to(&b.pose) < 1e-6, "{}", a.name);
+            assert!(a.pose.angle_to(&b.pose) < 1e-5, "{}", a.name);
+        }
+        assert!(state.gripper.distance_to(&back.gripper) < 1e-6);
+        assert_eq!(
+            vigil_envs::table::predicates::describe(&state),
+            vigil_envs::table::predicates::describe(&back)
+        );
+        // A predicted lift reads as in hand.
+        let mut world = layout.encode(&state);
+        let red = 1 + state.index_of("red_box").unwrap();
+        world[red * POLICY_FEATURES + 2] = 0.4; // z = 0.46 m
+        let lifted = layout.decode(&state, &world);
+        assert!(
+            vigil_envs::table::predicates::describe(&lifted)
+                .contains(&"inhand(red_box)".to_string())
+        );
     }
 
     #[test]

@@ -255,8 +255,13 @@ impl Runner<'_> {
     }
 
     /// Plans (unless `first` is the plan already made for `state`) and executes `skeleton`, open or
-    /// closed loop.
-    fn execute(
+    /// closed loop (closed: the rest of the skeleton is re-planned from each observed state, warm
+    /// started from the previous plan). Returns the episode and the states visited (the initial
+    /// state first).
+    ///
+    /// # Errors
+    /// As [`Problem::new`] and the planner.
+    pub fn execute(
         &self,
         task: &Task,
         state: &TableState,

@@ -538,17 +538,32 @@ impl SymbolicDomain {
         Ok(found)
     }
 
-    /// The atoms the action sequence `plan` makes true from `start` that did not hold there, with
-    /// the final state (a STAP task's goal: what its skeleton achieves).
+    /// The atoms the action sequence `plan` makes true from `start` that did not hold there (a STAP
+    /// task's goal: what its skeleton achieves).
     ///
     /// # Errors
-    /// [`PlanError::Pddl`] when a step is not applicable in the state before it.
+    /// As [`Self::after`].
     pub fn achieved(
         &self,
         state: &TableState,
         start: &SymbolicState,
         plan: &[Primitive],
     ) -> Result<Vec<Atom>> {
+        let end = self.after(state, start, plan)?;
+        Ok(end.0.difference(&start.0).cloned().collect())
+    }
+
+    /// The symbolic state after the action sequence `plan` from `start` (objects typed from `state`).
+    ///
+    /// # Errors
+    /// [`PlanError::Skeleton`] naming the first step whose preconditions do not hold in the state
+    /// before it.
+    pub fn after(
+        &self,
+        state: &TableState,
+        start: &SymbolicState,
+        plan: &[Primitive],
+    ) -> Result<SymbolicState> {
         let objects = self.objects(state);
         let mut s = start.clone();
         for (t, call) in plan.iter().enumerate() {
@@ -565,7 +580,7 @@ impl SymbolicDomain {
                 })?;
             s = next;
         }
-        Ok(s.0.difference(&start.0).cloned().collect())
+        Ok(s)
     }
 }
 

@@ -78,6 +78,27 @@ impl Pose3 {
         }
     }
 
+    /// A pose from a position and an axis-angle rotation (axis times angle, radians), the inverse of
+    /// [`Self::axis_angle`].
+    pub fn from_axis_angle(position: [f64; 3], axis_angle: [f64; 3]) -> Self {
+        let angle = (axis_angle[0] * axis_angle[0]
+            + axis_angle[1] * axis_angle[1]
+            + axis_angle[2] * axis_angle[2])
+            .sqrt();
+        if angle < 1e-12 {
+            return Self {
+                position,
+                rotation: [0.0, 0.0, 0.0, 1.0],
+            };
+        }
+        let (s, c) = (angle / 2.0).sin_cos();
+        let k = s / angle;
+        Self {
+            position,
+            rotation: [axis_angle[0] * k, axis_angle[1] * k, axis_angle[2] * k, c],
+        }
+    }
+
     /// The identity pose.
     pub const IDENTITY: Self = Self {
         position: [0.0; 3],
@@ -570,6 +591,13 @@ mod tests {
         assert!((ab.yaw_rad() - (0.7 - 1.2)).abs() < 1e-12);
         let aa = a.axis_angle();
         assert!(aa[0].abs() < 1e-12 && (aa[2] - 0.7).abs() < 1e-12);
+        for p in [a, b, ab, Pose3::IDENTITY] {
+            let q = Pose3::from_axis_angle(p.position, p.axis_angle());
+            assert!(
+                q.distance_to(&p) < 1e-12 && q.angle_to(&p) < 1e-9,
+                "{p:?} vs {q:?}"
+            );
+        }
     }
 
     #[test]

@@ -1,0 +1,304 @@
+//! `vigil instruct`: Text2Motion, from a language instruction to an executed skill plan.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use anyhow::{Context as _, bail};
+use clap::Args;
+use serde_json::json;
+use vigil_envs::table::TableConfig;
+use vigil_envs::table::tasks::{Suite, builtin_tasks};
+use vigil_language::run::true_goal;
+use vigil_language::{
+    LlmProposer, LlmSettings, Method, Proposer, ScriptedProposer, T2mConfig, T2mEpisode, T2mRunner,
+};
+use vigil_models::LanguageModel;
+use vigil_plan::SkillLibrary;
+use vigil_plan::run::sample_instance;
+
+use crate::llm::BackendArgs;
+use crate::util::print_json;
+
+/// `vigil instruct`.
+#[derive(Debug, Args)]
+pub struct InstructArgs {
+    /// The instruction (default: the task's own).
+    instruction: Option<String>,
+    /// Text2Motion task(s) giving the scene and the true goal (comma-separated; `all`: the 7).
+    #[arg(long, value_delimiter = ',', default_value = "lg_po_0")]
+    task: Vec<String>,
+    /// Scene seed (instance i of an evaluation uses seed + i).
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Instances per task; above 1 evaluates (one line per task and planner).
+    #[arg(long, default_value_t = 1)]
+    instances: usize,
+    /// Planner(s): hybrid, shooting, greedy, greedy-stop, saycan, innermono (comma-separated).
+    #[arg(long, value_delimiter = ',', default_value = "hybrid")]
+    planner: Vec<String>,
+    /// Who proposes: the LLM (`--backend`), or the symbolic TAMP planner (`scripted`, a control).
+    #[arg(long, default_value = "llm")]
+    proposer: String,
+    /// Skills or plans asked per query (K).
+    #[arg(long, default_value_t = 5)]
+    k: usize,
+    /// Most skills in a plan.
+    #[arg(long, default_value_t = 10)]
+    max_depth: usize,
+    /// STAP samples per CEM iteration inside the language planners.
+    #[arg(long, default_value_t = 1000)]
+    stap_samples: usize,
+    /// STAP CEM iterations inside the language planners.
+    #[arg(long, default_value_t = 5)]
+    stap_iterations: usize,
+    /// Skill models.
+    #[arg(long, default_value = "models/table-skills")]
+    models: PathBuf,
+    /// Write the executed episode as a GIF (one instance only).
+    #[arg(long)]
+    gif: Option<PathBuf>,
+    /// Print the episode as JSON (one instance) or write every episode here (evaluation).
+    #[arg(long)]
+    json: bool,
+    /// Evaluation: write the reports (with every episode) to this JSON file.
+    #[arg(long)]
+    out: Option<PathBuf>,
+    #[command(flatten)]
+    backend: BackendArgs,
+}
+
+fn tasks(names: &[String]) -> anyhow::Result<Vec<vigil_envs::table::tasks::Task>> {
+    if names.iter().any(|n| n == "all") {
+        return Ok(builtin_tasks()?
+            .into_iter()
+            .filter(|t| t.suite == Suite::Text2motion)
+            .collect());
+    }
+    names.iter().map(|n| crate::plan::load_task(n)).collect()
+}
+
+/// Runs `vigil instruct`.
+pub fn run(a: &InstructArgs) -> anyhow::Result<ExitCode> {
+    let methods: Vec<Method> = a
+        .planner
+        .iter()
+        .map(|p| Method::parse(p))
+        .collect::<Result<_, _>>()?;
+    let scripted = match a.proposer.as_str() {
+        "llm" => false,
+        "scripted" => true,
+        other => bail!("--proposer `{other}`: one of llm, scripted"),
+    };
+    let library = SkillLibrary::load_all(&a.models)?;
+    let table = TableConfig::default();
+    let tasks = tasks(&a.task)?;
+    let model = if scripted {
+        None
+    } else {
+        Some(a.backend.build()?)
+    };
+    let make_proposer = |task: &vigil_envs::table::tasks::Task,
+                         state: &vigil_envs::table::TableState|
+     -> anyhow::Result<Box<dyn Proposer + '_>> {
+        Ok(match &model {
+            Some(m) => Box::new(LlmProposer::new(Shared(m.as_ref()), LlmSettings::default())),
+            None => Box::new(ScriptedProposer::new(state, true_goal(task), a.max_depth)?),
+        })
+    };
+    let evaluating = a.instances > 1 || tasks.len() > 1 || methods.len() > 1;
+    let mut reports = Vec::new();
+    for task in &tasks {
+        let mut task = task.clone();
+        if let Some(i) = &a.instruction {
+            task.instruction = Some(i.clone());
+        }
+        for &method in &methods {
+            let mut config = T2mConfig {
+                method,
+                k: a.k,
+                max_depth: a.max_depth,
+                ..T2mConfig::default()
+            };
+            config.stap.samples = Some(a.stap_samples);
+            config.stap.iterations = a.stap_iterations;
+            let runner = T2mRunner {
+                library: &library,
+                config,
+                table,
+            };
+            if !evaluating {
+                let state = sample_instance(&task, a.seed, &table)?;
+                let mut proposer = make_proposer(&task, &state)?;
+                let ep = runner.run(&task, &state, a.seed, proposer.as_mut())?;
+                if let Some(path) = &a.gif {
+                    let visited = replay(&state, &ep, &table);
+                    crate::util::write_table_gif(path, &visited)?;
+                }
+                if a.json {
+                    print_json(&json!(ep))?;
+                } else {
+                    print_episode(&ep);
+                }
+                return Ok(ExitCode::SUCCESS);
+            }
+            let mut episodes = Vec::with_capacity(a.instances);
+            for i in 0..a.instances {
+                let seed = a.seed.wrapping_add(i as u64);
+                let state = sample_instance(&task, seed, &table)?;
+                let mut proposer = make_proposer(&task, &state)?;
+                let ep = runner
+                    .run(&task, &state, seed, proposer.as_mut())
+                    .with_context(|| format!("{} seed {seed} ({})", task.name, method.name()))?;
+                eprintln!(
+                    "{} {} seed {seed}: {} ({} skills, {:.1} s: LLM {:.1}, STAP {:.1})",
+                    task.name,
+                    method.name(),
+                    ep.outcome.name(),
+                    ep.plan.len(),
+                    ep.total_secs,
+                    ep.llm.secs,
+                    ep.stap_secs
+                );
+                episodes.push(ep);
+            }
+            let r = vigil_language::T2mReport::of(&task, config, episodes);
+            println!(
+                "{:<12} {:<12} success {} | planning failures {} | execution failures {} | subgoals {:.0} % | {:.1} s/instance (LLM {:.1}, STAP {:.1}, sim {:.1})",
+                r.task,
+                method.name(),
+                crate::plan::rate_text(&r.success),
+                r.planning_failures,
+                r.execution_failures,
+                100.0 * r.mean_subgoal_completion,
+                r.mean_total_secs,
+                r.mean_llm_secs,
+                r.mean_stap_secs,
+                r.mean_sim_secs
+            );
+            reports.push(json!({"proposer": a.proposer, "method": method.name(), "report": r}));
+        }
+    }
+    if let Some(out) = &a.out {
+        let text = serde_json::to_string_pretty(&json!({
+            "command": std::env::args().collect::<Vec<_>>().join(" "),
+            "seed": a.seed,
+            "instances": a.instances,
+            "reports": reports,
+        }))?;
+        let tmp = out.with_extension("json.tmp");
+        std::fs::write(&tmp, text).with_context(|| format!("writing {}", tmp.display()))?;
+        std::fs::rename(&tmp, out).with_context(|| format!("writing {}", out.display()))?;
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+/// One model behind every episode's proposer (its prefix cache serves them all).
+struct Shared<'a>(&'a dyn LanguageModel);
+
+impl LanguageModel for Shared<'_> {
+    fn name(&self) -> String {
+        self.0.name()
+    }
+    fn generate(
+        &self,
+        prompt: &str,
+        stop: &[String],
+        max_tokens: usize,
+        temperature: f64,
+    ) -> vigil_models::Result<vigil_models::Generation> {
+        self.0.generate(prompt, stop, max_tokens, temperature)
+    }
+    fn score_detailed(
+        &self,
+        prompt: &str,
+        continuations: &[String],
+    ) -> vigil_models::Result<Vec<vigil_models::ContinuationScore>> {
+        self.0.score_detailed(prompt, continuations)
+    }
+}
+
+/// The states of an executed episode, replayed from its recorded actions (for the GIF).
+fn replay(
+    state: &vigil_envs::table::TableState,
+    ep: &T2mEpisode,
+    table: &TableConfig,
+) -> Vec<vigil_envs::table::TableState> {
+    let mut out = vec![state.clone()];
+    let mut s = state.clone();
+    for e in &ep.executed {
+        let Ok(call) = vigil_envs::table::Primitive::parse(&e.call) else {
+            break;
+        };
+        let r = vigil_envs::table::execute(&s, &call, &e.action.map(f64::from), table);
+        s = r.state;
+        out.push(s.clone());
+    }
+    out
+}
+
+fn print_episode(ep: &T2mEpisode) {
+    println!(
+        "{} seed {} ({}, {}): {}",
+        ep.task,
+        ep.scene_seed,
+        ep.method.name(),
+        ep.proposer,
+        ep.instruction
+    );
+    if let Some(g) = &ep.goal {
+        println!("  goal answer: {}", g.raw.trim());
+        println!("  predicted goal: {}", g.goal.prompt_text());
+        for d in &g.dropped {
+            println!("  dropped: {} ({})", d.text, d.reason);
+        }
+    }
+    let iterations = ep
+        .planned
+        .iter()
+        .flat_map(|p| &p.iterations)
+        .chain(&ep.decisions);
+    for it in iterations {
+        println!("  {}: answer {}", it.kind, it.raw.trim());
+        for r in &it.rejected {
+            println!("    rejected {r}");
+        }
+        for (i, c) in it.considered.iter().enumerate() {
+            let mark = if it.chosen == Some(i) { "*" } else { " " };
+            println!(
+                "   {mark} {:<40} llm {:.3} feasibility {:.3}{}{}",
+                c.calls,
+                c.llm,
+                c.feasibility,
+                if c.ood { " OOD" } else { "" },
+                if c.reaches_goal { " reaches goal" } else { "" }
+            );
+        }
+    }
+    if let Some(f) = ep.planned.as_ref().and_then(|p| p.failure.as_ref()) {
+        println!("  planning failure: {f}");
+    }
+    println!("  plan: {}", ep.plan.join(" "));
+    for e in &ep.executed {
+        println!(
+            "  executed {:<32} {}",
+            e.call,
+            if e.success {
+                "ok".to_string()
+            } else {
+                format!("FAILED ({})", e.failure.as_deref().unwrap_or("?"))
+            }
+        );
+    }
+    println!(
+        "  outcome: {} | subgoal completion {:.0} % | LLM {} generations, {} tokens, {:.1} s | STAP {} calls, {:.1} s | sim {:.1} s | total {:.1} s",
+        ep.outcome.name(),
+        100.0 * ep.subgoal_completion,
+        ep.llm.generate_calls,
+        ep.llm.generated_tokens,
+        ep.llm.secs,
+        ep.stap_calls,
+        ep.stap_secs,
+        ep.sim_secs,
+        ep.total_secs
+    );
+}

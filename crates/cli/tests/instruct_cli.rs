@@ -1,0 +1,79 @@
+//! `vigil instruct` end to end with the scripted (TAMP) proposer: no language model, real skills.
+
+use std::process::Command;
+
+fn vigil() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_vigil"))
+}
+
+#[test]
+fn instruct_prints_the_goal_the_candidates_the_plan_and_the_outcome() {
+    let out = vigil()
+        .args([
+            "instruct",
+            "--task",
+            "lg_po_0",
+            "--seed",
+            "0",
+            "--proposer",
+            "scripted",
+            "--planner",
+            "greedy",
+            "--stap-samples",
+            "200",
+            "--stap-iterations",
+            "2",
+        ])
+        .current_dir(concat!(env!("CARGO_MANIFEST_DIR"), "/../.."))
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{text}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(
+        text.contains("predicted goal: [['on(red box, rack)']"),
+        "{text}"
+    );
+    assert!(text.contains("greedy:"), "{text}");
+    assert!(text.contains("outcome: "), "{text}");
+}
+
+#[test]
+fn instruct_names_a_bad_planner_and_a_non_text2motion_task() {
+    let out = vigil()
+        .args([
+            "instruct",
+            "--task",
+            "lg_po_0",
+            "--planner",
+            "beam",
+            "--proposer",
+            "scripted",
+        ])
+        .current_dir(concat!(env!("CARGO_MANIFEST_DIR"), "/../.."))
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert!(err.contains("beam") && err.contains("hybrid"), "{err}");
+    let out = vigil()
+        .args([
+            "instruct",
+            "--task",
+            "hook_reach_0",
+            "--proposer",
+            "scripted",
+        ])
+        .current_dir(concat!(env!("CARGO_MANIFEST_DIR"), "/../.."))
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert!(
+        err.contains("hook_reach_0") && err.contains("instruction"),
+        "{err}"
+    );
+}
