@@ -144,6 +144,19 @@ pub enum ModelError {
         /// Why, and what to use instead.
         reason: String,
     },
+    /// A model failed the scoring self-test ([`check::check_scoring`](crate::check::check_scoring),
+    /// [`check::require_passing`](crate::check::require_passing)): its scores are not the
+    /// log-probabilities it generates by.
+    #[error(
+        "`{model}` failed the scoring self-test ({}): its scores cannot be trusted (`vigil llm check` shows the figures)",
+        failed.join(", ")
+    )]
+    CheckFailed {
+        /// The model's name.
+        model: String,
+        /// The names of the failed checks.
+        failed: Vec<String>,
+    },
 }
 
 /// `Result` with [`ModelError`].

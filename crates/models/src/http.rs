@@ -13,10 +13,15 @@
 //! `Retry-After`) up to [`HttpConfig::max_retries`] times; timeouts, connection failures and other
 //! statuses are not retried. All of them, and 2xx answers that are not the expected JSON, are typed
 //! [`ModelError`]s.
+//!
+//! Some servers take one prompt per request (llama-cpp-python's server answers a list of prompts with
+//! HTTP 500). [`OpenAiCompletions`] sends all continuations as one list first; when the server refuses
+//! it (see [`refuses_list`]) or answers with fewer choices than prompts, it scores that call one prompt
+//! per request and keeps doing so for the life of the backend (and its clones).
 
 use std::fmt::Write as _;
 use std::sync::Arc;
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::Duration;
 
 use serde::{Deserialize, Serialize};
@@ -249,6 +254,17 @@ impl Client {
 
     /// POSTs `body` to `path` and returns the parsed JSON answer and the number of HTTP attempts made.
     pub(crate) fn post_counted(&self, path: &str, body: &Value) -> Result<(Value, u32)> {
+        self.post_with(path, body, |_| false)
+    }
+
+    /// As [`Client::post_counted`], but an answer whose status satisfies `fail_fast` is returned as
+    /// [`ModelError::HttpStatus`] at once, without the retries a 5xx would get.
+    fn post_with(
+        &self,
+        path: &str,
+        body: &Value,
+        fail_fast: impl Fn(u16) -> bool,
+    ) -> Result<(Value, u32)> {
         let url = self.url(path);
         let mut attempts = 0u32;
         loop {
@@ -293,7 +309,7 @@ impl Client {
                         body: snippet(&text),
                     });
             }
-            let retryable = status == 429 || (500..600).contains(&status);
+            let retryable = (status == 429 || (500..600).contains(&status)) && !fail_fast(status);
             if retryable && attempts <= self.config.max_retries {
                 let wait = self.backoff(attempts - 1, retry_after);
                 tracing::warn!(
@@ -368,9 +384,33 @@ fn generation_body(
 
 /// An OpenAI-compatible `/completions` endpoint (vLLM, llama.cpp server, OpenAI's legacy models):
 /// generation and scoring (by `echo` + `logprobs`).
+///
+/// Scoring sends all continuations as one list of prompts; a server that refuses lists is detected on
+/// the first call and then sent one prompt per request (shared by the clones of a backend; see
+/// [`OpenAiCompletions::one_prompt_per_request`]).
 #[derive(Debug, Clone)]
 pub struct OpenAiCompletions {
     client: Client,
+    /// Set once the server has refused a list of prompts.
+    single_prompts: Arc<AtomicBool>,
+}
+
+/// Whether an HTTP status answering a *list* of prompts means "this server takes one prompt per
+/// request", so that scoring falls back at once (no retries with backoff):
+/// 400 and 422 (request validation: `prompt` must be a string), 413 (the batch is too large),
+/// 500 (llama-cpp-python's server fails an assertion on a list) and 501 (not implemented).
+/// 429 (rate limits), 502-504 (gateway or overload, transient) and the other 4xx (401, 403, 404: a
+/// single prompt would fail the same way) are not: they are retried or reported as for any request.
+pub fn refuses_list(status: u16) -> bool {
+    matches!(status, 400 | 413 | 422 | 500 | 501)
+}
+
+/// What a batched scoring request came to.
+enum Batch {
+    /// One score per continuation.
+    Scores(Vec<ContinuationScore>),
+    /// The server refused the list (the reason, for the log).
+    Refused(String),
 }
 
 const COMPLETIONS: &str = "completions";
@@ -384,7 +424,96 @@ impl OpenAiCompletions {
     pub fn new(config: HttpConfig) -> Result<Self> {
         Ok(Self {
             client: Client::new(config)?,
+            single_prompts: Arc::new(AtomicBool::new(false)),
         })
+    }
+
+    /// Whether scoring sends one prompt per request: false until the server has refused a list of
+    /// prompts (an error status [`refuses_list`] names, or fewer choices than prompts).
+    pub fn one_prompt_per_request(&self) -> bool {
+        self.single_prompts.load(Ordering::Relaxed)
+    }
+
+    /// The scoring request for `prompt`, a string or a list of strings.
+    fn score_body(&self, prompt: &Value) -> Value {
+        json!({
+            "model": self.client.config.model,
+            "prompt": prompt,
+            "max_tokens": 1,
+            "temperature": 0.0,
+            "echo": true,
+            "logprobs": 1,
+        })
+    }
+
+    /// Scores all `fulls` (prompt + continuation) in one request with a list of prompts.
+    fn score_batch(&self, prompt_chars: usize, fulls: &[String]) -> Result<Batch> {
+        let body = self.score_body(&json!(fulls));
+        let answer = match self.client.post_with(COMPLETIONS, &body, refuses_list) {
+            Ok((answer, _)) => answer,
+            Err(ModelError::HttpStatus { status, body, .. }) if refuses_list(status) => {
+                return Ok(Batch::Refused(format!("HTTP {status}: {body}")));
+            }
+            Err(e) => return Err(e),
+        };
+        let choices = answer
+            .get("choices")
+            .and_then(Value::as_array)
+            .ok_or_else(|| {
+                self.client
+                    .malformed(COMPLETIONS, "no `choices` array", &answer)
+            })?;
+        if choices.len() < fulls.len() {
+            return Ok(Batch::Refused(format!(
+                "{} choices for {} prompts",
+                choices.len(),
+                fulls.len()
+            )));
+        }
+        let mut out: Vec<Option<ContinuationScore>> = vec![None; fulls.len()];
+        for (pos, choice) in choices.iter().enumerate() {
+            let index = choice
+                .get("index")
+                .and_then(Value::as_u64)
+                .map_or(pos, |i| i as usize);
+            let Some(slot) = out.get_mut(index) else {
+                return Err(self.client.malformed(
+                    COMPLETIONS,
+                    format!("choice index {index} for {} prompts", fulls.len()),
+                    &answer,
+                ));
+            };
+            let full_chars = fulls[index].chars().count();
+            *slot = Some(self.continuation_tokens(choice, prompt_chars, full_chars, &answer)?);
+        }
+        out.into_iter()
+            .enumerate()
+            .map(|(i, s)| {
+                s.ok_or_else(|| {
+                    self.client.malformed(
+                        COMPLETIONS,
+                        format!("no choice for continuation {i}"),
+                        &answer,
+                    )
+                })
+            })
+            .collect::<Result<_>>()
+            .map(Batch::Scores)
+    }
+
+    /// Scores one `full` text (prompt + continuation) in a request of its own (`prompt` a string).
+    fn score_one(&self, prompt_chars: usize, full: &str) -> Result<ContinuationScore> {
+        let answer = self
+            .client
+            .post(COMPLETIONS, &self.score_body(&json!(full)))?;
+        let choice = answer
+            .get("choices")
+            .and_then(|v| v.get(0))
+            .ok_or_else(|| {
+                self.client
+                    .malformed(COMPLETIONS, "no `choices[0]`", &answer)
+            })?;
+        self.continuation_tokens(choice, prompt_chars, full.chars().count(), &answer)
     }
 
     /// Extracts the continuation's tokens from one echoed choice; `prompt_chars` and `full_chars` are
@@ -533,7 +662,9 @@ impl LanguageModel for OpenAiCompletions {
     }
 
     /// One request for all continuations: `prompt` is an array of `prompt + continuation`, with
-    /// `echo: true, logprobs: 1, max_tokens: 1, temperature: 0`; the generated token is dropped.
+    /// `echo: true, logprobs: 1, max_tokens: 1, temperature: 0`; the generated token is dropped. A
+    /// server that refuses the list gets one request per continuation (`prompt` a string), in this
+    /// call and every later one.
     fn score_detailed(
         &self,
         prompt: &str,
@@ -549,50 +680,30 @@ impl LanguageModel for OpenAiCompletions {
             .iter()
             .map(|c| format!("{prompt}{c}"))
             .collect();
-        let body = json!({
-            "model": self.client.config.model,
-            "prompt": fulls,
-            "max_tokens": 1,
-            "temperature": 0.0,
-            "echo": true,
-            "logprobs": 1,
-        });
-        let answer = self.client.post(COMPLETIONS, &body)?;
-        let choices = answer
-            .get("choices")
-            .and_then(Value::as_array)
-            .ok_or_else(|| {
-                self.client
-                    .malformed(COMPLETIONS, "no `choices` array", &answer)
-            })?;
-        let mut out: Vec<Option<ContinuationScore>> = vec![None; continuations.len()];
         let prompt_chars = prompt.chars().count();
-        for (pos, choice) in choices.iter().enumerate() {
-            let index = choice
-                .get("index")
-                .and_then(Value::as_u64)
-                .map_or(pos, |i| i as usize);
-            let Some(slot) = out.get_mut(index) else {
-                return Err(self.client.malformed(
-                    COMPLETIONS,
-                    format!("choice index {index} for {} prompts", continuations.len()),
-                    &answer,
-                ));
-            };
-            let full_chars = fulls[index].chars().count();
-            *slot = Some(self.continuation_tokens(choice, prompt_chars, full_chars, &answer)?);
+        if !self.one_prompt_per_request() {
+            match self.score_batch(prompt_chars, &fulls)? {
+                Batch::Scores(scores) => return Ok(scores),
+                Batch::Refused(reason) => {
+                    let scores = fulls
+                        .iter()
+                        .map(|full| self.score_one(prompt_chars, full))
+                        .collect::<Result<Vec<_>>>()?;
+                    // Remembered only once one prompt per request has worked, and logged once.
+                    if !self.single_prompts.swap(true, Ordering::Relaxed) {
+                        tracing::warn!(
+                            url = %self.client.url(COMPLETIONS),
+                            reason,
+                            "the server refused a list of prompts; scoring one prompt per request from now on"
+                        );
+                    }
+                    return Ok(scores);
+                }
+            }
         }
-        out.into_iter()
-            .enumerate()
-            .map(|(i, s)| {
-                s.ok_or_else(|| {
-                    self.client.malformed(
-                        COMPLETIONS,
-                        format!("no choice for continuation {i}"),
-                        &answer,
-                    )
-                })
-            })
+        fulls
+            .iter()
+            .map(|full| self.score_one(prompt_chars, full))
             .collect()
     }
 }

@@ -19,8 +19,13 @@
 //!   [`OpenAiVision`] (OpenAI-compatible chat completions) and [`AnthropicVision`] (Anthropic
 //!   messages); [`VlmConfig`] configures them (with an optional request budget) and [`connect`]
 //!   builds the one it names. API keys are redacted from `Debug` output and never serialised.
+//! - [`check::check_scoring`] tests whether a model's scores are the log-probabilities it generates
+//!   by (greedy agreement, normalisation, agreement with a reference such as the local model), and
+//!   [`check::require_passing`] turns a failed [`check::CheckReport`] into
+//!   [`ModelError::CheckFailed`]: servers with an off-by-one in their echoed log-probabilities fail.
 //! - [`ModelError`] is the one error type: fetch, checksum, GGUF, tokenizer, timeouts, rate limits,
-//!   HTTP statuses, malformed responses and spent request budgets, each with the offending values.
+//!   HTTP statuses, malformed responses, spent request budgets and failed scoring checks, each with
+//!   the offending values.
 //!
 //! ```
 //! use vigil_models::{ContinuationScore, FinishReason, Generation, LanguageModel, Result};
@@ -54,6 +59,7 @@
 //! ```
 
 pub mod bench;
+pub mod check;
 mod error;
 pub mod fetch;
 pub mod http;

@@ -1,5 +1,6 @@
 //! The OpenAI-compatible HTTP backends against a scripted local server: well-formed answers,
-//! malformed JSON, 429 with Retry-After, 500, and a server that never answers.
+//! malformed JSON, 429 with Retry-After, 500, a server that never answers, a server that takes one
+//! prompt per request, and the scoring self-test against a server with shifted log-probabilities.
 
 mod common;
 
@@ -7,6 +8,8 @@ use std::time::{Duration, Instant};
 
 use common::{Reply, TestServer};
 use serde_json::json;
+use vigil_models::check::{self, CheckConfig, check_scoring, require_passing};
+use vigil_models::testing::{ToyModel, completions_server};
 use vigil_models::{
     ChatScoring, FinishReason, HttpConfig, LanguageModel, ModelError, OpenAiChat, OpenAiCompletions,
 };
@@ -291,4 +294,168 @@ fn chat_multiple_choice_scoring_reads_the_option_numbers() {
         "{q}"
     );
     assert_eq!(body["top_logprobs"], 20);
+}
+
+fn prompts_sent(server: &TestServer) -> Vec<serde_json::Value> {
+    server
+        .requests()
+        .into_iter()
+        .map(|r| r.body["prompt"].clone())
+        .collect()
+}
+
+#[test]
+fn a_server_refusing_lists_is_scored_one_prompt_per_request_from_then_on() {
+    let cands: Vec<String> = [" 4", " 5", " the end"].map(String::from).to_vec();
+    let lists = completions_server(ToyModel::new(), false);
+    let expected = OpenAiCompletions::new(config(&lists))
+        .unwrap()
+        .score_detailed("Count: 1, 2, 3,", &cands)
+        .unwrap();
+    assert_eq!(
+        lists.requests().len(),
+        1,
+        "a list-capable server gets one request"
+    );
+
+    let singles = completions_server(ToyModel::new(), true);
+    let lm = OpenAiCompletions::new(config(&singles)).unwrap();
+    assert!(!lm.one_prompt_per_request());
+    let t = Instant::now();
+    let first = lm.score_detailed("Count: 1, 2, 3,", &cands).unwrap();
+    assert_eq!(
+        first, expected,
+        "the same scores as from the list-capable server"
+    );
+    assert!(lm.one_prompt_per_request());
+    // The 500 to the list is not retried (max_retries is 2): one list, then one request per prompt.
+    let sent = prompts_sent(&singles);
+    assert_eq!(sent.len(), 4, "{sent:?}");
+    assert!(sent[0].is_array());
+    assert_eq!(sent[1], json!("Count: 1, 2, 3, 4"));
+    assert!(
+        sent[1..].iter().all(serde_json::Value::is_string),
+        "{sent:?}"
+    );
+    assert!(
+        t.elapsed() < Duration::from_secs(1),
+        "no backoff before falling back"
+    );
+
+    // Later calls, and clones, send no list.
+    let again = lm
+        .clone()
+        .score_detailed("Count: 1, 2, 3,", &cands)
+        .unwrap();
+    assert_eq!(again, expected);
+    let sent = prompts_sent(&singles);
+    assert_eq!(sent.len(), 7, "{sent:?}");
+    assert!(
+        sent[4..].iter().all(serde_json::Value::is_string),
+        "{sent:?}"
+    );
+}
+
+#[test]
+fn fewer_choices_than_prompts_also_falls_back() {
+    let one = |tokens: &[&str], lps: &[Option<f64>]| {
+        Reply::json(&json!({ "choices": [echo_choice(0, tokens, lps)] }))
+    };
+    let server = TestServer::start(vec![
+        // A list of two prompts answered with the first only.
+        one(&["Say", " yes", "\n"], &[None, Some(-0.5), Some(-1.0)]),
+        one(&["Say", " yes", "\n"], &[None, Some(-0.5), Some(-1.0)]),
+        one(&["Say", " no", "\n"], &[None, Some(-2.5), Some(-1.0)]),
+    ]);
+    let lm = OpenAiCompletions::new(config(&server)).unwrap();
+    let s = lm.score("Say", &[" yes".into(), " no".into()]).unwrap();
+    assert_eq!(s, vec![-0.5, -2.5]);
+    assert!(lm.one_prompt_per_request());
+    let sent = prompts_sent(&server);
+    assert_eq!(
+        sent,
+        vec![
+            json!(["Say yes", "Say no"]),
+            json!("Say yes"),
+            json!("Say no")
+        ]
+    );
+}
+
+#[test]
+fn rate_limits_and_gateway_errors_on_a_list_are_retried_not_a_fallback() {
+    let ok = Reply::json(&json!({ "choices": [
+        echo_choice(0, &["Say", " yes"], &[None, Some(-0.5)]),
+        echo_choice(1, &["Say", " no"], &[None, Some(-2.5)]),
+    ]}));
+    let server = TestServer::start(vec![
+        Reply::status(429, "slow down"),
+        Reply::status(503, "overloaded"),
+        ok,
+    ]);
+    let lm = OpenAiCompletions::new(config(&server)).unwrap();
+    let s = lm.score("Say", &[" yes".into(), " no".into()]).unwrap();
+    assert_eq!(s, vec![-0.5, -2.5]);
+    assert!(!lm.one_prompt_per_request());
+    assert!(
+        prompts_sent(&server)
+            .iter()
+            .all(serde_json::Value::is_array)
+    );
+    // A 401 is the same for one prompt: reported at once, no fallback.
+    let server = TestServer::start(vec![Reply::status(401, "bad key")]);
+    let lm = OpenAiCompletions::new(config(&server)).unwrap();
+    assert!(matches!(
+        lm.score("Say", &[" yes".into(), " no".into()]),
+        Err(ModelError::HttpStatus { status: 401, .. })
+    ));
+    assert_eq!(server.requests().len(), 1);
+    assert!(!lm.one_prompt_per_request());
+}
+
+#[test]
+fn a_server_failing_single_prompts_too_reports_that_error_and_is_not_marked() {
+    let server = TestServer::start(vec![Reply::status(500, "broken")]);
+    let lm = OpenAiCompletions::new(config(&server)).unwrap();
+    match lm.score("Say", &[" yes".into(), " no".into()]).unwrap_err() {
+        ModelError::HttpStatus {
+            status, attempts, ..
+        } => assert_eq!((status, attempts), (500, 3), "the single prompt is retried"),
+        other => panic!("{other}"),
+    }
+    // One list (not retried), then the first single prompt with its 2 retries.
+    assert_eq!(server.requests().len(), 4);
+    assert!(!lm.one_prompt_per_request());
+}
+
+#[test]
+fn the_scoring_check_passes_a_good_server_and_fails_a_shifted_one() {
+    let toy = ToyModel::new();
+    let good = completions_server(toy, true);
+    let lm = OpenAiCompletions::new(config(&good)).unwrap();
+    let report = check_scoring(&lm, Some(&toy), &CheckConfig::default()).unwrap();
+    assert!(report.passed, "{report:#?}");
+    assert_eq!(report.model, "openai-completions:test-model");
+    assert!(
+        lm.one_prompt_per_request(),
+        "the check went through the fallback"
+    );
+
+    let shifted = completions_server(toy.with_shifted_logprobs(true), true);
+    let lm = OpenAiCompletions::new(config(&shifted)).unwrap();
+    let report = check_scoring(&lm, Some(&toy), &CheckConfig::default()).unwrap();
+    assert!(!report.passed, "{report:#?}");
+    let failed = report.failed();
+    assert_eq!(
+        failed,
+        vec![check::GREEDY_AGREEMENT, check::REFERENCE_AGREEMENT],
+        "{report:#?}"
+    );
+    let err = require_passing(&report).unwrap_err();
+    assert!(matches!(err, ModelError::CheckFailed { .. }));
+    assert!(
+        err.to_string()
+            .contains("failed the scoring self-test (greedy-agreement, reference-agreement)"),
+        "{err}"
+    );
 }
