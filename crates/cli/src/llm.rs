@@ -1,4 +1,4 @@
-//! `vigil llm generate|score`: the language models of `vigil-models` on the command line.
+//! `vigil llm generate|score|check`: the language models of `vigil-models` on the command line.
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -6,6 +6,7 @@ use std::process::ExitCode;
 use anyhow::Context as _;
 use clap::{Subcommand, ValueEnum};
 use serde_json::json;
+use vigil_models::check::{CheckConfig, CheckReport, check_scoring, require_passing};
 use vigil_models::{
     ChatScoring, HttpConfig, LanguageModel, LocalConfig, LocalModel, OpenAiChat, OpenAiCompletions,
     WeightFormat,
@@ -53,6 +54,30 @@ pub enum Command {
         #[command(flatten)]
         backend: BackendArgs,
     },
+    /// Test whether the backend's scores are the log-probabilities it generates by: greedy
+    /// agreement, normalisation and (with --reference) agreement with another backend (docs/llm.md).
+    /// Exits 0 when every check passes, 3 when one fails.
+    Check {
+        /// Also compare each score with this backend's (`local`: the embedded model, or --gguf;
+        /// --weights applies).
+        #[arg(long, value_enum)]
+        reference: Option<Reference>,
+        /// Probes and tolerances, a JSON `CheckConfig` (missing fields take the defaults).
+        #[arg(long)]
+        check_config: Option<PathBuf>,
+        /// Print the report as JSON: {"model", "passed", "checks": [{"name", "passed", "detail"}]}.
+        #[arg(long)]
+        json: bool,
+        #[command(flatten)]
+        backend: BackendArgs,
+    },
+}
+
+/// `--reference`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum Reference {
+    /// The embedded SmolLM2-135M-Instruct GGUF (or --gguf) on the CPU.
+    Local,
 }
 
 /// Which backend.
@@ -128,16 +153,18 @@ impl BackendArgs {
         c
     }
 
+    fn local(&self) -> anyhow::Result<LocalModel> {
+        let config = LocalConfig {
+            gguf: self.gguf.clone(),
+            weights: self.weights.parse::<WeightFormat>()?,
+            seed: self.seed.unwrap_or(0),
+        };
+        LocalModel::from_config(&config).context("loading the local model")
+    }
+
     fn build(&self) -> anyhow::Result<Box<dyn LanguageModel>> {
         Ok(match self.backend {
-            Backend::Local => {
-                let config = LocalConfig {
-                    gguf: self.gguf.clone(),
-                    weights: self.weights.parse::<WeightFormat>()?,
-                    seed: self.seed.unwrap_or(0),
-                };
-                Box::new(LocalModel::from_config(&config).context("loading the local model")?)
-            }
+            Backend::Local => Box::new(self.local()?),
             Backend::Openai => Box::new(OpenAiCompletions::new(self.http_config())?),
             Backend::OpenaiChat => {
                 let scoring = match self.chat_scoring {
@@ -208,6 +235,64 @@ pub fn run(command: Command) -> anyhow::Result<ExitCode> {
                 }
             }
         }
+        Command::Check {
+            reference,
+            check_config,
+            json,
+            backend,
+        } => return check(reference, check_config.as_deref(), json, &backend),
     }
     Ok(ExitCode::SUCCESS)
+}
+
+/// `vigil llm check`.
+fn check(
+    reference: Option<Reference>,
+    check_config: Option<&std::path::Path>,
+    json: bool,
+    backend: &BackendArgs,
+) -> anyhow::Result<ExitCode> {
+    let config: CheckConfig = match check_config {
+        Some(path) => {
+            let text = std::fs::read_to_string(path)
+                .with_context(|| format!("reading {}", path.display()))?;
+            serde_json::from_str(&text).with_context(|| format!("parsing {}", path.display()))?
+        }
+        None => CheckConfig::default(),
+    };
+    let lm = backend.build()?;
+    let reference: Option<Box<dyn LanguageModel>> = match reference {
+        Some(Reference::Local) => Some(Box::new(backend.local()?)),
+        None => None,
+    };
+    let report = check_scoring(lm.as_ref(), reference.as_deref(), &config)
+        .with_context(|| format!("checking {}", lm.name()))?;
+    if json {
+        print_json(&report)?;
+    } else {
+        print_report(&report);
+    }
+    Ok(match require_passing(&report) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(err) => {
+            eprintln!("error: {err}");
+            ExitCode::from(3)
+        }
+    })
+}
+
+fn print_report(report: &CheckReport) {
+    println!("model: {}", report.model);
+    for c in &report.checks {
+        let verdict = if c.passed { "pass" } else { "FAIL" };
+        println!("{:<20} {verdict:<4}  {}", c.name, c.detail);
+    }
+    if report.passed {
+        println!("verdict: PASS: the scores are the log-probabilities the model generates by");
+    } else {
+        println!(
+            "verdict: FAIL ({}): do not plan with these scores",
+            report.failed().join(", ")
+        );
+    }
 }

@@ -1,5 +1,7 @@
-//! End-to-end tests of `vigil llm generate|score`: the local model (fetched through vigil's own
-//! fetch path) and the OpenAI-compatible backend against a one-shot local HTTP server.
+//! End-to-end tests of `vigil llm generate|score|check`: the local model (fetched through vigil's own
+//! fetch path) and the OpenAI-compatible backend against a one-shot local HTTP server and against the
+//! toy completions server of `vigil_models::testing` (one prompt per request, correct or shifted
+//! log-probabilities).
 
 mod common;
 
@@ -7,6 +9,7 @@ use std::io::{BufRead as _, BufReader, Read as _, Write as _};
 use std::net::TcpListener;
 
 use common::{stderr, stdout, vigil};
+use vigil_models::testing::{ToyModel, completions_server};
 
 /// Serves `body` (200, JSON) to the first request and returns the base URL and the request body.
 fn one_shot_server(body: String) -> (String, std::thread::JoinHandle<serde_json::Value>) {
@@ -127,4 +130,121 @@ fn llm_score_chat_backend_refuses_with_a_clear_error() {
     ]);
     assert_eq!(o.status.code(), Some(1));
     assert!(stderr(&o).contains("cannot score"), "{}", stderr(&o));
+}
+
+#[test]
+fn llm_score_falls_back_to_one_prompt_per_request() {
+    let server = completions_server(ToyModel::new(), true);
+    let o = vigil(&[
+        "llm",
+        "score",
+        "--backend",
+        "openai",
+        "--base-url",
+        &server.base_url,
+        "--model",
+        "toy",
+        "--prompt",
+        "Count: 1, 2, 3,",
+        "--candidate",
+        " 4",
+        "--candidate",
+        " 5",
+        "--candidate",
+        " the end",
+        "--json",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let v: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
+    let lp = |i: usize| v["scores"][i]["logprob"].as_f64().unwrap();
+    assert!((lp(0) - 0.6f64.ln()).abs() < 1e-9, "{v}");
+    assert!(lp(0) > lp(1) && lp(1) > lp(2), "{v}");
+    assert_eq!(
+        server.requests().len(),
+        4,
+        "one list refused, then 3 single prompts"
+    );
+    assert!(
+        stderr(&o).contains("one prompt per request"),
+        "{}",
+        stderr(&o)
+    );
+}
+
+#[test]
+fn llm_check_passes_a_good_server() {
+    let server = completions_server(ToyModel::new(), true);
+    let o = vigil(&[
+        "llm",
+        "check",
+        "--backend",
+        "openai",
+        "--base-url",
+        &server.base_url,
+        "--model",
+        "toy",
+    ]);
+    assert!(o.status.success(), "{}\n{}", stdout(&o), stderr(&o));
+    let out = stdout(&o);
+    let lines: Vec<&str> = out.lines().collect();
+    assert_eq!(lines[0], "model: openai-completions:toy", "{out}");
+    assert!(
+        lines[1].starts_with("greedy-agreement     pass  3/3 probes pass"),
+        "{out}"
+    );
+    assert!(lines[2].starts_with("normalisation        pass"), "{out}");
+    assert!(lines[3].starts_with("verdict: PASS"), "{out}");
+}
+
+#[test]
+fn llm_check_fails_a_server_with_shifted_logprobs() {
+    let server = completions_server(ToyModel::new().with_shifted_logprobs(true), true);
+    let args = [
+        "llm",
+        "check",
+        "--backend",
+        "openai",
+        "--base-url",
+        &server.base_url,
+        "--model",
+        "toy",
+    ];
+    let o = vigil(&args);
+    assert_eq!(o.status.code(), Some(3), "{}\n{}", stdout(&o), stderr(&o));
+    let out = stdout(&o);
+    assert!(
+        out.contains("greedy-agreement     FAIL  0/3 probes pass"),
+        "{out}"
+    );
+    assert!(out.contains("verdict: FAIL (greedy-agreement)"), "{out}");
+    assert!(
+        stderr(&o)
+            .contains("`openai-completions:toy` failed the scoring self-test (greedy-agreement)"),
+        "{}",
+        stderr(&o)
+    );
+    // --json: the report, and the same exit code.
+    let o = vigil(&[&args[..], &["--json"]].concat());
+    assert_eq!(o.status.code(), Some(3), "{}", stderr(&o));
+    let v: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
+    assert_eq!(v["passed"], false);
+    assert_eq!(v["model"], "openai-completions:toy");
+    assert_eq!(v["checks"][0]["name"], "greedy-agreement");
+    assert_eq!(v["checks"][0]["passed"], false);
+    assert_eq!(v["checks"][1]["passed"], true);
+}
+
+#[test]
+fn llm_check_passes_the_local_model() {
+    let o = vigil(&["llm", "check", "--json"]);
+    assert!(o.status.success(), "{}\n{}", stdout(&o), stderr(&o));
+    let v: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
+    assert_eq!(v["passed"], true, "{v}");
+    let names: Vec<_> = v["checks"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|c| c["name"].clone())
+        .collect();
+    assert_eq!(names, vec!["greedy-agreement", "normalisation"], "{v}");
 }
