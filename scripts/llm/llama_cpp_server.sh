@@ -3,8 +3,8 @@
 # `llama-cpp-python[server]`, which builds llama.cpp from source) serving the same SmolLM2 GGUF
 # that vigil embeds. Runs `vigil llm check` (with the local model as the reference) and
 # `vigil llm score` with three candidates against both backends, and writes what it saw.
-# Not run by CI (it needs PyPI and builds C++ for 10-20 minutes on 2 cores); results/llm.md
-# records a run.
+# Not run by CI (it needs PyPI and builds llama.cpp: 26.5 minutes on a shared 2-core machine at
+# nice 19); results/llm.md records a run.
 #
 #   bash scripts/llm/llama_cpp_server.sh            # from the repository root
 #
