@@ -12,7 +12,6 @@ use vigil_language::run::true_goal;
 use vigil_language::{
     LlmProposer, LlmSettings, Method, Proposer, ScriptedProposer, T2mConfig, T2mEpisode, T2mRunner,
 };
-use vigil_models::LanguageModel;
 use vigil_plan::SkillLibrary;
 use vigil_plan::run::sample_instance;
 
@@ -99,9 +98,10 @@ pub fn run(a: &InstructArgs) -> anyhow::Result<ExitCode> {
     };
     let make_proposer = |task: &vigil_envs::table::tasks::Task,
                          state: &vigil_envs::table::TableState|
-     -> anyhow::Result<Box<dyn Proposer + '_>> {
+     -> vigil_language::Result<Box<dyn Proposer + '_>> {
         Ok(match &model {
-            Some(m) => Box::new(LlmProposer::new(Shared(m.as_ref()), LlmSettings::default())),
+            // One model behind every episode's proposer: its prefix cache serves them all.
+            Some(m) => Box::new(LlmProposer::new(m.as_ref(), LlmSettings::default())),
             None => Box::new(ScriptedProposer::new(state, true_goal(task), a.max_depth)?),
         })
     };
@@ -129,9 +129,8 @@ pub fn run(a: &InstructArgs) -> anyhow::Result<ExitCode> {
             if !evaluating {
                 let state = sample_instance(&task, a.seed, &table)?;
                 let mut proposer = make_proposer(&task, &state)?;
-                let ep = runner.run(&task, &state, a.seed, proposer.as_mut())?;
+                let (ep, visited) = runner.run(&task, &state, a.seed, proposer.as_mut())?;
                 if let Some(path) = &a.gif {
-                    let visited = replay(&state, &ep, &table);
                     crate::util::write_table_gif(path, &visited)?;
                 }
                 if a.json {
@@ -141,27 +140,27 @@ pub fn run(a: &InstructArgs) -> anyhow::Result<ExitCode> {
                 }
                 return Ok(ExitCode::SUCCESS);
             }
-            let mut episodes = Vec::with_capacity(a.instances);
-            for i in 0..a.instances {
-                let seed = a.seed.wrapping_add(i as u64);
-                let state = sample_instance(&task, seed, &table)?;
-                let mut proposer = make_proposer(&task, &state)?;
-                let ep = runner
-                    .run(&task, &state, seed, proposer.as_mut())
-                    .with_context(|| format!("{} seed {seed} ({})", task.name, method.name()))?;
-                eprintln!(
-                    "{} {} seed {seed}: {} ({} skills, {:.1} s: LLM {:.1}, STAP {:.1})",
-                    task.name,
-                    method.name(),
-                    ep.outcome.name(),
-                    ep.plan.len(),
-                    ep.total_secs,
-                    ep.llm.secs,
-                    ep.stap_secs
-                );
-                episodes.push(ep);
-            }
-            let r = vigil_language::T2mReport::of(&task, config, episodes);
+            let name = method.name();
+            let r = runner
+                .evaluate(
+                    &task,
+                    a.instances,
+                    a.seed,
+                    &mut |state| make_proposer(&task, state),
+                    &mut |ep| {
+                        eprintln!(
+                            "{} {name} seed {}: {} ({} skills, {:.1} s: LLM {:.1}, STAP {:.1})",
+                            ep.task,
+                            ep.scene_seed,
+                            ep.outcome.name(),
+                            ep.plan.len(),
+                            ep.total_secs,
+                            ep.llm.secs,
+                            ep.stap_secs
+                        );
+                    },
+                )
+                .with_context(|| format!("{} ({name})", task.name))?;
             println!(
                 "{:<12} {:<12} success {} | planning failures {} | execution failures {} | subgoals {:.0} % | {:.1} s/instance (LLM {:.1}, STAP {:.1}, sim {:.1})",
                 r.task,
@@ -179,61 +178,10 @@ pub fn run(a: &InstructArgs) -> anyhow::Result<ExitCode> {
         }
     }
     if let Some(out) = &a.out {
-        let text = serde_json::to_string_pretty(&json!({
-            "command": std::env::args().collect::<Vec<_>>().join(" "),
-            "seed": a.seed,
-            "instances": a.instances,
-            "reports": reports,
-        }))?;
-        let tmp = out.with_extension("json.tmp");
-        std::fs::write(&tmp, text).with_context(|| format!("writing {}", tmp.display()))?;
-        std::fs::rename(&tmp, out).with_context(|| format!("writing {}", out.display()))?;
+        let closed_loop = T2mConfig::default().closed_loop;
+        crate::plan::write_reports(out, a.seed, a.instances, closed_loop, &reports)?;
     }
     Ok(ExitCode::SUCCESS)
-}
-
-/// One model behind every episode's proposer (its prefix cache serves them all).
-struct Shared<'a>(&'a dyn LanguageModel);
-
-impl LanguageModel for Shared<'_> {
-    fn name(&self) -> String {
-        self.0.name()
-    }
-    fn generate(
-        &self,
-        prompt: &str,
-        stop: &[String],
-        max_tokens: usize,
-        temperature: f64,
-    ) -> vigil_models::Result<vigil_models::Generation> {
-        self.0.generate(prompt, stop, max_tokens, temperature)
-    }
-    fn score_detailed(
-        &self,
-        prompt: &str,
-        continuations: &[String],
-    ) -> vigil_models::Result<Vec<vigil_models::ContinuationScore>> {
-        self.0.score_detailed(prompt, continuations)
-    }
-}
-
-/// The states of an executed episode, replayed from its recorded actions (for the GIF).
-fn replay(
-    state: &vigil_envs::table::TableState,
-    ep: &T2mEpisode,
-    table: &TableConfig,
-) -> Vec<vigil_envs::table::TableState> {
-    let mut out = vec![state.clone()];
-    let mut s = state.clone();
-    for e in &ep.executed {
-        let Ok(call) = vigil_envs::table::Primitive::parse(&e.call) else {
-            break;
-        };
-        let r = vigil_envs::table::execute(&s, &call, &e.action.map(f64::from), table);
-        s = r.state;
-        out.push(s.clone());
-    }
-    out
 }
 
 fn print_episode(ep: &T2mEpisode) {

@@ -253,7 +253,7 @@ fn one(a: &OneArgs) -> anyhow::Result<ExitCode> {
 }
 
 /// Writes `{"command", "seed", "instances", "closed_loop", "reports"}` to `path` atomically.
-fn write_reports(
+pub(crate) fn write_reports(
     path: &std::path::Path,
     seed: u64,
     instances: usize,

@@ -1,32 +1,33 @@
 //! `vigil instruct` end to end with the scripted (TAMP) proposer: no language model, real skills.
 
-use std::process::Command;
+use std::process::{Command, Output};
 
-fn vigil() -> Command {
+/// Runs `vigil instruct ARGS` from the workspace root (where `models/table-skills` is).
+fn instruct(args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_vigil"))
+        .arg("instruct")
+        .args(args)
+        .current_dir(concat!(env!("CARGO_MANIFEST_DIR"), "/../.."))
+        .output()
+        .unwrap()
 }
 
 #[test]
 fn instruct_prints_the_goal_the_candidates_the_plan_and_the_outcome() {
-    let out = vigil()
-        .args([
-            "instruct",
-            "--task",
-            "lg_po_0",
-            "--seed",
-            "0",
-            "--proposer",
-            "scripted",
-            "--planner",
-            "greedy",
-            "--stap-samples",
-            "200",
-            "--stap-iterations",
-            "2",
-        ])
-        .current_dir(concat!(env!("CARGO_MANIFEST_DIR"), "/../.."))
-        .output()
-        .unwrap();
+    let out = instruct(&[
+        "--task",
+        "lg_po_0",
+        "--seed",
+        "0",
+        "--proposer",
+        "scripted",
+        "--planner",
+        "greedy",
+        "--stap-samples",
+        "200",
+        "--stap-iterations",
+        "2",
+    ]);
     let text = String::from_utf8_lossy(&out.stdout);
     assert!(
         out.status.success(),
@@ -43,33 +44,18 @@ fn instruct_prints_the_goal_the_candidates_the_plan_and_the_outcome() {
 
 #[test]
 fn instruct_names_a_bad_planner_and_a_non_text2motion_task() {
-    let out = vigil()
-        .args([
-            "instruct",
-            "--task",
-            "lg_po_0",
-            "--planner",
-            "beam",
-            "--proposer",
-            "scripted",
-        ])
-        .current_dir(concat!(env!("CARGO_MANIFEST_DIR"), "/../.."))
-        .output()
-        .unwrap();
+    let out = instruct(&[
+        "--task",
+        "lg_po_0",
+        "--planner",
+        "beam",
+        "--proposer",
+        "scripted",
+    ]);
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success());
     assert!(err.contains("beam") && err.contains("hybrid"), "{err}");
-    let out = vigil()
-        .args([
-            "instruct",
-            "--task",
-            "hook_reach_0",
-            "--proposer",
-            "scripted",
-        ])
-        .current_dir(concat!(env!("CARGO_MANIFEST_DIR"), "/../.."))
-        .output()
-        .unwrap();
+    let out = instruct(&["--task", "hook_reach_0", "--proposer", "scripted"]);
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success());
     assert!(

@@ -2,13 +2,20 @@
 //! `F_sat` that checks them on a (predicted) geometric state.
 
 use serde::Serialize;
-use vigil_envs::table::{TableState, predicates::holds};
+use vigil_envs::table::{Primitive, TableState, predicates::holds};
+use vigil_plan::tamp::{SymbolicDomain, SymbolicState, parse_atom};
 
 use crate::pylit;
-use crate::scene::{Rejected, prompt_text, py_list, scene_name, split_call};
+use crate::scene::{Grammar, Rejected, prompt_name, py_list, read_grounded};
 
 /// The predicates a goal may use, with their arity: the scene description's (thesis app. D.2).
 pub const GOAL_PREDICATES: [(&str, usize); 3] = [("on", 2), ("under", 2), ("inhand", 1)];
+
+const PROPOSITIONS: Grammar = Grammar {
+    shape: "a proposition like on(red box, rack)",
+    names: &GOAL_PREDICATES,
+    kind: "a goal predicate (on, under, inhand)",
+};
 
 /// A goal: a disjunction of conjunctions of propositions over the scene's names
 /// (`[["on(red_box, rack)"], ["on(blue_box, rack)"]]`). `F_sat(s)` holds when every proposition of
@@ -39,12 +46,46 @@ impl Goal {
             .any(|alt| alt.iter().all(|p| holds(state, p).unwrap_or(false)))
     }
 
+    /// Up to `max` symbolic plans from `start` (the scene `state`'s symbolic state, or one a plan
+    /// reaches) to any alternative, shortest first, at most `max_depth` steps: breadth-first search
+    /// per alternative ([`SymbolicDomain::skeletons`]). Once `max` are kept, later alternatives are
+    /// searched only as deep as the longest kept one, since nothing longer can enter.
+    ///
+    /// # Errors
+    /// [`crate::LanguageError::Plan`] for a proposition the PDDL domain cannot express.
+    pub fn skeletons(
+        &self,
+        domain: &SymbolicDomain,
+        state: &TableState,
+        start: &SymbolicState,
+        max: usize,
+        max_depth: usize,
+    ) -> crate::Result<Vec<Vec<Primitive>>> {
+        let mut all: Vec<Vec<Primitive>> = Vec::new();
+        for alt in &self.alternatives {
+            let atoms = alt
+                .iter()
+                .map(|p| parse_atom(p))
+                .collect::<vigil_plan::Result<Vec<_>>>()?;
+            let depth = if all.len() >= max {
+                all.last().map_or(max_depth, Vec::len)
+            } else {
+                max_depth
+            };
+            all.extend(domain.skeletons(state, start, &atoms, max, depth)?);
+            all.sort_by_key(Vec::len);
+            all.dedup();
+            all.truncate(max);
+        }
+        Ok(all)
+    }
+
     /// The goal as the prompts write it: `[['on(red box, rack)'], ...]`.
     pub fn prompt_text(&self) -> String {
         let inner: Vec<String> = self
             .alternatives
             .iter()
-            .map(|alt| py_list(&alt.iter().map(|p| prompt_text(p)).collect::<Vec<_>>()))
+            .map(|alt| py_list(&alt.iter().map(|p| prompt_name(p)).collect::<Vec<_>>()))
             .collect();
         format!("[{}]", inner.join(", "))
     }
@@ -71,36 +112,14 @@ pub struct GoalPrediction {
 /// The reason: not a proposition, an unknown predicate, a wrong arity, an unknown object, an object
 /// related to itself.
 pub fn read_proposition(text: &str, objects: &[String]) -> Result<String, Rejected> {
-    let reject = |reason: String| Rejected {
-        text: text.to_string(),
-        reason,
-    };
-    let (name, args) = split_call(text)
-        .ok_or_else(|| reject("not a proposition like on(red box, rack)".into()))?;
-    let Some(&(_, arity)) = GOAL_PREDICATES.iter().find(|(p, _)| *p == name) else {
-        return Err(reject(format!(
-            "`{name}` is not a goal predicate (on, under, inhand)"
-        )));
-    };
-    if args.len() != arity {
-        return Err(reject(format!(
-            "`{name}` takes {arity} argument(s), got {}",
-            args.len()
-        )));
+    let (name, args) = read_grounded(text, objects, PROPOSITIONS)?;
+    if args.len() == 2 && args[0] == args[1] {
+        return Err(Rejected {
+            text: text.to_string(),
+            reason: format!("relates `{}` to itself", args[0]),
+        });
     }
-    let mut names = Vec::with_capacity(arity);
-    for a in &args {
-        names.push(scene_name(a, objects).ok_or_else(|| {
-            reject(format!(
-                "`{a}` is not an object of the scene ({})",
-                objects.join(", ")
-            ))
-        })?);
-    }
-    if arity == 2 && names[0] == names[1] {
-        return Err(reject(format!("relates `{}` to itself", names[0])));
-    }
-    Ok(format!("{name}({})", names.join(", ")))
+    Ok(format!("{name}({})", args.join(", ")))
 }
 
 /// Reads a goal answer (a Python list of lists, read tolerantly: [`pylit`]). An alternative with a

@@ -14,9 +14,9 @@ use vigil_plan::{Method as StapMethod, Plan, PlannerConfig, Problem, SkillLibrar
 
 use crate::goal::Goal;
 use crate::prompt::{HistoryStep, Scene};
-use crate::propose::{Proposer, STOP};
-use crate::scene::relations;
+use crate::propose::{Proposed, Proposer, STOP};
 use crate::{LanguageError, Result};
+use vigil_envs::table::predicates::describe;
 
 /// The language planners.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -170,8 +170,6 @@ pub fn damped_softmax(logprobs: &[f64], beta: f64) -> Vec<f64> {
 /// A skill sequence verified by STAP from `s_1`.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct Verified {
-    /// The calls.
-    pub skeleton: Vec<String>,
     /// STAP's plan for them.
     pub plan: Plan,
     /// The predicted relations after each step (`[T]`).
@@ -195,6 +193,29 @@ pub struct Considered {
     pub reaches_goal: bool,
 }
 
+/// The candidate with the highest `llm * feasibility` among the in-distribution ones with a
+/// positive feasibility (ties: the earlier); `None` when there is none.
+pub fn choose(considered: &[Considered]) -> Option<usize> {
+    (0..considered.len())
+        .filter(|&i| !considered[i].ood && considered[i].feasibility > 0.0)
+        .max_by(|&a, &b| {
+            let sa = considered[a].llm * considered[a].feasibility;
+            let sb = considered[b].llm * considered[b].feasibility;
+            sa.total_cmp(&sb).then(b.cmp(&a))
+        })
+}
+
+/// The `stop()` candidate: its LLM score, feasibility 1.
+pub fn stop_candidate(llm: f64) -> Considered {
+    Considered {
+        calls: STOP.into(),
+        llm,
+        feasibility: 1.0,
+        ood: false,
+        reaches_goal: false,
+    }
+}
+
 /// One planning iteration, for the record.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct Iteration {
@@ -208,6 +229,29 @@ pub struct Iteration {
     pub considered: Vec<Considered>,
     /// The candidate chosen (index into `considered`), if any.
     pub chosen: Option<usize>,
+}
+
+impl Iteration {
+    /// The record of one query: its answer, what the answer held that was not kept, the
+    /// candidates and the choice.
+    pub fn new<T>(
+        kind: &'static str,
+        proposed: &Proposed<T>,
+        considered: Vec<Considered>,
+        chosen: Option<usize>,
+    ) -> Self {
+        Self {
+            kind,
+            raw: proposed.raw.clone(),
+            rejected: proposed
+                .rejected
+                .iter()
+                .map(|r| format!("{}: {}", r.text, r.reason))
+                .collect(),
+            considered,
+            chosen,
+        }
+    }
 }
 
 /// A language plan, ready for execution.
@@ -241,7 +285,26 @@ pub struct Feasibility<'a> {
     pub secs: f64,
 }
 
-impl Feasibility<'_> {
+impl<'a> Feasibility<'a> {
+    /// A planner of sequences from `state` (no calls made yet).
+    pub fn new(
+        library: &'a SkillLibrary,
+        stap: PlannerConfig,
+        table: TableConfig,
+        state: &'a TableState,
+        seed: u64,
+    ) -> Self {
+        Self {
+            library,
+            stap,
+            table,
+            state,
+            seed,
+            calls: 0,
+            secs: 0.0,
+        }
+    }
+
     /// Plans `skeleton` from `s_1`; returns the plan with the predicted relations after each step
     /// and the first step count at which `goal` holds on them (`None` when no goal is given or it is
     /// never reached).
@@ -272,10 +335,9 @@ impl Feasibility<'_> {
             if goal_at.is_none() && goal.is_some_and(|g| g.satisfied(&s)) {
                 goal_at = Some(t);
             }
-            predicted_relations.push(relations(&s));
+            predicted_relations.push(describe(&s));
         }
         Ok(Verified {
-            skeleton: skeleton.iter().map(ToString::to_string).collect(),
             plan,
             predicted_relations,
             goal_at,
@@ -310,8 +372,21 @@ pub struct Planned {
 struct Running {
     calls: Vec<Primitive>,
     history: Vec<HistoryStep>,
-    verified: Option<Verified>,
+    /// STAP's plan of `calls` (none before the first greedy step).
+    plan: Option<Plan>,
     greedy_steps: usize,
+}
+
+impl Running {
+    /// The running plan as the result of the search.
+    fn finish(self, plan: Plan) -> LanguagePlan {
+        LanguagePlan {
+            skeleton: self.calls,
+            plan,
+            by_shooting: false,
+            greedy_steps: self.greedy_steps,
+        }
+    }
 }
 
 /// Plans ahead with `config.method` (hybrid, shooting, greedy, greedy-stop) for `scene` from `s_1`.
@@ -330,12 +405,17 @@ pub fn plan_ahead(
     let mut run = Running {
         calls: Vec::new(),
         history: Vec::new(),
-        verified: None,
+        plan: None,
         greedy_steps: 0,
     };
     let fail = |reason: String, iterations: Vec<Iteration>| Planned {
         plan: None,
         failure: Some(reason),
+        iterations,
+    };
+    let found = |plan: LanguagePlan, iterations: Vec<Iteration>| Planned {
+        plan: Some(plan),
+        failure: None,
         iterations,
     };
     if goal.is_empty() && config.method != Method::GreedyStop {
@@ -344,16 +424,11 @@ pub fn plan_ahead(
     let stop_scoring = config.method == Method::GreedyStop;
     while run.calls.len() < config.max_depth {
         if matches!(config.method, Method::Hybrid | Method::Shooting) {
-            let (it, found) = shooting(config, proposer, feasibility, scene, goal, &run)?;
+            let (it, shot) = shooting(config, proposer, feasibility, scene, goal, &run)?;
             iterations.push(it);
-            if let Some(p) = found {
-                let mut plan = p;
+            if let Some(mut plan) = shot {
                 plan.greedy_steps = run.greedy_steps;
-                return Ok(Planned {
-                    plan: Some(plan),
-                    failure: None,
-                    iterations,
-                });
+                return Ok(found(plan, iterations));
             }
             if config.method == Method::Shooting {
                 return Ok(fail(
@@ -380,17 +455,8 @@ pub fn plan_ahead(
                 ));
             }
             Step::Stop => {
-                return Ok(match run.verified {
-                    Some(v) => Planned {
-                        plan: Some(LanguagePlan {
-                            skeleton: run.calls,
-                            plan: v.plan,
-                            by_shooting: false,
-                            greedy_steps: run.greedy_steps,
-                        }),
-                        failure: None,
-                        iterations,
-                    },
+                return Ok(match run.plan.take() {
+                    Some(plan) => found(run.finish(plan), iterations),
                     None => fail("`stop` won before any skill".into(), iterations),
                 });
             }
@@ -401,21 +467,10 @@ pub fn plan_ahead(
                 });
                 run.calls.push(call);
                 run.greedy_steps += 1;
-                let reached = !stop_scoring && v.goal_at.is_some_and(|t| t == run.calls.len());
-                run.verified = Some(*v);
-                if reached {
-                    let v = run.verified.take().expect("just set");
-                    return Ok(Planned {
-                        plan: Some(LanguagePlan {
-                            skeleton: run.calls,
-                            plan: v.plan,
-                            by_shooting: false,
-                            greedy_steps: run.greedy_steps,
-                        }),
-                        failure: None,
-                        iterations,
-                    });
+                if !stop_scoring && v.goal_at == Some(run.calls.len()) {
+                    return Ok(found(run.finish(v.plan), iterations));
                 }
+                run.plan = Some(v.plan);
             }
         }
     }
@@ -490,17 +545,7 @@ fn shooting(
     }
     let chosen = best.as_ref().map(|(_, i, _)| *i);
     Ok((
-        Iteration {
-            kind: "shooting",
-            raw: proposed.raw,
-            rejected: proposed
-                .rejected
-                .iter()
-                .map(|r| format!("{}: {}", r.text, r.reason))
-                .collect(),
-            considered,
-            chosen,
-        },
+        Iteration::new("shooting", &proposed, considered, chosen),
         best.map(|(_, _, p)| p),
     ))
 }
@@ -555,21 +600,9 @@ fn greedy_step(
         verified.push(v);
     }
     if stop_scoring {
-        considered.push(Considered {
-            calls: STOP.into(),
-            llm: llm[texts.len() - 1],
-            feasibility: 1.0,
-            ood: false,
-            reaches_goal: false,
-        });
+        considered.push(stop_candidate(llm[texts.len() - 1]));
     }
-    let chosen = (0..considered.len())
-        .filter(|&i| !considered[i].ood && considered[i].feasibility > 0.0)
-        .max_by(|&a, &b| {
-            let sa = considered[a].llm * considered[a].feasibility;
-            let sb = considered[b].llm * considered[b].feasibility;
-            sa.total_cmp(&sb).then(b.cmp(&a))
-        });
+    let chosen = choose(&considered);
     let step = match chosen {
         None => Step::None,
         Some(i) if i == proposed.items.len() => Step::Stop,
@@ -579,17 +612,7 @@ fn greedy_step(
         },
     };
     Ok((
-        Iteration {
-            kind: "greedy",
-            raw: proposed.raw,
-            rejected: proposed
-                .rejected
-                .iter()
-                .map(|r| format!("{}: {}", r.text, r.reason))
-                .collect(),
-            considered,
-            chosen,
-        },
+        Iteration::new("greedy", &proposed, considered, chosen),
         step,
     ))
 }

@@ -35,7 +35,7 @@
 use std::fmt::Write as _;
 
 use crate::goal::Goal;
-use crate::scene::{prompt_name, prompt_text, py_list};
+use crate::scene::{prompt_name, py_list};
 
 /// The thesis appendix's in-context examples, verbatim (one example per block, blocks separated by
 /// a blank line).
@@ -137,7 +137,7 @@ impl Prompts {
     /// Header + the scene's three lines.
     fn scene(&self, scene: &Scene) -> String {
         let objects: Vec<String> = scene.objects.iter().map(|o| prompt_name(o)).collect();
-        let relations: Vec<String> = scene.relations.iter().map(|r| prompt_text(r)).collect();
+        let relations: Vec<String> = scene.relations.iter().map(|r| prompt_name(r)).collect();
         format!(
             "{}Available scene objects: {}\nObject relationships: {}\nHuman instruction: {}\n",
             self.header,
@@ -153,9 +153,9 @@ impl Prompts {
             let _ = writeln!(s, "Goal predicate set: {}", g.prompt_text());
         }
         for h in history {
-            let _ = writeln!(s, "Executed action: {}", prompt_text(&h.call));
+            let _ = writeln!(s, "Executed action: {}", prompt_name(&h.call));
             if let Some(r) = &h.relations {
-                let r: Vec<String> = r.iter().map(|x| prompt_text(x)).collect();
+                let r: Vec<String> = r.iter().map(|x| prompt_name(x)).collect();
                 let _ = writeln!(s, "New object relationships: {}", py_list(&r));
             }
         }
@@ -208,7 +208,7 @@ impl Prompts {
 
     /// A scored candidate's continuation text: ` pick(red box)`.
     pub fn candidate(call: &str) -> String {
-        format!(" {}", prompt_text(call))
+        format!(" {}", prompt_name(call))
     }
 }
 

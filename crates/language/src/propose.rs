@@ -7,7 +7,7 @@ use std::time::Instant;
 use serde::Serialize;
 use vigil_envs::table::{Primitive, TableState};
 use vigil_models::LanguageModel;
-use vigil_plan::tamp::{SymbolicDomain, SymbolicState, parse_atom};
+use vigil_plan::tamp::{SymbolicDomain, SymbolicState};
 
 use crate::goal::{Goal, GoalPrediction, predict};
 use crate::prompt::{HistoryStep, Prompts, Scene};
@@ -306,23 +306,10 @@ impl ScriptedProposer {
             return Vec::new(); // the running plan is symbolically invalid: nothing follows it
         };
         let depth = self.max_depth.saturating_sub(history.len());
-        let mut all: Vec<Vec<Primitive>> = Vec::new();
-        for alt in &self.goal.alternatives {
-            let Ok(atoms) = alt
-                .iter()
-                .map(|p| parse_atom(p))
-                .collect::<vigil_plan::Result<Vec<_>>>()
-            else {
-                continue;
-            };
-            if let Ok(found) = self.domain.skeletons(&self.state, &now, &atoms, max, depth) {
-                all.extend(found);
-            }
-        }
-        all.sort_by_key(Vec::len);
-        all.dedup();
-        all.truncate(max);
-        all
+        // The goal is the task's own, which the domain expresses; a failing search proposes nothing.
+        self.goal
+            .skeletons(&self.domain, &self.state, &now, max, depth)
+            .unwrap_or_default()
     }
 
     fn reached(&self, history: &[HistoryStep]) -> bool {

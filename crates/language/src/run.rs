@@ -5,54 +5,22 @@ use std::time::Instant;
 
 use serde::Serialize;
 use vigil_envs::table::{TableConfig, TableState, execute, tasks::Task};
+pub use vigil_plan::run::{Outcome, StepRecord};
 use vigil_plan::run::{Runner, sample_instance};
-use vigil_plan::tamp::{SymbolicDomain, parse_atom};
+use vigil_plan::tamp::SymbolicDomain;
 use vigil_plan::{Method as StapMethod, PlannerConfig, SkillLibrary};
 use vigil_skills::eval::Rate;
 
 use crate::goal::{Goal, GoalPrediction};
-use crate::planner::{Feasibility, Method, Planned, T2mConfig, damped_softmax, plan_ahead};
+use crate::planner::{
+    Considered, Feasibility, Iteration, Method, Planned, T2mConfig, choose, damped_softmax,
+    plan_ahead, stop_candidate,
+};
 use crate::prompt::{HistoryStep, Scene};
 use crate::propose::{LlmUsage, Proposer, STOP};
-use crate::scene::{objects, relations};
+use crate::scene::objects;
 use crate::{LanguageError, Result};
-
-/// How an episode ended.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum Outcome {
-    /// The task's true goal holds at the end.
-    Success,
-    /// No plan reaching the predicted goal was found (plan-ahead methods), or the myopic agent
-    /// never issued `stop` within `d_max` skills.
-    PlanningFailure,
-    /// A plan was executed (or the agent stopped) but the true goal does not hold.
-    ExecutionFailure,
-}
-
-impl Outcome {
-    /// The name.
-    pub fn name(self) -> &'static str {
-        match self {
-            Self::Success => "success",
-            Self::PlanningFailure => "planning-failure",
-            Self::ExecutionFailure => "execution-failure",
-        }
-    }
-}
-
-/// One executed skill.
-#[derive(Debug, Clone, PartialEq, Serialize)]
-pub struct Executed {
-    /// The call.
-    pub call: String,
-    /// The 4-D action in `[-1, 1]`.
-    pub action: [f32; 4],
-    /// The primitive succeeded.
-    pub success: bool,
-    /// The failure's kind, if any.
-    pub failure: Option<String>,
-}
+use vigil_envs::table::predicates::describe;
 
 /// One Text2Motion episode.
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -72,12 +40,15 @@ pub struct T2mEpisode {
     /// The planning record (plan-ahead methods).
     pub planned: Option<Planned>,
     /// The myopic baselines' decisions, one per step (`act` iterations).
-    pub decisions: Vec<crate::planner::Iteration>,
+    pub decisions: Vec<Iteration>,
     /// The plan's calls (plan-ahead) or the executed calls (myopic).
     pub plan: Vec<String>,
-    /// What ran in the simulator.
-    pub executed: Vec<Executed>,
-    /// The outcome.
+    /// What ran in the simulator (`predicted_q`: the plan's step score; the myopic agents: the Q
+    /// they chose the skill by).
+    pub executed: Vec<StepRecord>,
+    /// The outcome: success (the task's true goal holds at the end); planning failure (no plan
+    /// reached the predicted goal; the myopic agents: no `stop` within `d_max` skills); execution
+    /// failure (a plan was executed, or the agent stopped, but the true goal does not hold).
     pub outcome: Outcome,
     /// Whether the true goal holds at the end.
     pub success: bool,
@@ -123,18 +94,10 @@ pub fn true_goal(task: &Task) -> Goal {
 pub fn oracle_steps(state: &TableState, goal: &Goal, max_depth: usize) -> Result<Option<usize>> {
     let domain = SymbolicDomain::table()?;
     let start = domain.observe(state)?;
-    let mut best: Option<usize> = None;
-    for alt in &goal.alternatives {
-        let atoms = alt
-            .iter()
-            .map(|p| parse_atom(p))
-            .collect::<vigil_plan::Result<Vec<_>>>()?;
-        let depth = best.map_or(max_depth, |b| b.saturating_sub(1));
-        if let Some(s) = domain.skeletons(state, &start, &atoms, 1, depth)?.first() {
-            best = Some(best.map_or(s.len(), |b| b.min(s.len())));
-        }
-    }
-    Ok(best)
+    Ok(goal
+        .skeletons(&domain, state, &start, 1, max_depth)?
+        .first()
+        .map(Vec::len))
 }
 
 fn completion(initial: Option<usize>, final_: Option<usize>) -> f64 {
@@ -146,7 +109,8 @@ fn completion(initial: Option<usize>, final_: Option<usize>) -> f64 {
 }
 
 impl T2mRunner<'_> {
-    /// One episode of `task` from `state` with `proposer`.
+    /// One episode of `task` from `state` with `proposer`; returns it and the states the simulator
+    /// visited (the initial state first).
     ///
     /// # Errors
     /// The proposer's errors (the model or server) and STAP's; everything the LLM answers is an
@@ -157,7 +121,7 @@ impl T2mRunner<'_> {
         state: &TableState,
         scene_seed: u64,
         proposer: &mut dyn Proposer,
-    ) -> Result<T2mEpisode> {
+    ) -> Result<(T2mEpisode, Vec<TableState>)> {
         self.config.check()?;
         let start = Instant::now();
         let instruction = task
@@ -170,20 +134,18 @@ impl T2mRunner<'_> {
             })?;
         let scene = Scene {
             objects: objects(state),
-            relations: relations(state),
+            relations: describe(state),
             instruction: instruction.clone(),
         };
         let truth = true_goal(task);
         let oracle_initial = oracle_steps(state, &truth, 12)?;
-        let mut feasibility = Feasibility {
-            library: self.library,
-            stap: self.config.stap,
-            table: self.table,
+        let mut feasibility = Feasibility::new(
+            self.library,
+            self.config.stap,
+            self.table,
             state,
-            seed: scene_seed,
-            calls: 0,
-            secs: 0.0,
-        };
+            scene_seed,
+        );
         let mut ep = T2mEpisode {
             task: task.name.clone(),
             scene_seed,
@@ -206,7 +168,7 @@ impl T2mRunner<'_> {
             sim_secs: 0.0,
             total_secs: 0.0,
         };
-        let final_state = if self.config.method.plans_ahead() {
+        let visited = if self.config.method.plans_ahead() {
             self.plan_and_execute(
                 task,
                 state,
@@ -219,12 +181,13 @@ impl T2mRunner<'_> {
         } else {
             self.act_myopically(task, state, &scene, proposer, &mut feasibility, &mut ep)?
         };
-        ep.subgoal_completion = completion(oracle_initial, oracle_steps(&final_state, &truth, 12)?);
+        let final_state = visited.last().unwrap_or(state);
+        ep.subgoal_completion = completion(oracle_initial, oracle_steps(final_state, &truth, 12)?);
         ep.llm = proposer.usage();
         ep.stap_calls += feasibility.calls;
         ep.stap_secs += feasibility.secs;
         ep.total_secs = start.elapsed().as_secs_f64();
-        Ok(ep)
+        Ok((ep, visited))
     }
 
     #[allow(clippy::too_many_arguments)]
@@ -237,7 +200,7 @@ impl T2mRunner<'_> {
         proposer: &mut dyn Proposer,
         feasibility: &mut Feasibility<'_>,
         ep: &mut T2mEpisode,
-    ) -> Result<TableState> {
+    ) -> Result<Vec<TableState>> {
         let goal = if self.config.method == Method::GreedyStop {
             None
         } else {
@@ -251,7 +214,7 @@ impl T2mRunner<'_> {
         let Some(lp) = planned.plan.clone() else {
             ep.planned = Some(planned);
             ep.outcome = Outcome::PlanningFailure;
-            return Ok(state.clone());
+            return Ok(vec![state.clone()]);
         };
         ep.planned = Some(planned);
         ep.plan = lp.skeleton.iter().map(ToString::to_string).collect();
@@ -271,24 +234,15 @@ impl T2mRunner<'_> {
         ep.stap_calls += episode.plans.saturating_sub(1);
         ep.stap_secs += replan_secs;
         ep.sim_secs = (t.elapsed().as_secs_f64() - replan_secs).max(0.0);
-        ep.executed = episode
-            .steps
-            .iter()
-            .map(|s| Executed {
-                call: s.call.clone(),
-                action: s.action,
-                success: s.success,
-                failure: s.failure.clone(),
-            })
-            .collect();
-        let final_state = visited.last().cloned().unwrap_or_else(|| state.clone());
-        ep.success = task.goal_reached(&final_state)?;
+        ep.executed = episode.steps;
+        let final_state = visited.last().unwrap_or(state);
+        ep.success = task.goal_reached(final_state)?;
         ep.outcome = if ep.success {
             Outcome::Success
         } else {
             Outcome::ExecutionFailure
         };
-        Ok(final_state)
+        Ok(visited)
     }
 
     /// SayCan-GS / InnerMono-GS: at each step the LLM proposes `K` skills, each is scored by its
@@ -303,13 +257,13 @@ impl T2mRunner<'_> {
         proposer: &mut dyn Proposer,
         feasibility: &mut Feasibility<'_>,
         ep: &mut T2mEpisode,
-    ) -> Result<TableState> {
+    ) -> Result<Vec<TableState>> {
         let inner = self.config.method == Method::Innermono;
         let value = PlannerConfig {
             method: StapMethod::Greedy,
             ..PlannerConfig::default()
         };
-        let mut current = state.clone();
+        let mut visited = vec![state.clone()];
         let mut history: Vec<HistoryStep> = Vec::new();
         let mut stopped = false;
         for _ in 0..self.config.max_depth {
@@ -320,15 +274,9 @@ impl T2mRunner<'_> {
                 &proposer.score(scene, None, &history, &texts)?,
                 self.config.beta,
             );
-            let mut here = Feasibility {
-                library: self.library,
-                stap: value,
-                table: self.table,
-                state: &current,
-                seed: feasibility.seed.wrapping_add(history.len() as u64 + 1),
-                calls: 0,
-                secs: 0.0,
-            };
+            let current = visited.last().unwrap_or(state);
+            let seed = feasibility.seed.wrapping_add(history.len() as u64 + 1);
+            let mut here = Feasibility::new(self.library, value, self.table, current, seed);
             let mut considered = Vec::new();
             let mut actions = Vec::new();
             for (i, call) in proposed.items.iter().enumerate() {
@@ -340,7 +288,7 @@ impl T2mRunner<'_> {
                         v.plan.actions[0],
                     )
                 });
-                considered.push(crate::planner::Considered {
+                considered.push(Considered {
                     calls: call.to_string(),
                     llm: llm[i],
                     feasibility: q,
@@ -349,61 +297,43 @@ impl T2mRunner<'_> {
                 });
                 actions.push(a);
             }
-            considered.push(crate::planner::Considered {
-                calls: STOP.into(),
-                llm: llm[texts.len() - 1],
-                feasibility: 1.0,
-                ood: false,
-                reaches_goal: false,
-            });
+            considered.push(stop_candidate(llm[texts.len() - 1]));
             feasibility.calls += here.calls;
             feasibility.secs += here.secs;
-            let chosen = (0..considered.len())
-                .filter(|&i| !considered[i].ood && considered[i].feasibility > 0.0)
-                .max_by(|&a, &b| {
-                    (considered[a].llm * considered[a].feasibility)
-                        .total_cmp(&(considered[b].llm * considered[b].feasibility))
-                        .then(b.cmp(&a))
-                });
-            ep.decisions.push(crate::planner::Iteration {
-                kind: "act",
-                raw: proposed.raw.clone(),
-                rejected: proposed
-                    .rejected
-                    .iter()
-                    .map(|r| format!("{}: {}", r.text, r.reason))
-                    .collect(),
-                considered,
-                chosen,
-            });
+            let chosen = choose(&considered);
+            let q = chosen.map(|i| considered[i].feasibility);
+            ep.decisions
+                .push(Iteration::new("act", &proposed, considered, chosen));
             let Some(i) = chosen.filter(|&i| i < proposed.items.len()) else {
                 stopped = chosen.is_some();
                 break;
             };
             let call = &proposed.items[i];
             let t = Instant::now();
-            let r = execute(&current, call, &actions[i].map(f64::from), &self.table);
+            let r = execute(current, call, &actions[i].map(f64::from), &self.table);
             ep.sim_secs += t.elapsed().as_secs_f64();
-            ep.executed.push(Executed {
+            ep.executed.push(StepRecord {
                 call: call.to_string(),
                 action: actions[i],
+                predicted_q: q.unwrap_or(0.0) as f32,
                 success: r.success,
                 failure: r.failure.as_ref().map(|f| f.kind().to_owned()),
             });
             ep.plan.push(call.to_string());
-            current = r.state;
             history.push(HistoryStep {
                 call: call.to_string(),
-                relations: inner.then(|| relations(&current)),
+                relations: inner.then(|| describe(&r.state)),
             });
+            visited.push(r.state);
         }
-        ep.success = stopped && task.goal_reached(&current)?;
+        let current = visited.last().unwrap_or(state);
+        ep.success = stopped && task.goal_reached(current)?;
         ep.outcome = match (ep.success, stopped) {
             (true, _) => Outcome::Success,
             (false, true) => Outcome::ExecutionFailure,
             (false, false) => Outcome::PlanningFailure,
         };
-        Ok(current)
+        Ok(visited)
     }
 
     /// Episodes of `task` for scene seeds `seed..seed + instances`; `make` builds the proposer of
@@ -411,12 +341,12 @@ impl T2mRunner<'_> {
     ///
     /// # Errors
     /// As [`Self::run`] and the sampler.
-    pub fn evaluate(
+    pub fn evaluate<'m>(
         &self,
         task: &Task,
         instances: usize,
         seed: u64,
-        make: &mut dyn FnMut(&TableState) -> Result<Box<dyn Proposer + '_>>,
+        make: &mut dyn FnMut(&TableState) -> Result<Box<dyn Proposer + 'm>>,
         progress: &mut dyn FnMut(&T2mEpisode),
     ) -> Result<T2mReport> {
         let mut episodes = Vec::with_capacity(instances);
@@ -424,7 +354,7 @@ impl T2mRunner<'_> {
             let scene_seed = seed.wrapping_add(i as u64);
             let state = sample_instance(task, scene_seed, &self.table)?;
             let mut proposer = make(&state)?;
-            let ep = self.run(task, &state, scene_seed, proposer.as_mut())?;
+            let (ep, _) = self.run(task, &state, scene_seed, proposer.as_mut())?;
             progress(&ep);
             episodes.push(ep);
         }

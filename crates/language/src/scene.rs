@@ -2,10 +2,10 @@
 //! description (`on` / `inhand` / `under` over all object pairs), and calls and propositions read back
 //! from an answer into the scene's names (`red_box`).
 
-use vigil_envs::table::predicates::describe;
 use vigil_envs::table::{Primitive, TableState};
 
-/// `red_box` -> `red box` (the prompts' spelling).
+/// `red_box` -> `red box`, `on(red_box, rack)` -> `on(red box, rack)`: the prompts' spelling of a name,
+/// a call or a proposition.
 pub fn prompt_name(scene_name: &str) -> String {
     scene_name.replace('_', " ")
 }
@@ -28,16 +28,6 @@ pub fn scene_name(text: &str, objects: &[String]) -> Option<String> {
 /// The scene's objects (the table first, as the in-context examples list it).
 pub fn objects(state: &TableState) -> Vec<String> {
     state.objects.iter().map(|o| o.name.clone()).collect()
-}
-
-/// The symbolic description of `state` in scene names (`on(red_box, table)`, ...).
-pub fn relations(state: &TableState) -> Vec<String> {
-    describe(state)
-}
-
-/// A proposition or call in the prompts' spelling: `on(red_box, rack)` -> `on(red box, rack)`.
-pub fn prompt_text(scene_text: &str) -> String {
-    prompt_name(scene_text)
 }
 
 /// A Python list literal of strings, as the prompts write them: `['a', 'b']`.
@@ -78,6 +68,59 @@ pub struct Rejected {
     pub reason: String,
 }
 
+/// What an answer's item may be: a primitive call or a goal proposition.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct Grammar {
+    /// What an item is, for the messages (`a call like pick(red box)`).
+    pub shape: &'static str,
+    /// The names it may use, with their arity.
+    pub names: &'static [(&'static str, usize)],
+    /// What the names are, for the messages (`a primitive (pick, place, pull, push)`).
+    pub kind: &'static str,
+}
+
+/// The primitives an answer may call.
+pub(crate) const CALLS: Grammar = Grammar {
+    shape: "a call like pick(red box)",
+    names: &[("pick", 1), ("place", 2), ("pull", 2), ("push", 3)],
+    kind: "a primitive (pick, place, pull, push)",
+};
+
+/// Reads one item of an answer (`name(a, b)`) by `grammar`: a known name, its arity, every argument
+/// an object of the scene. Returns the name and the arguments in scene names.
+pub(crate) fn read_grounded(
+    text: &str,
+    objects: &[String],
+    grammar: Grammar,
+) -> Result<(String, Vec<String>), Rejected> {
+    let reject = |reason: String| Rejected {
+        text: text.to_string(),
+        reason,
+    };
+    let (name, args) = split_call(text).ok_or_else(|| reject(format!("not {}", grammar.shape)))?;
+    let Some(&(_, arity)) = grammar.names.iter().find(|(n, _)| *n == name) else {
+        return Err(reject(format!("`{name}` is not {}", grammar.kind)));
+    };
+    if args.len() != arity {
+        return Err(reject(format!(
+            "`{name}` takes {arity} argument(s), got {}",
+            args.len()
+        )));
+    }
+    let names = args
+        .iter()
+        .map(|a| {
+            scene_name(a, objects).ok_or_else(|| {
+                reject(format!(
+                    "`{a}` is not an object of the scene ({})",
+                    objects.join(", ")
+                ))
+            })
+        })
+        .collect::<Result<Vec<_>, _>>()?;
+    Ok((name, names))
+}
+
 /// Reads one proposed call (`pull(red box, hook)`) into a [`Primitive`] over the scene's names. Only
 /// the syntax and the names are checked here: whether the call makes sense in the state is for the
 /// skills' Q-functions and the OOD filter to judge, as in the thesis.
@@ -86,38 +129,11 @@ pub struct Rejected {
 /// The [`Rejected`] reason: not a call, an unknown primitive, a wrong number of arguments, an object
 /// not in the scene.
 pub fn read_call(text: &str, objects: &[String]) -> Result<Primitive, Rejected> {
-    let reject = |reason: String| Rejected {
+    let (name, args) = read_grounded(text, objects, CALLS)?;
+    Primitive::parse(&format!("{name}({})", args.join(", "))).map_err(|e| Rejected {
         text: text.to_string(),
-        reason,
-    };
-    let (name, args) =
-        split_call(text).ok_or_else(|| reject("not a call like pick(red box)".into()))?;
-    let arity = match name.as_str() {
-        "pick" => 1,
-        "place" | "pull" => 2,
-        "push" => 3,
-        other => {
-            return Err(reject(format!(
-                "`{other}` is not a primitive (pick, place, pull, push)"
-            )));
-        }
-    };
-    if args.len() != arity {
-        return Err(reject(format!(
-            "`{name}` takes {arity} argument(s), got {}",
-            args.len()
-        )));
-    }
-    let mut names = Vec::with_capacity(arity);
-    for a in &args {
-        names.push(scene_name(a, objects).ok_or_else(|| {
-            reject(format!(
-                "`{a}` is not an object of the scene ({})",
-                objects.join(", ")
-            ))
-        })?);
-    }
-    Primitive::parse(&format!("{name}({})", names.join(", "))).map_err(|e| reject(e.to_string()))
+        reason: e.to_string(),
+    })
 }
 
 #[cfg(test)]

@@ -48,8 +48,9 @@ fn scripted_proposals_give_goal_reaching_plans_deterministically() {
             let mut p = ScriptedProposer::new(&state, true_goal(&task), 10).unwrap();
             runner.run(&task, &state, 0, &mut p).unwrap()
         };
-        let a = run();
-        let b = run();
+        let ((a, visited), (b, _)) = (run(), run());
+        // The visited states are the initial one and one per executed skill.
+        assert_eq!(visited.len(), 1 + a.executed.len(), "{method:?}");
         assert_eq!(a.plan, b.plan, "{method:?}");
         assert_eq!(a.outcome, b.outcome, "{method:?}");
         assert_eq!(a.executed, b.executed, "{method:?}");
@@ -164,7 +165,7 @@ fn bad_answers_are_recorded_outcomes() {
             table,
         };
         let mut p = LlmProposer::new(Scripted::new(answers), LlmSettings::default());
-        let ep = runner.run(&task, &state, 1, &mut p).unwrap();
+        let (ep, _) = runner.run(&task, &state, 1, &mut p).unwrap();
         assert!(!ep.success, "{name}");
         assert!(ep.plan.len() <= 3, "{name}: {:?}", ep.plan);
         if method.plans_ahead() {

@@ -111,6 +111,28 @@ impl<M: LanguageModel + ?Sized> LanguageModel for Box<M> {
     }
 }
 
+impl<M: LanguageModel + ?Sized> LanguageModel for &M {
+    fn name(&self) -> String {
+        (**self).name()
+    }
+    fn generate(
+        &self,
+        prompt: &str,
+        stop: &[String],
+        max_tokens: usize,
+        temperature: f64,
+    ) -> Result<Generation> {
+        (**self).generate(prompt, stop, max_tokens, temperature)
+    }
+    fn score_detailed(
+        &self,
+        prompt: &str,
+        continuations: &[String],
+    ) -> Result<Vec<ContinuationScore>> {
+        (**self).score_detailed(prompt, continuations)
+    }
+}
+
 impl<M: LanguageModel + ?Sized> LanguageModel for std::sync::Arc<M> {
     fn name(&self) -> String {
         (**self).name()

@@ -31,7 +31,7 @@ pub struct LocalConfig {
     /// Seed of sampling when `temperature > 0`; every call starts from it. Default 0.
     pub seed: u64,
     /// Keep the last prompt's KV cache and start the next call from the tokens both prompts share
-    /// (Text2Motion's prompts share their in-context examples, ~2,000 tokens). Default true.
+    /// (Text2Motion's prompts share their in-context examples, 1,926 tokens). Default true.
     pub reuse_prefix: bool,
 }
 
