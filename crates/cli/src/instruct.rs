@@ -12,6 +12,7 @@ use vigil_language::run::true_goal;
 use vigil_language::{
     LlmProposer, LlmSettings, Method, Proposer, ScriptedProposer, T2mConfig, T2mEpisode, T2mRunner,
 };
+use vigil_models::check::{CheckConfig, check_scoring, require_passing};
 use vigil_plan::SkillLibrary;
 use vigil_plan::run::sample_instance;
 
@@ -59,6 +60,10 @@ pub struct InstructArgs {
     /// Print the episode as JSON (one instance) or write every episode here (evaluation).
     #[arg(long)]
     json: bool,
+    /// Plan with a server even if it fails the scoring self-test (`vigil llm check`), which otherwise
+    /// runs first and refuses a server whose log-probabilities are not the ones it generates by.
+    #[arg(long)]
+    skip_llm_check: bool,
     /// Evaluation: write the reports (with every episode) to this JSON file.
     #[arg(long)]
     out: Option<PathBuf>,
@@ -94,7 +99,14 @@ pub fn run(a: &InstructArgs) -> anyhow::Result<ExitCode> {
     let model = if scripted {
         None
     } else {
-        Some(a.backend.build()?)
+        let m = a.backend.build()?;
+        if a.backend.is_server() && !a.skip_llm_check {
+            let report = check_scoring(m.as_ref(), None, &CheckConfig::default())
+                .with_context(|| format!("checking {}", m.name()))?;
+            require_passing(&report)
+                .context("refusing to plan with these scores (--skip-llm-check plans anyway)")?;
+        }
+        Some(m)
     };
     let make_proposer = |task: &vigil_envs::table::tasks::Task,
                          state: &vigil_envs::table::TableState|

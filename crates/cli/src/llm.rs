@@ -153,6 +153,11 @@ impl BackendArgs {
         c
     }
 
+    /// Whether the backend is a server (whose scores `vigil llm check` should vouch for).
+    pub(crate) fn is_server(&self) -> bool {
+        self.backend != Backend::Local
+    }
+
     fn local(&self) -> anyhow::Result<LocalModel> {
         let config = LocalConfig {
             gguf: self.gguf.clone(),

@@ -63,3 +63,52 @@ fn instruct_names_a_bad_planner_and_a_non_text2motion_task() {
         "{err}"
     );
 }
+
+/// With a server, the scoring self-test runs first: a server whose log-probabilities are shifted is
+/// refused (unless told to plan anyway), a correct one is planned with.
+#[test]
+fn instruct_refuses_a_server_that_fails_the_scoring_check() {
+    use vigil_models::testing::{ToyModel, completions_server};
+    let args = |url: &str| {
+        vec![
+            "--task".to_string(),
+            "lg_po_0".into(),
+            "--planner".into(),
+            "greedy".into(),
+            "--max-depth".into(),
+            "1".into(),
+            "--backend".into(),
+            "openai".into(),
+            "--base-url".into(),
+            url.to_string(),
+            "--model".into(),
+            "toy".into(),
+        ]
+    };
+    let run = |a: &[String]| instruct(&a.iter().map(String::as_str).collect::<Vec<_>>());
+    let shifted = completions_server(ToyModel::new().with_shifted_logprobs(true), false);
+    let out = run(&args(&shifted.base_url));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "{err}");
+    assert!(
+        err.contains("failed the scoring self-test") && err.contains("--skip-llm-check"),
+        "{err}"
+    );
+    let mut skip = args(&shifted.base_url);
+    skip.push("--skip-llm-check".into());
+    let out = run(&skip);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(String::from_utf8_lossy(&out.stdout).contains("outcome: "));
+    let good = completions_server(ToyModel::new(), false);
+    let out = run(&args(&good.base_url));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(String::from_utf8_lossy(&out.stdout).contains("outcome: "));
+}
