@@ -417,6 +417,21 @@ impl crate::LanguageModel for ToyModel {
     }
 }
 
+/// A JSON string as a list of one, a list's strings, or `None` for anything else (the shapes of
+/// the API's `prompt` and `stop`).
+fn string_or_list(v: &serde_json::Value) -> Option<Vec<String>> {
+    match v {
+        serde_json::Value::String(s) => Some(vec![s.clone()]),
+        serde_json::Value::Array(items) => Some(
+            items
+                .iter()
+                .filter_map(|s| s.as_str().map(str::to_string))
+                .collect(),
+        ),
+        _ => None,
+    }
+}
+
 /// Serves `model` as an OpenAI-compatible `/completions` endpoint: requests with `echo: true` get the
 /// prompt's tokens with their log-probabilities (as the model reports them, so shifted for a
 /// [`ToyModel::with_shifted_logprobs`] model) and one generated token; other requests get up to
@@ -428,13 +443,8 @@ pub fn completions_server(model: ToyModel, refuse_lists: bool) -> TestServer {
             return Reply::status(404, "not found");
         }
         let body = &req.body;
-        let prompts: Vec<String> = match &body["prompt"] {
-            serde_json::Value::String(p) => vec![p.clone()],
-            serde_json::Value::Array(ps) => ps
-                .iter()
-                .filter_map(|p| p.as_str().map(str::to_string))
-                .collect(),
-            _ => return Reply::status(422, "`prompt` must be a string or a list of strings"),
+        let Some(prompts) = string_or_list(&body["prompt"]) else {
+            return Reply::status(422, "`prompt` must be a string or a list of strings");
         };
         if refuse_lists && prompts.len() > 1 {
             return Reply::status(500, "Internal Server Error: assert len(prompt) <= 1");
@@ -447,14 +457,7 @@ pub fn completions_server(model: ToyModel, refuse_lists: bool) -> TestServer {
                 .collect();
             return Reply::json(&serde_json::json!({ "choices": choices }));
         }
-        let stop: Vec<String> = match &body["stop"] {
-            serde_json::Value::String(s) => vec![s.clone()],
-            serde_json::Value::Array(ss) => ss
-                .iter()
-                .filter_map(|s| s.as_str().map(str::to_string))
-                .collect(),
-            _ => Vec::new(),
-        };
+        let stop = string_or_list(&body["stop"]).unwrap_or_default();
         let max_tokens = body["max_tokens"].as_u64().unwrap_or(16) as usize;
         let choices: Vec<_> = prompts
             .iter()
