@@ -11,12 +11,14 @@ use serde_json::json;
 
 use crate::util::print_json;
 
-// `vigil bench skills` and `vigil bench stap` live beside this file (`src/bench_skills.rs`,
-// `src/bench_stap.rs`).
+// `vigil bench skills`, `vigil bench stap` and `vigil bench t2m` live beside this file
+// (`src/bench_skills.rs`, `src/bench_stap.rs`, `src/bench_t2m.rs`).
 #[path = "bench_skills.rs"]
 mod bench_skills;
 #[path = "bench_stap.rs"]
 mod bench_stap;
+#[path = "bench_t2m.rs"]
+mod bench_t2m;
 
 /// Where a benchmark's PyTorch baseline runs.
 #[derive(Debug, Clone, clap::Args)]
@@ -78,6 +80,9 @@ pub enum Command {
     /// STAP's policy CEM (10 x 10,000 candidates, the shipped skills) with and without exact pruning,
     /// against PyTorch running the same CEM on the same networks in paired runs.
     Stap(bench_stap::StapArgs),
+    /// Text2Motion instances' wall time split into LLM, STAP, simulation and the rest, against one
+    /// STAP plan of the oracle's skeleton on the same instance (same CEM budget) in the same run.
+    T2m(bench_t2m::T2mArgs),
 }
 
 /// `vigil bench stac` options.
@@ -244,6 +249,7 @@ pub fn run(command: Command) -> anyhow::Result<ExitCode> {
         Command::Stac(args) => return run_stac(&args),
         Command::Skills(args) => return bench_skills::run(&args),
         Command::Stap(args) => return bench_stap::run(&args),
+        Command::T2m(args) => return bench_t2m::run(&args),
     };
     run_pusht(&args)
 }

@@ -10,8 +10,10 @@ use vigil_envs::table::TableConfig;
 use vigil_envs::table::tasks::{Suite, builtin_tasks};
 use vigil_language::run::true_goal;
 use vigil_language::{
-    LlmProposer, LlmSettings, Method, Proposer, ScriptedProposer, T2mConfig, T2mEpisode, T2mRunner,
+    AnswerMode, LlmProposer, LlmSettings, Method, Proposer, ScriptedProposer, T2mConfig,
+    T2mEpisode, T2mRunner,
 };
+use vigil_models::LanguageModel;
 use vigil_models::check::{CheckConfig, check_scoring, require_passing};
 use vigil_plan::SkillLibrary;
 use vigil_plan::run::sample_instance;
@@ -51,6 +53,18 @@ pub struct InstructArgs {
     /// STAP CEM iterations inside the language planners.
     #[arg(long, default_value_t = 5)]
     stap_iterations: usize,
+    /// Goal prediction: `generate` (the thesis) or `rank` (decode over the grammar of propositions;
+    /// beyond the thesis, docs/text2motion.md).
+    #[arg(long, default_value = "generate")]
+    goal_mode: String,
+    /// Next-skill proposals: `generate` (the thesis) or `rank` (the top K of every grounded call by
+    /// its score, SayCan's scorer).
+    #[arg(long, default_value = "generate")]
+    skill_mode: String,
+    /// Keep steps whose hand precondition fails on the predicted state (the OOD filter only; by
+    /// default such steps are rejected, `T2mConfig::hand_check`).
+    #[arg(long)]
+    no_hand_check: bool,
     /// Skill models.
     #[arg(long, default_value = "models/table-skills")]
     models: PathBuf,
@@ -71,6 +85,40 @@ pub struct InstructArgs {
     backend: BackendArgs,
 }
 
+/// The model behind `--backend`; a server first passes the scoring self-test (`vigil llm check`)
+/// unless `skip_check`.
+pub(crate) fn language_model(
+    backend: &BackendArgs,
+    skip_check: bool,
+) -> anyhow::Result<Box<dyn LanguageModel>> {
+    let m = backend.build()?;
+    if backend.is_server() && !skip_check {
+        let report = check_scoring(m.as_ref(), None, &CheckConfig::default())
+            .with_context(|| format!("checking {}", m.name()))?;
+        require_passing(&report)
+            .context("refusing to plan with these scores (--skip-llm-check plans anyway)")?;
+    }
+    Ok(m)
+}
+
+/// `--proposer`: whether the scripted (TAMP) proposer replaces the LLM.
+pub(crate) fn scripted_proposer(name: &str) -> anyhow::Result<bool> {
+    match name {
+        "llm" => Ok(false),
+        "scripted" => Ok(true),
+        other => bail!("--proposer `{other}`: one of llm, scripted"),
+    }
+}
+
+/// The LLM proposer's settings with `--goal-mode` and `--skill-mode`.
+pub(crate) fn llm_settings(goal_mode: &str, skill_mode: &str) -> anyhow::Result<LlmSettings> {
+    Ok(LlmSettings {
+        goal_mode: AnswerMode::parse("--goal-mode", goal_mode)?,
+        skill_mode: AnswerMode::parse("--skill-mode", skill_mode)?,
+        ..LlmSettings::default()
+    })
+}
+
 fn tasks(names: &[String]) -> anyhow::Result<Vec<vigil_envs::table::tasks::Task>> {
     if names.iter().any(|n| n == "all") {
         return Ok(builtin_tasks()?
@@ -88,32 +136,22 @@ pub fn run(a: &InstructArgs) -> anyhow::Result<ExitCode> {
         .iter()
         .map(|p| Method::parse(p))
         .collect::<Result<_, _>>()?;
-    let scripted = match a.proposer.as_str() {
-        "llm" => false,
-        "scripted" => true,
-        other => bail!("--proposer `{other}`: one of llm, scripted"),
-    };
+    let scripted = scripted_proposer(&a.proposer)?;
     let library = SkillLibrary::load_all(&a.models)?;
     let table = TableConfig::default();
     let tasks = tasks(&a.task)?;
     let model = if scripted {
         None
     } else {
-        let m = a.backend.build()?;
-        if a.backend.is_server() && !a.skip_llm_check {
-            let report = check_scoring(m.as_ref(), None, &CheckConfig::default())
-                .with_context(|| format!("checking {}", m.name()))?;
-            require_passing(&report)
-                .context("refusing to plan with these scores (--skip-llm-check plans anyway)")?;
-        }
-        Some(m)
+        Some(language_model(&a.backend, a.skip_llm_check)?)
     };
+    let settings = llm_settings(&a.goal_mode, &a.skill_mode)?;
     let make_proposer = |task: &vigil_envs::table::tasks::Task,
                          state: &vigil_envs::table::TableState|
      -> vigil_language::Result<Box<dyn Proposer + '_>> {
         Ok(match &model {
             // One model behind every episode's proposer: its prefix cache serves them all.
-            Some(m) => Box::new(LlmProposer::new(m.as_ref(), LlmSettings::default())),
+            Some(m) => Box::new(LlmProposer::new(m.as_ref(), settings)),
             None => Box::new(ScriptedProposer::new(state, true_goal(task), a.max_depth)?),
         })
     };
@@ -129,6 +167,7 @@ pub fn run(a: &InstructArgs) -> anyhow::Result<ExitCode> {
                 method,
                 k: a.k,
                 max_depth: a.max_depth,
+                hand_check: !a.no_hand_check,
                 ..T2mConfig::default()
             };
             config.stap.samples = Some(a.stap_samples);
@@ -186,7 +225,14 @@ pub fn run(a: &InstructArgs) -> anyhow::Result<ExitCode> {
                 r.mean_stap_secs,
                 r.mean_sim_secs
             );
-            reports.push(json!({"proposer": a.proposer, "method": method.name(), "report": r}));
+            let proposer = if scripted {
+                a.proposer.clone()
+            } else {
+                r.episodes
+                    .first()
+                    .map_or_else(|| a.proposer.clone(), |e| e.proposer.clone())
+            };
+            reports.push(json!({"proposer": proposer, "method": method.name(), "report": r}));
         }
     }
     if let Some(out) = &a.out {
@@ -229,7 +275,12 @@ fn print_episode(ep: &T2mEpisode) {
                 c.calls,
                 c.llm,
                 c.feasibility,
-                if c.ood { " OOD" } else { "" },
+                match (c.invalid, c.ood) {
+                    (true, true) => " INVALID",
+                    (true, false) => " invalid (kept: --no-hand-check)",
+                    (false, true) => " OOD",
+                    (false, false) => "",
+                },
                 if c.reaches_goal { " reaches goal" } else { "" }
             );
         }

@@ -3,8 +3,9 @@
 //! Today: collect scripted-expert demonstrations on PushT (with observation images), validate the dataset,
 //! replay the first episode from the dataset into a GIF, roll out the shipped diffusion policy in and out
 //! of distribution into GIFs, sample a scene for each table-domain task and render one, print where
-//! everything went, then try the shipped skill models on fresh table scenes. Later systems (CUPID, STAP,
-//! Text2Motion) extend it.
+//! everything went, try the shipped skill models on fresh table scenes, plan and execute a STAP task,
+//! and run one Text2Motion instruction end to end (the local LLM, then the scripted control). Later
+//! systems (CUPID) extend it.
 
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -37,6 +38,10 @@ pub struct Args {
     /// Fresh feasible scenes per shipped skill in step 6.
     #[arg(long, default_value_t = 20)]
     skill_scenes: usize,
+    /// Who proposes in step 8's Text2Motion instruction: `llm` (the local SmolLM2-135M, fetched on
+    /// first use), `scripted` (the symbolic TAMP planner, a control), or both, in that order.
+    #[arg(long, value_delimiter = ',', default_value = "llm,scripted")]
+    t2m_proposer: Vec<String>,
     /// Optionally a VLM beside STAC in step 4 (Sentinel); none by default, as none is reachable here.
     #[command(flatten)]
     vlm: crate::monitor_vlm::VlmArgs,
@@ -53,6 +58,7 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
     sample_table_scenes(args)?;
     try_skills(args)?;
     plan_task(args)?;
+    instruct(args)?;
     println!(
         "done in {:.1} s. Next: `vigil dataset info {}`",
         started.elapsed().as_secs_f64(),
@@ -65,7 +71,7 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
 fn collect_demos(args: &Args) -> anyhow::Result<PathBuf> {
     let demos = args.out.join("pusht-demos");
     println!(
-        "[1/7] collecting {} PushT demonstrations with the scripted expert (seeds {}..{})",
+        "[1/8] collecting {} PushT demonstrations with the scripted expert (seeds {}..{})",
         args.episodes,
         args.seed,
         args.seed + args.episodes as u64
@@ -97,14 +103,14 @@ fn collect_demos(args: &Args) -> anyhow::Result<PathBuf> {
 
 /// Steps 2 and 3: validate the demonstrations, replay episode 0 from the dataset into a GIF.
 fn validate_and_replay(args: &Args, demos: &Path) -> anyhow::Result<()> {
-    println!("[2/7] validating the dataset");
+    println!("[2/8] validating the dataset");
     let report = vigil_data::validate(demos)?;
     println!("      {report}");
     if !report.is_valid() {
         bail!("the dataset vigil just wrote does not validate");
     }
 
-    println!("[3/7] replaying episode 0 from the dataset (seed + recorded actions) into a GIF");
+    println!("[3/8] replaying episode 0 from the dataset (seed + recorded actions) into a GIF");
     let gif = args.out.join("pusht-episode-000000.gif");
     let replay = vigil_policy::collect::replay_episode_gif(demos, 0, &gif, 256)?;
     println!(
@@ -129,7 +135,7 @@ fn monitor_policy(args: &Args) -> anyhow::Result<()> {
         .with_context(|| format!("{}: config", calibration_path.display()))?;
     let batch = fitted.batch.unwrap_or(128);
     println!(
-        "[4/7] rolling out the diffusion policy in {} ({} episodes per variation, seeds from 100000) with STAC \
+        "[4/8] rolling out the diffusion policy in {} ({} episodes per variation, seeds from 100000) with STAC \
          live: {batch} sampled chunks per inference step, alarm when the cumulative MMD exceeds {:.3} \
          (calibrated on {} successful rollouts, delta {})",
         args.policy.display(),
@@ -218,7 +224,7 @@ fn print_detection_table(
 /// Step 5: a scene for each table-domain task, the first rendered.
 fn sample_table_scenes(args: &Args) -> anyhow::Result<()> {
     println!(
-        "[5/7] sampling a scene for each of the 16 table-domain tasks (STAP, Text2Motion), seed {}",
+        "[5/8] sampling a scene for each of the 16 table-domain tasks (STAP, Text2Motion), seed {}",
         args.seed
     );
     let tasks = vigil_envs::table::tasks::builtin_tasks()?;
@@ -246,7 +252,7 @@ fn sample_table_scenes(args: &Args) -> anyhow::Result<()> {
 /// Step 6: each shipped skill's actor, one try, on fresh feasible scenes, beside a random action.
 fn try_skills(args: &Args) -> anyhow::Result<()> {
     println!(
-        "[6/7] the shipped skill library ({}): each actor's mean action, one try, on {} fresh feasible \
+        "[6/8] the shipped skill library ({}): each actor's mean action, one try, on {} fresh feasible \
          scenes (seed {}; the full evaluation: `vigil skills eval`, results/skills.md)",
         args.skills.display(),
         args.skill_scenes,
@@ -296,7 +302,7 @@ fn plan_task(args: &Args) -> anyhow::Result<()> {
         table,
     };
     println!(
-        "[7/7] STAP: policy CEM (10 x 10,000 candidates) plans {} on scene seed {} with the shipped \
+        "[7/8] STAP: policy CEM (10 x 10,000 candidates) plans {} on scene seed {} with the shipped \
          skills, then the simulator executes the plan (all tasks and methods: `vigil plan eval`, \
          results/stap.md)",
         task.name, args.seed
@@ -320,6 +326,84 @@ fn plan_task(args: &Args) -> anyhow::Result<()> {
         ep.outcome.name(),
         gif.display()
     );
+    Ok(())
+}
+
+/// Step 8: Text2Motion: one instruction on `lg_po_0`, the hybrid planner, with the local LLM and
+/// with the scripted proposer, each executed into a GIF.
+fn instruct(args: &Args) -> anyhow::Result<()> {
+    use vigil_language::{
+        LlmProposer, LlmSettings, Proposer, ScriptedProposer, T2mConfig, T2mRunner, run::true_goal,
+    };
+    let task = vigil_envs::table::tasks::builtin_task("lg_po_0")?;
+    let library = vigil_plan::SkillLibrary::load_all(&args.skills)?;
+    let table = vigil_envs::table::TableConfig::default();
+    let runner = T2mRunner {
+        library: &library,
+        config: T2mConfig::default(),
+        table,
+    };
+    let state = vigil_plan::run::sample_instance(&task, args.seed, &table)?;
+    println!(
+        "[8/8] Text2Motion: \"{}\" on {} scene seed {}, hybrid planner (shooting, else greedy \
+         steps), STAP policy CEM 5 x 1,000 inside (all tasks and planners: `vigil instruct --task all`, \
+         results/text2motion.md)",
+        task.instruction.as_deref().unwrap_or(""),
+        task.name,
+        args.seed
+    );
+    for who in &args.t2m_proposer {
+        let model;
+        let mut proposer: Box<dyn Proposer + '_> = match who.as_str() {
+            "llm" => {
+                model =
+                    vigil_models::LocalModel::load_default().context("loading the local LLM")?;
+                Box::new(LlmProposer::new(&model, LlmSettings::default()))
+            }
+            "scripted" => Box::new(ScriptedProposer::new(
+                &state,
+                true_goal(&task),
+                runner.config.max_depth,
+            )?),
+            other => bail!("--t2m-proposer `{other}`: one of llm, scripted"),
+        };
+        let (ep, visited) = runner.run(&task, &state, args.seed, proposer.as_mut())?;
+        println!("      {}:", ep.proposer);
+        if let Some(g) = &ep.goal {
+            println!(
+                "        goal answer {} -> predicted goal {}{}",
+                g.raw.trim(),
+                g.goal.prompt_text(),
+                if g.dropped.is_empty() {
+                    String::new()
+                } else {
+                    format!(" ({} alternatives dropped)", g.dropped.len())
+                }
+            );
+        }
+        if let Some(f) = ep.planned.as_ref().and_then(|p| p.failure.as_ref()) {
+            println!("        planning failure: {f}");
+        }
+        for s in &ep.executed {
+            println!(
+                "        {:<24} predicted Q {:.2}: {}",
+                s.call,
+                s.predicted_q,
+                s.failure.as_deref().unwrap_or("ok")
+            );
+        }
+        let gif = args.out.join(format!("t2m_lg_po_0_{who}.gif"));
+        crate::util::write_table_gif(&gif, &visited)?;
+        println!(
+            "        {} in {:.1} s (LLM {:.1} s, {} tokens generated; STAP {:.1} s) -> {}",
+            ep.outcome.name(),
+            ep.total_secs,
+            ep.llm.secs,
+            ep.llm.generated_tokens,
+            ep.stap_secs,
+            gif.display()
+        );
+    }
     Ok(())
 }
 

@@ -14,6 +14,9 @@
 //! - [`propose`]: the [`Proposer`] trait; [`LlmProposer`] over any
 //!   [`vigil_models::LanguageModel`] (the embedded SmolLM2 or an OpenAI-compatible server) and
 //!   [`ScriptedProposer`], the symbolic TAMP planner as a control.
+//! - [`rank`] (beyond the thesis): answers ranked instead of generated: goals decoded over the
+//!   grammar of propositions, next skills as the top `K` of every grounded call
+//!   ([`AnswerMode::Rank`] in [`LlmSettings`]).
 //! - [`planner`]: shooting, greedy search, the hybrid Text2Motion and the stop-scoring ablation
 //!   ([`planner::plan_ahead`]), each candidate verified by STAP ([`planner::Feasibility`]);
 //!   [`T2mConfig`] holds `K`, `d_max`, `beta` and STAP's budget.
@@ -30,12 +33,13 @@ pub mod planner;
 pub mod prompt;
 pub mod propose;
 pub mod pylit;
+pub mod rank;
 pub mod run;
 pub mod scene;
 
 pub use goal::{Goal, GoalPrediction};
 pub use planner::{Method, T2mConfig};
-pub use propose::{LlmProposer, LlmSettings, Proposer, ScriptedProposer};
+pub use propose::{AnswerMode, LlmProposer, LlmSettings, Proposer, ScriptedProposer};
 pub use run::{Outcome, T2mEpisode, T2mReport, T2mRunner};
 
 /// Errors of `vigil-language`; every variant names the value at fault.

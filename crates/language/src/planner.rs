@@ -101,6 +101,12 @@ pub struct T2mConfig {
     pub stap: PlannerConfig,
     /// Re-plan the rest of the plan with STAP after each executed skill (true, as the thesis).
     pub closed_loop: bool,
+    /// Reject a step whose hand precondition fails on the predicted state before it (true): `pick`
+    /// with the hand full, `place` of an object not in hand, `pull` / `push` without the hook in
+    /// hand. The thesis's OOD detector is calibrated on exactly these symbolically invalid inputs;
+    /// ours does not flag place's (the heads agree on Q ~ 0.99 there, `results/skills.md`), so
+    /// this check on the dynamics' predicted states stands in for it. False: the OOD filter only.
+    pub hand_check: bool,
 }
 
 impl Default for T2mConfig {
@@ -119,6 +125,7 @@ impl Default for T2mConfig {
                 ..PlannerConfig::default()
             },
             closed_loop: true,
+            hand_check: true,
         }
     }
 }
@@ -176,6 +183,20 @@ pub struct Verified {
     pub predicted_relations: Vec<Vec<String>>,
     /// The first step count after which the goal holds on the predicted state, if any.
     pub goal_at: Option<usize>,
+    /// `[T]` whether the step's hand precondition fails on the (predicted) state before it
+    /// ([`hand_allows`]); with [`Feasibility::hand_check`] such steps are also marked OOD in `plan`.
+    pub invalid: Vec<bool>,
+}
+
+/// Whether `call`'s hand precondition holds in a state with `relations`: `pick` needs an empty
+/// hand, `place(x, ..)` needs `inhand(x)`, `pull` / `push` need the hook in hand.
+pub fn hand_allows(call: &Primitive, relations: &[String]) -> bool {
+    let holds = |x: &str| relations.iter().any(|r| *r == format!("inhand({x})"));
+    match call {
+        Primitive::Pick { .. } => !relations.iter().any(|r| r.starts_with("inhand(")),
+        Primitive::Place { obj, .. } => holds(obj),
+        Primitive::Pull { hook, .. } | Primitive::Push { hook, .. } => holds(hook),
+    }
 }
 
 /// One candidate a planner looked at.
@@ -187,8 +208,11 @@ pub struct Considered {
     pub llm: f64,
     /// The feasibility: the last step's Q (greedy) or the product of Q to the goal (shooting).
     pub feasibility: f64,
-    /// Out of distribution (rejected).
+    /// Out of distribution, or (with the hand check) symbolically invalid: rejected.
     pub ood: bool,
+    /// Its hand precondition fails on the predicted state before it (part of `ood` when the hand
+    /// check is on).
+    pub invalid: bool,
     /// Reaches the goal on the predicted states (shooting) / after this step (greedy).
     pub reaches_goal: bool,
 }
@@ -212,6 +236,7 @@ pub fn stop_candidate(llm: f64) -> Considered {
         llm,
         feasibility: 1.0,
         ood: false,
+        invalid: false,
         reaches_goal: false,
     }
 }
@@ -283,6 +308,9 @@ pub struct Feasibility<'a> {
     pub calls: usize,
     /// Seconds in STAP so far.
     pub secs: f64,
+    /// Mark steps whose hand precondition fails on the predicted state as OOD
+    /// ([`T2mConfig::hand_check`]; true).
+    pub hand_check: bool,
 }
 
 impl<'a> Feasibility<'a> {
@@ -302,6 +330,7 @@ impl<'a> Feasibility<'a> {
             seed,
             calls: 0,
             secs: 0.0,
+            hand_check: true,
         }
     }
 
@@ -323,24 +352,34 @@ impl<'a> Feasibility<'a> {
         let planner = self.stap.build()?;
         let mut rng: Pcg64 = seeded(derive_seed(self.seed, 1000 + self.calls as u64));
         self.calls += 1;
-        let plan = planner.plan(&problem, &mut rng)?;
+        let mut plan = planner.plan(&problem, &mut rng)?;
         self.secs += plan.plan_secs;
         let flat: Vec<f32> = plan.actions.iter().flatten().copied().collect();
         let worlds = problem.predicted_states(&flat)?;
         let layout = problem.layout();
-        let mut predicted_relations = Vec::with_capacity(skeleton.len());
+        let mut predicted_relations: Vec<Vec<String>> = Vec::with_capacity(skeleton.len());
+        let mut invalid = Vec::with_capacity(skeleton.len());
         let mut goal_at = None;
+        let initial = describe(self.state);
         for (t, w) in worlds.iter().enumerate().skip(1) {
+            let before = predicted_relations.last().unwrap_or(&initial);
+            invalid.push(!hand_allows(&skeleton[t - 1], before));
             let s = layout.decode(self.state, w);
             if goal_at.is_none() && goal.is_some_and(|g| g.satisfied(&s)) {
                 goal_at = Some(t);
             }
             predicted_relations.push(describe(&s));
         }
+        if self.hand_check {
+            for (o, &bad) in plan.ood.iter_mut().zip(&invalid) {
+                *o |= bad;
+            }
+        }
         Ok(Verified {
             plan,
             predicted_relations,
             goal_at,
+            invalid,
         })
     }
 }
@@ -512,6 +551,7 @@ fn shooting(
                 llm: 1.0,
                 feasibility: 0.0,
                 ood: true,
+                invalid: false,
                 reaches_goal: false,
             });
             continue;
@@ -527,6 +567,7 @@ fn shooting(
             llm: 1.0,
             feasibility: score,
             ood,
+            invalid: v.invalid[..upto].iter().any(|&b| b),
             reaches_goal: reach.is_some(),
         });
         if reach.is_some() && !ood && all_above && best.as_ref().is_none_or(|(s, _, _)| score > *s)
@@ -582,11 +623,12 @@ fn greedy_step(
         let mut full = run.calls.clone();
         full.push(call.clone());
         let v = feasibility.verify(&full, Some(goal)).ok();
-        let (q, ood, reaches) = v.as_ref().map_or((0.0, true, false), |v| {
+        let (q, ood, invalid, reaches) = v.as_ref().map_or((0.0, true, false, false), |v| {
             let t = full.len() - 1;
             (
                 f64::from(v.plan.step_q[t]),
                 v.plan.ood[t],
+                v.invalid[t],
                 v.goal_at == Some(full.len()),
             )
         });
@@ -595,6 +637,7 @@ fn greedy_step(
             llm: llm[i],
             feasibility: q,
             ood,
+            invalid,
             reaches_goal: reaches,
         });
         verified.push(v);

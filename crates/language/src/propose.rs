@@ -2,6 +2,7 @@
 //! symbolic TAMP planner ([`ScriptedProposer`], a control that separates the LLM's quality from the
 //! planners').
 
+use std::collections::HashMap;
 use std::time::Instant;
 
 use serde::Serialize;
@@ -12,7 +13,8 @@ use vigil_plan::tamp::{SymbolicDomain, SymbolicState};
 use crate::goal::{Goal, GoalPrediction, predict};
 use crate::prompt::{HistoryStep, Prompts, Scene};
 use crate::pylit;
-use crate::scene::{Rejected, read_call};
+use crate::rank::{GoalLimits, grounded_skills, rank_goal};
+use crate::scene::{Rejected, prompt_name, py_list, read_call};
 use crate::{LanguageError, Result};
 
 /// The text of the `stop` "skill" that SayCan-GS, InnerMono-GS and the stop-scoring ablation score.
@@ -96,7 +98,37 @@ pub trait Proposer {
     fn usage(&self) -> LlmUsage;
 }
 
-/// Token budgets and temperature of [`LlmProposer`] (serde; documented defaults).
+/// How [`LlmProposer`] obtains an answer.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum AnswerMode {
+    /// Generates the answer and reads it (the thesis).
+    #[default]
+    Generate,
+    /// Ranks the answers the grammar allows by the model's log-probability ([`crate::rank`];
+    /// beyond the thesis).
+    Rank,
+}
+
+impl AnswerMode {
+    /// `generate` or `rank`.
+    ///
+    /// # Errors
+    /// [`LanguageError::InvalidConfig`] for another text.
+    pub fn parse(field: &'static str, text: &str) -> Result<Self> {
+        match text {
+            "generate" => Ok(Self::Generate),
+            "rank" => Ok(Self::Rank),
+            other => Err(LanguageError::InvalidConfig {
+                field,
+                value: other.to_string(),
+                reason: "one of generate, rank".into(),
+            }),
+        }
+    }
+}
+
+/// Token budgets, temperature and answer modes of [`LlmProposer`] (serde; documented defaults).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, serde::Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct LlmSettings {
@@ -108,6 +140,13 @@ pub struct LlmSettings {
     pub plans_tokens: usize,
     /// Sampling temperature (0: greedy decoding, as the thesis).
     pub temperature: f64,
+    /// Goal prediction: generated (the thesis, default) or ranked over the grammar of
+    /// propositions ([`crate::rank::rank_goal`]).
+    pub goal_mode: AnswerMode,
+    /// Next-skill proposals (greedy search and the myopic baselines): generated (the thesis,
+    /// default) or the top `K` of every grounded call by its score ([`crate::rank::grounded_skills`],
+    /// SayCan's scorer). Shooting's whole plans are always generated.
+    pub skill_mode: AnswerMode,
 }
 
 impl Default for LlmSettings {
@@ -117,6 +156,8 @@ impl Default for LlmSettings {
             skills_tokens: 80,
             plans_tokens: 320,
             temperature: 0.0,
+            goal_mode: AnswerMode::Generate,
+            skill_mode: AnswerMode::Generate,
         }
     }
 }
@@ -127,6 +168,9 @@ pub struct LlmProposer<M> {
     prompts: Prompts,
     settings: LlmSettings,
     usage: LlmUsage,
+    /// The last scoring prompt and its candidates' scores: a ranked proposal's candidates are
+    /// scored again by the planner with the same prompt.
+    scored: Option<(String, HashMap<String, f64>)>,
 }
 
 impl<M: LanguageModel> LlmProposer<M> {
@@ -137,7 +181,42 @@ impl<M: LanguageModel> LlmProposer<M> {
             prompts: Prompts::thesis(),
             settings,
             usage: LlmUsage::default(),
+            scored: None,
         }
+    }
+
+    /// Scores `candidates` after `prompt` (summed log-probabilities), reusing the scores of the
+    /// previous call's prompt.
+    fn score_text(&mut self, prompt: &str, candidates: &[String]) -> Result<Vec<f64>> {
+        if self.scored.as_ref().is_none_or(|(p, _)| p != prompt) {
+            self.scored = Some((prompt.to_string(), HashMap::new()));
+        }
+        let Some((_, known)) = self.scored.as_mut() else {
+            return Ok(Vec::new());
+        };
+        let missing: Vec<String> = candidates
+            .iter()
+            .filter(|c| !known.contains_key(*c))
+            .cloned()
+            .collect();
+        if !missing.is_empty() {
+            let start = Instant::now();
+            let s = self
+                .model
+                .score(prompt, &missing)
+                .map_err(|e| LanguageError::Model {
+                    query: "score",
+                    source: e,
+                })?;
+            self.usage.score_calls += 1;
+            self.usage.scored_candidates += missing.len();
+            self.usage.secs += start.elapsed().as_secs_f64();
+            known.extend(missing.into_iter().zip(s));
+        }
+        Ok(candidates
+            .iter()
+            .map(|c| known.get(c).copied().unwrap_or(f64::NEG_INFINITY))
+            .collect())
     }
 
     fn generate(&mut self, prompt: &str, max_tokens: usize) -> Result<String> {
@@ -176,12 +255,37 @@ fn read_calls(items: &[String], objects: &[String]) -> (Vec<Primitive>, Vec<Reje
 
 impl<M: LanguageModel> Proposer for LlmProposer<M> {
     fn name(&self) -> String {
-        self.model.name()
+        let mode = |m: AnswerMode| match m {
+            AnswerMode::Generate => "generated",
+            AnswerMode::Rank => "ranked",
+        };
+        let (g, k) = (self.settings.goal_mode, self.settings.skill_mode);
+        if g == AnswerMode::Generate && k == AnswerMode::Generate {
+            self.model.name()
+        } else {
+            format!(
+                "{} (goals {}, skills {})",
+                self.model.name(),
+                mode(g),
+                mode(k)
+            )
+        }
     }
 
     fn goal(&mut self, scene: &Scene) -> Result<GoalPrediction> {
         let prompt = self.prompts.goal_query(scene);
-        let raw = self.generate(&prompt, self.settings.goal_tokens)?;
+        let raw = match self.settings.goal_mode {
+            AnswerMode::Generate => self.generate(&prompt, self.settings.goal_tokens)?,
+            AnswerMode::Rank => {
+                let ranked = rank_goal(
+                    &prompt,
+                    &scene.objects,
+                    GoalLimits::default(),
+                    &mut |p, c| self.score_text(p, c),
+                )?;
+                ranked.text
+            }
+        };
         Ok(predict(&raw, &scene.objects))
     }
 
@@ -221,6 +325,21 @@ impl<M: LanguageModel> Proposer for LlmProposer<M> {
         history: &[HistoryStep],
         k: usize,
     ) -> Result<Proposed<Primitive>> {
+        if self.settings.skill_mode == AnswerMode::Rank {
+            let all = grounded_skills(&scene.objects);
+            let scores = self.score(scene, goal, history, &all)?;
+            let mut order: Vec<usize> = (0..all.len()).collect();
+            order.sort_by(|&a, &b| scores[b].total_cmp(&scores[a]));
+            order.truncate(k);
+            let top: Vec<String> = order.iter().map(|&i| all[i].clone()).collect();
+            let (items, rejected) = read_calls(&top, &scene.objects);
+            let shown: Vec<String> = top.iter().map(|c| prompt_name(c)).collect();
+            return Ok(Proposed {
+                items,
+                rejected,
+                raw: py_list(&shown),
+            });
+        }
         let prompt = self.prompts.skills_query(scene, goal, history, k);
         let raw = self.generate(&prompt, self.settings.skills_tokens)?;
         let (mut items, rejected) = read_calls(&pylit::read(&raw).value.strings(), &scene.objects);
@@ -242,20 +361,9 @@ impl<M: LanguageModel> Proposer for LlmProposer<M> {
         if candidates.is_empty() {
             return Ok(Vec::new());
         }
-        let start = Instant::now();
         let prompt = self.prompts.score_prompt(scene, goal, history);
         let conts: Vec<String> = candidates.iter().map(|c| Prompts::candidate(c)).collect();
-        let s = self
-            .model
-            .score(&prompt, &conts)
-            .map_err(|e| LanguageError::Model {
-                query: "score",
-                source: e,
-            })?;
-        self.usage.score_calls += 1;
-        self.usage.scored_candidates += candidates.len();
-        self.usage.secs += start.elapsed().as_secs_f64();
-        Ok(s)
+        self.score_text(&prompt, &conts)
     }
 
     fn usage(&self) -> LlmUsage {

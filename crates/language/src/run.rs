@@ -146,6 +146,7 @@ impl T2mRunner<'_> {
             state,
             scene_seed,
         );
+        feasibility.hand_check = self.config.hand_check;
         let mut ep = T2mEpisode {
             task: task.name.clone(),
             scene_seed,
@@ -277,14 +278,16 @@ impl T2mRunner<'_> {
             let current = visited.last().unwrap_or(state);
             let seed = feasibility.seed.wrapping_add(history.len() as u64 + 1);
             let mut here = Feasibility::new(self.library, value, self.table, current, seed);
+            here.hand_check = self.config.hand_check;
             let mut considered = Vec::new();
             let mut actions = Vec::new();
             for (i, call) in proposed.items.iter().enumerate() {
                 let v = here.verify(std::slice::from_ref(call), None).ok();
-                let (q, ood, a) = v.map_or((0.0, true, [0.0; 4]), |v| {
+                let (q, ood, invalid, a) = v.map_or((0.0, true, false, [0.0; 4]), |v| {
                     (
                         f64::from(v.plan.step_q[0]),
                         v.plan.ood[0],
+                        v.invalid[0],
                         v.plan.actions[0],
                     )
                 });
@@ -293,6 +296,7 @@ impl T2mRunner<'_> {
                     llm: llm[i],
                     feasibility: q,
                     ood,
+                    invalid,
                     reaches_goal: false,
                 });
                 actions.push(a);

@@ -4,11 +4,12 @@
 use std::path::Path;
 use std::sync::Mutex;
 
-use vigil_envs::table::TableConfig;
 use vigil_envs::table::tasks::builtin_task;
+use vigil_envs::table::{Primitive, TableConfig};
+use vigil_language::planner::{Feasibility, hand_allows};
 use vigil_language::run::true_goal;
 use vigil_language::{
-    LlmProposer, LlmSettings, Method, Outcome, ScriptedProposer, T2mConfig, T2mRunner,
+    AnswerMode, LlmProposer, LlmSettings, Method, Outcome, ScriptedProposer, T2mConfig, T2mRunner,
 };
 use vigil_models::{ContinuationScore, FinishReason, Generation, LanguageModel};
 use vigil_plan::SkillLibrary;
@@ -184,4 +185,88 @@ fn bad_answers_are_recorded_outcomes() {
         }
         assert!(ep.llm.generate_calls >= 1, "{name}");
     }
+}
+
+/// Ranked answers (`AnswerMode::Rank`): the goal and the next skills come from scoring alone, are
+/// well formed, and the episode generates no text.
+#[test]
+fn ranked_answers_are_well_formed_and_generate_nothing() {
+    let lib = library();
+    let table = TableConfig::default();
+    let task = builtin_task("lg_po_0").unwrap();
+    let state = sample_instance(&task, 1, &table).unwrap();
+    let settings = LlmSettings {
+        goal_mode: AnswerMode::Rank,
+        skill_mode: AnswerMode::Rank,
+        ..LlmSettings::default()
+    };
+    for method in [Method::Greedy, Method::Saycan] {
+        let mut c = config(method);
+        c.max_depth = 2;
+        let runner = T2mRunner {
+            library: &lib,
+            config: c,
+            table,
+        };
+        let mut p = LlmProposer::new(Scripted::new(&["never generated"]), settings);
+        let (ep, _) = runner.run(&task, &state, 1, &mut p).unwrap();
+        assert_eq!(ep.llm.generate_calls, 0, "{method:?}");
+        assert!(ep.llm.score_calls > 0, "{method:?}");
+        assert!(ep.proposer.contains("ranked"), "{}", ep.proposer);
+        if let Some(g) = &ep.goal {
+            // The scorer prefers short texts: the shortest proposition, one alternative.
+            assert!(g.dropped.is_empty(), "{:?}", g.dropped);
+            assert_eq!(g.goal.alternatives.len(), 1, "{}", g.raw);
+            assert!(g.raw.starts_with(" [['inhand("), "{}", g.raw);
+        }
+        let iterations = ep
+            .planned
+            .iter()
+            .flat_map(|p| &p.iterations)
+            .chain(&ep.decisions);
+        let mut n = 0;
+        for it in iterations {
+            assert!(it.rejected.is_empty(), "{:?}", it.rejected);
+            // K proposals (+ stop for the myopic agent), each a grounded call of the scene.
+            assert!(it.considered.len() >= 5, "{:?}", it.considered);
+            n += 1;
+        }
+        assert!(n >= 1, "{method:?}");
+    }
+}
+
+/// The hand check marks a place of an object not in hand as invalid (and so OOD) on the
+/// predicted state, and leaves pick-then-place alone.
+#[test]
+fn the_hand_check_rejects_calls_whose_hand_precondition_fails() {
+    let lib = library();
+    let table = TableConfig::default();
+    let task = builtin_task("lg_po_0").unwrap();
+    let state = sample_instance(&task, 0, &table).unwrap();
+    let stap = config(Method::Greedy).stap;
+    let boxed = state
+        .objects
+        .iter()
+        .find(|o| o.name.ends_with("_box"))
+        .map(|o| o.name.clone())
+        .unwrap();
+    let place = Primitive::parse(&format!("place({boxed}, rack)")).unwrap();
+    let pick = Primitive::parse(&format!("pick({boxed})")).unwrap();
+    for hand_check in [true, false] {
+        let mut f = Feasibility::new(&lib, stap, table, &state, 0);
+        f.hand_check = hand_check;
+        let v = f.verify(std::slice::from_ref(&place), None).unwrap();
+        assert_eq!(v.invalid, vec![true]);
+        if hand_check {
+            assert!(v.plan.ood[0]);
+        }
+        let v = f.verify(&[pick.clone(), place.clone()], None).unwrap();
+        assert_eq!(v.invalid, vec![false, false], "{:?}", v.predicted_relations);
+    }
+    let rel = |r: &[&str]| r.iter().map(|s| (*s).to_string()).collect::<Vec<_>>();
+    assert!(hand_allows(&pick, &rel(&["on(red_box, table)"])));
+    assert!(!hand_allows(&pick, &rel(&["inhand(hook)"])));
+    let pull = Primitive::parse(&format!("pull({boxed}, hook)")).unwrap();
+    assert!(hand_allows(&pull, &rel(&["inhand(hook)"])));
+    assert!(!hand_allows(&pull, &rel(&[&format!("inhand({boxed})")])));
 }
