@@ -112,3 +112,56 @@ fn instruct_refuses_a_server_that_fails_the_scoring_check() {
     );
     assert!(String::from_utf8_lossy(&out.stdout).contains("outcome: "));
 }
+
+/// `vigil bench t2m` splits each instance's wall time and measures the oracle-skeleton baseline in
+/// the same run.
+#[test]
+fn bench_t2m_splits_the_instance_time_and_measures_the_baseline() {
+    let out = Command::new(env!("CARGO_BIN_EXE_vigil"))
+        .args([
+            "bench",
+            "t2m",
+            "--task",
+            "lg_po_0",
+            "--planner",
+            "greedy",
+            "--instances",
+            "2",
+            "--stap-samples",
+            "100",
+            "--stap-iterations",
+            "1",
+            "--json",
+        ])
+        .current_dir(concat!(env!("CARGO_MANIFEST_DIR"), "/../.."))
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let instances = v["instances"].as_array().unwrap();
+    assert_eq!(instances.len(), 2);
+    for i in instances {
+        let total = i["total_s"].as_f64().unwrap();
+        let parts: f64 = ["llm_s", "stap_s", "sim_s", "other_s"]
+            .iter()
+            .map(|k| i[k].as_f64().unwrap())
+            .sum();
+        assert!(
+            total > 0.0 && (parts - total).abs() < 1e-6 * total.max(1.0) + 1e-9,
+            "{i}"
+        );
+        assert!(i["oracle_plan_s"].as_f64().unwrap() > 0.0, "{i}");
+        assert!(!i["oracle_skeleton"].as_array().unwrap().is_empty(), "{i}");
+        assert_eq!(
+            i["llm_s"].as_f64().unwrap(),
+            0.0,
+            "the scripted proposer: {i}"
+        );
+    }
+    assert!(v["median_ratio"].as_f64().unwrap() > 0.0, "{v}");
+    assert_eq!(v["proposer"], "scripted:tamp");
+}
