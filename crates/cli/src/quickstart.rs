@@ -384,6 +384,12 @@ fn instruct(args: &Args) -> anyhow::Result<()> {
         if let Some(f) = ep.planned.as_ref().and_then(|p| p.failure.as_ref()) {
             println!("        planning failure: {f}");
         }
+        if who == "llm" && ep.goal.as_ref().is_some_and(|g| g.goal.is_empty()) {
+            println!(
+                "        (a 135M model rarely writes goal propositions; `vigil instruct --goal-mode rank \
+                 --skill-mode rank` lets it choose among well-formed answers instead, docs/text2motion.md)"
+            );
+        }
         for s in &ep.executed {
             println!(
                 "        {:<24} predicted Q {:.2}: {}",
