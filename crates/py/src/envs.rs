@@ -300,6 +300,19 @@ impl PyPushTBatch {
             .into_pyarray(py)
     }
 
+    /// The current keypoint observations `[N, 20]`: the 9 block keypoints `(x, y)` of
+    /// diffusion_policy's keypoint PushT, then the agent `(x, y)` (what `models/pusht-dp` observes).
+    fn keypoints<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
+        let flat: Vec<f64> = self
+            .envs
+            .iter()
+            .flat_map(|e| e.observe().keypoints)
+            .collect();
+        Array2::from_shape_vec((self.envs.len(), 20), flat)
+            .unwrap_or_else(|_| unreachable!("twenty values per environment"))
+            .into_pyarray(py)
+    }
+
     /// Environment `index` drawn at `size x size` pixels, `[size, size, 3]` uint8 (the last action as a
     /// red cross when `show_action`).
     #[pyo3(signature = (index, size, show_action = false))]

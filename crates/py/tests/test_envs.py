@@ -23,7 +23,7 @@ def gym_pusht_resets(repo: Path) -> list[dict]:
     return json.loads(path.read_text())["resets"]
 
 
-@pytest.mark.parametrize("obs_type", ["state", "pixels", "pixels_agent_pos"])
+@pytest.mark.parametrize("obs_type", ["state", "keypoints", "pixels", "pixels_agent_pos"])
 def test_check_env_passes(obs_type: str) -> None:
     env = gym.make("vigil/PushT-v0", obs_type=obs_type).unwrapped  # with its spec
     assert isinstance(env, PushT)
@@ -48,6 +48,9 @@ def test_registered_env_has_gym_pusht_spaces() -> None:
     np.testing.assert_array_equal(info["goal_pose"], [256, 256, np.pi / 4])
     frame = env.render()
     assert frame.shape == (680, 680, 3) and frame.dtype == np.uint8
+    keypoints = gym.make("vigil/PushT-v0", obs_type="keypoints").reset(seed=0)[0]
+    assert keypoints.shape == (20,)
+    np.testing.assert_array_equal(keypoints[18:], obs[:2])  # the agent comes last
     pixels = gym.make("vigil/PushT-v0", obs_type="pixels_agent_pos").reset(seed=0)[0]
     assert pixels["pixels"].shape == (96, 96, 3)
     np.testing.assert_array_equal(pixels["agent_pos"], obs[:2])

@@ -20,7 +20,9 @@ gym-pusht does (the block's position set before its angle).
 Differences from gym-pusht (docs/python.md lists them): the physics is rapier2d (coverage after a
 reset matches to ~1e-7, trajectories are close but not bit-identical to pymunk's); the images are
 vigil's renderer (same layout and colours in spirit, not pygame's pixels); ``obs_type`` is one of
-``state``, ``pixels``, ``pixels_agent_pos`` (``environment_state`` is not offered); there is no
+``state``, ``pixels``, ``pixels_agent_pos`` and vigil's ``keypoints`` (diffusion_policy's 9 block
+keypoints then the agent, 20 values: what ``models/pusht-dp`` observes); gym-pusht's
+``environment_state`` is not offered; there is no
 ``human`` render mode, no ``block_cog`` / ``damping`` arguments, and ``info`` has no ``n_contacts``.
 """
 
@@ -39,7 +41,7 @@ from ._vigil import PushTBatch
 
 __all__ = ["OBS_TYPES", "PushT", "PushTVectorEnv", "draw_reset_state"]
 
-OBS_TYPES = ("state", "pixels", "pixels_agent_pos")
+OBS_TYPES = ("state", "keypoints", "pixels", "pixels_agent_pos")
 _ZERO_ACTION = np.zeros((1, 2))
 
 
@@ -68,6 +70,8 @@ def _state_space() -> spaces.Box:
 def _observation_space(obs_type: str, size: int) -> spaces.Space:
     if obs_type == "state":
         return _state_space()
+    if obs_type == "keypoints":
+        return spaces.Box(low=0, high=512, shape=(20,), dtype=np.float64)
     pixels = spaces.Box(low=0, high=255, shape=(size, size, 3), dtype=np.uint8)
     if obs_type == "pixels":
         return pixels
@@ -139,6 +143,8 @@ class PushT(gym.Env):
     def _obs(self, state: np.ndarray) -> Any:
         if self.obs_type == "state":
             return state
+        if self.obs_type == "keypoints":
+            return self._sim.keypoints()[0]
         pixels = self._sim.render(0, self.observation_size)
         if self.obs_type == "pixels":
             return pixels
@@ -244,6 +250,8 @@ class PushTVectorEnv(gym.vector.VectorEnv):
     def _obs(self, states: np.ndarray) -> Any:
         if self.obs_type == "state":
             return states
+        if self.obs_type == "keypoints":
+            return self._sim.keypoints()
         pixels = self._sim.render_all(self.observation_size)
         if self.obs_type == "pixels":
             return pixels
