@@ -82,7 +82,7 @@ pub enum Command {
     Stap(bench_stap::StapArgs),
     /// Text2Motion instances' wall time split into LLM, STAP, simulation and the rest, against one
     /// STAP plan of the oracle's skeleton on the same instance (same CEM budget) in the same run.
-    T2m(bench_t2m::T2mArgs),
+    T2m(Box<bench_t2m::T2mArgs>),
 }
 
 /// `vigil bench stac` options.

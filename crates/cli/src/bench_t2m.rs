@@ -2,7 +2,6 @@
 //! closed-loop re-planning), simulation and the rest, against the baseline of one STAP plan of the
 //! oracle's skeleton on the same instance with the same CEM budget, measured in the same run.
 
-use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Instant;
 
@@ -17,7 +16,6 @@ use vigil_plan::run::sample_instance;
 use vigil_plan::tamp::SymbolicDomain;
 use vigil_plan::{Problem, SkillLibrary};
 
-use crate::llm::BackendArgs;
 use crate::util::print_json;
 
 /// `vigil bench t2m` options.
@@ -38,29 +36,8 @@ pub struct T2mArgs {
     /// First scene seed.
     #[arg(long, default_value_t = 0)]
     seed: u64,
-    /// STAP samples per CEM iteration (inside the planners and in the baseline).
-    #[arg(long, default_value_t = 1000)]
-    stap_samples: usize,
-    /// STAP CEM iterations (inside the planners and in the baseline).
-    #[arg(long, default_value_t = 5)]
-    stap_iterations: usize,
-    /// Goal prediction: `generate` (the thesis) or `rank` (beyond it).
-    #[arg(long, default_value = "generate")]
-    goal_mode: String,
-    /// Next-skill proposals: `generate` (the thesis) or `rank` (beyond it).
-    #[arg(long, default_value = "generate")]
-    skill_mode: String,
-    /// The OOD filter only (no hand check on predicted states).
-    #[arg(long)]
-    no_hand_check: bool,
-    /// Skill models.
-    #[arg(long, default_value = "models/table-skills")]
-    models: PathBuf,
-    /// Benchmark a server even if it fails the scoring self-test.
-    #[arg(long)]
-    skip_llm_check: bool,
     #[command(flatten)]
-    backend: BackendArgs,
+    settings: crate::instruct::T2mArgs,
     /// Print JSON.
     #[arg(long)]
     json: bool,
@@ -115,30 +92,20 @@ pub fn run(args: &T2mArgs) -> anyhow::Result<ExitCode> {
     let method = Method::parse(&args.planner)?;
     let scripted = crate::instruct::scripted_proposer(&args.proposer)?;
     let task = crate::plan::load_task(&args.task)?;
-    let library = SkillLibrary::load_all(&args.models)?;
+    let library = SkillLibrary::load_all(&args.settings.models)?;
     let table = TableConfig::default();
     let model = if scripted {
         None
     } else {
-        Some(crate::instruct::language_model(
-            &args.backend,
-            args.skip_llm_check,
-        )?)
+        Some(args.settings.language_model()?)
     };
-    let mut config = T2mConfig {
-        method,
-        hand_check: !args.no_hand_check,
-        ..T2mConfig::default()
-    };
-    config.stap.samples = Some(args.stap_samples);
-    config.stap.iterations = args.stap_iterations;
-    config.check()?;
+    let config = args.settings.config(method)?;
     let runner = T2mRunner {
         library: &library,
         config,
         table,
     };
-    let settings = crate::instruct::llm_settings(&args.goal_mode, &args.skill_mode)?;
+    let settings = args.settings.llm_settings()?;
     let domain = SymbolicDomain::table()?;
     let truth = true_goal(&task);
     let mut instances = Vec::new();
@@ -224,7 +191,7 @@ pub fn run(args: &T2mArgs) -> anyhow::Result<ExitCode> {
             report.instances.len(),
             report.threads,
             config.stap.iterations,
-            args.stap_samples
+            config.stap.samples.unwrap_or_default()
         );
         println!(
             "  median per instance {:.2} s: LLM {:.2} s, STAP {:.2} s, simulation {:.2} s, other {:.2} s",

@@ -41,6 +41,23 @@ pub struct InstructArgs {
     /// Who proposes: the LLM (`--backend`), or the symbolic TAMP planner (`scripted`, a control).
     #[arg(long, default_value = "llm")]
     proposer: String,
+    #[command(flatten)]
+    settings: T2mArgs,
+    /// Write the executed episode as a GIF (one instance only).
+    #[arg(long)]
+    gif: Option<PathBuf>,
+    /// Print the episode as JSON (one instance) or write every episode here (evaluation).
+    #[arg(long)]
+    json: bool,
+    /// Evaluation: write the reports (with every episode) to this JSON file.
+    #[arg(long)]
+    out: Option<PathBuf>,
+}
+
+/// The language planners' settings, the skill models and the LLM backend: the flags `vigil
+/// instruct` and `vigil bench t2m` share.
+#[derive(Debug, Args)]
+pub(crate) struct T2mArgs {
     /// Skills or plans asked per query (K).
     #[arg(long, default_value_t = 5)]
     k: usize,
@@ -67,38 +84,52 @@ pub struct InstructArgs {
     no_hand_check: bool,
     /// Skill models.
     #[arg(long, default_value = "models/table-skills")]
-    models: PathBuf,
-    /// Write the executed episode as a GIF (one instance only).
-    #[arg(long)]
-    gif: Option<PathBuf>,
-    /// Print the episode as JSON (one instance) or write every episode here (evaluation).
-    #[arg(long)]
-    json: bool,
+    pub(crate) models: PathBuf,
     /// Plan with a server even if it fails the scoring self-test (`vigil llm check`), which otherwise
     /// runs first and refuses a server whose log-probabilities are not the ones it generates by.
     #[arg(long)]
     skip_llm_check: bool,
-    /// Evaluation: write the reports (with every episode) to this JSON file.
-    #[arg(long)]
-    out: Option<PathBuf>,
     #[command(flatten)]
     backend: BackendArgs,
 }
 
-/// The model behind `--backend`; a server first passes the scoring self-test (`vigil llm check`)
-/// unless `skip_check`.
-pub(crate) fn language_model(
-    backend: &BackendArgs,
-    skip_check: bool,
-) -> anyhow::Result<Box<dyn LanguageModel>> {
-    let m = backend.build()?;
-    if backend.is_server() && !skip_check {
-        let report = check_scoring(m.as_ref(), None, &CheckConfig::default())
-            .with_context(|| format!("checking {}", m.name()))?;
-        require_passing(&report)
-            .context("refusing to plan with these scores (--skip-llm-check plans anyway)")?;
+impl T2mArgs {
+    /// The planners' settings for `method`, checked.
+    pub(crate) fn config(&self, method: Method) -> anyhow::Result<T2mConfig> {
+        let mut config = T2mConfig {
+            method,
+            k: self.k,
+            max_depth: self.max_depth,
+            hand_check: !self.no_hand_check,
+            ..T2mConfig::default()
+        };
+        config.stap.samples = Some(self.stap_samples);
+        config.stap.iterations = self.stap_iterations;
+        config.check()?;
+        Ok(config)
     }
-    Ok(m)
+
+    /// The LLM proposer's settings (`--goal-mode`, `--skill-mode`).
+    pub(crate) fn llm_settings(&self) -> anyhow::Result<LlmSettings> {
+        Ok(LlmSettings {
+            goal_mode: AnswerMode::parse("--goal-mode", &self.goal_mode)?,
+            skill_mode: AnswerMode::parse("--skill-mode", &self.skill_mode)?,
+            ..LlmSettings::default()
+        })
+    }
+
+    /// The model behind `--backend`; a server first passes the scoring self-test (`vigil llm
+    /// check`) unless `--skip-llm-check`.
+    pub(crate) fn language_model(&self) -> anyhow::Result<Box<dyn LanguageModel>> {
+        let m = self.backend.build()?;
+        if self.backend.is_server() && !self.skip_llm_check {
+            let report = check_scoring(m.as_ref(), None, &CheckConfig::default())
+                .with_context(|| format!("checking {}", m.name()))?;
+            require_passing(&report)
+                .context("refusing to plan with these scores (--skip-llm-check plans anyway)")?;
+        }
+        Ok(m)
+    }
 }
 
 /// `--proposer`: whether the scripted (TAMP) proposer replaces the LLM.
@@ -108,15 +139,6 @@ pub(crate) fn scripted_proposer(name: &str) -> anyhow::Result<bool> {
         "scripted" => Ok(true),
         other => bail!("--proposer `{other}`: one of llm, scripted"),
     }
-}
-
-/// The LLM proposer's settings with `--goal-mode` and `--skill-mode`.
-pub(crate) fn llm_settings(goal_mode: &str, skill_mode: &str) -> anyhow::Result<LlmSettings> {
-    Ok(LlmSettings {
-        goal_mode: AnswerMode::parse("--goal-mode", goal_mode)?,
-        skill_mode: AnswerMode::parse("--skill-mode", skill_mode)?,
-        ..LlmSettings::default()
-    })
 }
 
 fn tasks(names: &[String]) -> anyhow::Result<Vec<vigil_envs::table::tasks::Task>> {
@@ -137,22 +159,26 @@ pub fn run(a: &InstructArgs) -> anyhow::Result<ExitCode> {
         .map(|p| Method::parse(p))
         .collect::<Result<_, _>>()?;
     let scripted = scripted_proposer(&a.proposer)?;
-    let library = SkillLibrary::load_all(&a.models)?;
+    let library = SkillLibrary::load_all(&a.settings.models)?;
     let table = TableConfig::default();
     let tasks = tasks(&a.task)?;
     let model = if scripted {
         None
     } else {
-        Some(language_model(&a.backend, a.skip_llm_check)?)
+        Some(a.settings.language_model()?)
     };
-    let settings = llm_settings(&a.goal_mode, &a.skill_mode)?;
+    let settings = a.settings.llm_settings()?;
     let make_proposer = |task: &vigil_envs::table::tasks::Task,
                          state: &vigil_envs::table::TableState|
      -> vigil_language::Result<Box<dyn Proposer + '_>> {
         Ok(match &model {
             // One model behind every episode's proposer: its prefix cache serves them all.
             Some(m) => Box::new(LlmProposer::new(m.as_ref(), settings)),
-            None => Box::new(ScriptedProposer::new(state, true_goal(task), a.max_depth)?),
+            None => Box::new(ScriptedProposer::new(
+                state,
+                true_goal(task),
+                a.settings.max_depth,
+            )?),
         })
     };
     let evaluating = a.instances > 1 || tasks.len() > 1 || methods.len() > 1;
@@ -163,15 +189,7 @@ pub fn run(a: &InstructArgs) -> anyhow::Result<ExitCode> {
             task.instruction = Some(i.clone());
         }
         for &method in &methods {
-            let mut config = T2mConfig {
-                method,
-                k: a.k,
-                max_depth: a.max_depth,
-                hand_check: !a.no_hand_check,
-                ..T2mConfig::default()
-            };
-            config.stap.samples = Some(a.stap_samples);
-            config.stap.iterations = a.stap_iterations;
+            let config = a.settings.config(method)?;
             let runner = T2mRunner {
                 library: &library,
                 config,
