@@ -309,14 +309,7 @@ fn plan_task(args: &Args) -> anyhow::Result<()> {
     );
     let state = sample_instance(&task, args.seed, &table)?;
     let (ep, visited) = runner.run_episode(&task, &state, &skeleton, args.seed)?;
-    for s in &ep.steps {
-        println!(
-            "      {:<24} predicted Q {:.2}: {}",
-            s.call,
-            s.predicted_q,
-            s.failure.as_deref().unwrap_or("ok")
-        );
-    }
+    print_steps(&ep.steps, 6);
     let gif = args.out.join("stap_hook_reach_0.gif");
     crate::util::write_table_gif(&gif, &visited)?;
     println!(
@@ -327,6 +320,19 @@ fn plan_task(args: &Args) -> anyhow::Result<()> {
         gif.display()
     );
     Ok(())
+}
+
+/// One line per executed skill: its call, predicted Q and outcome, indented by `indent` spaces.
+fn print_steps(steps: &[vigil_plan::run::StepRecord], indent: usize) {
+    for s in steps {
+        println!(
+            "{:indent$}{:<24} predicted Q {:.2}: {}",
+            "",
+            s.call,
+            s.predicted_q,
+            s.failure.as_deref().unwrap_or("ok")
+        );
+    }
 }
 
 /// Step 8: Text2Motion: one instruction on `lg_po_0`, the hybrid planner, with the local LLM and
@@ -390,14 +396,7 @@ fn instruct(args: &Args) -> anyhow::Result<()> {
                  --skill-mode rank` lets it choose among well-formed answers instead, docs/text2motion.md)"
             );
         }
-        for s in &ep.executed {
-            println!(
-                "        {:<24} predicted Q {:.2}: {}",
-                s.call,
-                s.predicted_q,
-                s.failure.as_deref().unwrap_or("ok")
-            );
-        }
+        print_steps(&ep.executed, 8);
         let gif = args.out.join(format!("t2m_lg_po_0_{who}.gif"));
         crate::util::write_table_gif(&gif, &visited)?;
         println!(
