@@ -16,7 +16,8 @@ cargo test --release --workspace --locked --exclude vigil-py "$@"
 
 # The Python package (crates/py): a venv of its own with the pinned test requirements (made once, and
 # again when the requirements change), the extension built into it by maturin from the same release
-# build, then pytest. VIGIL_SKIP_PYTHON=1 skips this part.
+# build (the feature pins in crates/cli and crates/py keep the two builds' dependencies identical, checked
+# by scripts/ci/check_features.py), then pytest. VIGIL_SKIP_PYTHON=1 skips this part.
 if [[ "${VIGIL_SKIP_PYTHON:-0}" != 1 ]]; then
     venv="target/py-venv"
     req="crates/py/requirements-test.txt"
