@@ -279,9 +279,19 @@ def cmd_make_bundle(args):
     bundle = {"lambda": args.lam, "p": p, "d": d, "draws": args.draws, "n_train": args.n_train,
               "n_test": args.n_test}
     (out / "bundle.json").write_text(json.dumps(bundle, indent=2) + "\n")
+    if args.lambda_rel > 0:  # lambda = r * largest eigenvalue of X^T X (train features, direct fp32)
+        torch.set_num_threads(args.threads)
+        b = load_bundle(out)
+        model = load_policy(out / "policy")[0]
+        proj = None if b["projection"] is None else torch.from_numpy(b["projection"])
+        x = direct_features(model, b["order"], b["train"], proj, torch.float32, args.batch).double()
+        lmax = float(torch.linalg.eigvalsh(x @ x.T if x.shape[1] > x.shape[0] else x.T @ x)[-1])
+        args.lam = args.lambda_rel * lmax
+        bundle.update({"lambda": args.lam, "lambda_rel": args.lambda_rel, "lambda_rel_of": lmax})
+        (out / "bundle.json").write_text(json.dumps(bundle, indent=2) + "\n")
     if d > args.n_train and args.lam == 0.0:
         log(f"warning: d={d} > n_train={args.n_train} with lambda=0: X^T X is singular")
-    res = {"bundle": str(out), **bundle, "down_dims": meta["unet"]["down_dims"],
+    res = {"bundle": str(out), **bundle, "lambda": args.lam, "down_dims": meta["unet"]["down_dims"],
            "diffusion_step_embed_dim": meta["unet"]["diffusion_step_embed_dim"],
            "param_order": args.param_order, "projection": "gaussian N(0,1)" if args.proj_dim > 0 else "identity"}
     if args.with_scores:
@@ -331,14 +341,25 @@ def direct_scores(b, dtype, bs):
     x = direct_features(model, b["order"], b["train"], proj, dtype, bs)
     gt = direct_features(model, b["order"], b["test"], proj, dtype, bs)
     lam = float(b["meta"]["lambda"])
-    k = x.T @ x + lam * torch.eye(x.shape[1], dtype=dtype)
-    sol = torch.linalg.solve(k, x.T)  # K^-1 X^T, [d, N]
-    scores = gt @ sol  # [M, N]
-    ev = torch.linalg.eigvalsh(k)
-    info = {"dtype": str(dtype).replace("torch.", ""), "seconds": time.perf_counter() - t0,
-            "K_eig_min": float(ev[0]), "K_eig_max": float(ev[-1]),
-            "K_cond": float(ev[-1] / ev[0]) if ev[0] > 0 else float("inf"),
+    n, d = x.shape
+    if d <= n:  # K = X^T X + lambda I (d x d), scores = G_test K^-1 X^T
+        k = x.T @ x + lam * torch.eye(d, dtype=dtype)
+        scores = gt @ torch.linalg.solve(k, x.T)  # [M, N]
+        ev = torch.linalg.eigvalsh(k) if d <= 4000 else None
+        form = "K = X^T X + lambda I (d x d), solve"
+        e_min, e_max = (float(ev[0]), float(ev[-1])) if ev is not None else (None, None)
+    else:  # same scores via (X^T X + lambda I)^-1 X^T = X^T (X X^T + lambda I)^-1 (N x N)
+        a = x @ x.T + lam * torch.eye(n, dtype=dtype)
+        scores = torch.linalg.solve(a, x @ gt.T).T  # A symmetric
+        ev = torch.linalg.eigvalsh(a)
+        form = "d > N: X^T (X X^T + lambda I)^-1 (N x N), solve; K has d - N eigenvalues = lambda"
+        e_min, e_max = lam, float(ev[-1])
+    info = {"dtype": str(dtype).replace("torch.", ""), "seconds": time.perf_counter() - t0, "form": form,
+            "K_eig_min": e_min, "K_eig_max": e_max,
+            "K_cond": (e_max / e_min if e_min else float("inf")) if e_max is not None else None,
             "train_grads": x.to(torch.float64).numpy(), "test_grads": gt.to(torch.float64).numpy()}
+    if e_min is not None and e_min <= 0:
+        log("warning: K is singular (d > N with lambda = 0?): scores are not defined")
     return scores.to(torch.float64).numpy(), info
 
 
@@ -424,6 +445,15 @@ def compare(x, y):
             "ratio_median": float(np.median(y[big] / x[big])) if big.any() else None}
 
 
+def coord_permutation(order_from, order_to):
+    """Index array idx with flat_to = flat_from[idx] for two [name, shape] orders of the same tensors."""
+    start, pos = {}, 0
+    for n, shape in order_from:
+        start[n] = pos
+        pos += math.prod(shape)
+    return np.concatenate([np.arange(start[n], start[n] + math.prod(sh)) for n, sh in order_to])
+
+
 def rel(x, y):
     return float(np.abs(x - y).max() / np.abs(x).max())
 
@@ -432,7 +462,7 @@ def cmd_check(args):
     torch.set_num_threads(args.threads)
     b = load_bundle(args.bundle)
     meta = b["meta"]
-    res = {"bundle": b["path"], "meta": {k: meta[k] for k in ("lambda", "p", "d", "draws", "n_train", "n_test")},
+    res = {"bundle": b["path"], "meta": meta,
            "projection": "identity (projection.npy absent)" if b["projection"] is None else "projection.npy",
            "torch": torch.__version__, "threads": torch.get_num_threads()}
     import importlib.metadata as md
@@ -457,8 +487,15 @@ def cmd_check(args):
         sa = sa_raw * ia["mean_abs_inverse"]
         scores["traker"] = sa
         res["traker_run"] = {k: v for k, v in ia.items() if not k.endswith("_grads")}
-        res["traker_run"]["grads_rel_diff_vs_direct"] = {
-            "train": rel(ib["train_grads"], ia["train_grads"]), "test": rel(ib["test_grads"], ia["test_grads"])}
+        if b["projection"] is None:  # NoOpProjector flattens in named_parameters() order: permute ours
+            perm = coord_permutation(b["order"], [(n, list(q.shape)) for n, q in b["model"].named_parameters()])
+            dtr, dte = ib["train_grads"][:, perm], ib["test_grads"][:, perm]
+            res["traker_run"]["flatten_order"] = "named_parameters() (NoOpProjector); compared after permuting"
+        else:
+            dtr, dte = ib["train_grads"], ib["test_grads"]
+            res["traker_run"]["flatten_order"] = "params.json (MatrixProjector)"
+        res["traker_run"]["grads_rel_diff_vs_direct"] = {"train": rel(dtr, ia["train_grads"]),
+                                                         "test": rel(dte, ia["test_grads"])}
         res["traker_run"]["raw_vs_rescaled"] = "traker returns scores / mean|(X^T X + lambda I)^-1| (times Q = 1)"
         res["traker_raw_rel_diff_vs_direct_after_rescale"] = rel(sb, sa)
     res["pairs"] = {}
@@ -578,6 +615,8 @@ def main():
     mk.add_argument("--draws", type=int, default=4)
     mk.add_argument("--proj-dim", type=int, default=256, help="0 = identity (no projection.npy)")
     mk.add_argument("--lambda", dest="lam", type=float, default=0.0)
+    mk.add_argument("--lambda-rel", type=float, default=0.0,
+                    help="if > 0: lambda = this x the largest eigenvalue of X^T X (overrides --lambda)")
     mk.add_argument("--param-order", choices=["sorted", "torch", "reversed"], default="sorted",
                     help="params.json order: sorted names (the safetensors file order), named_parameters(), or reversed")
     mk.add_argument("--seed", type=int, default=0)
