@@ -1,6 +1,8 @@
 #!/usr/bin/env python3
 """Checks that ARCHITECTURE.md's crate table matches the workspace: one row per member, with its path,
-and a "depends on" column that lists exactly the crate's [dependencies] (normal, not dev).
+and a "depends on" column that lists exactly the crate's [dependencies] (normal, not dev), leaving out
+the feature pins (dependencies no code uses, named in [package.metadata.cargo-machete] ignored; see
+scripts/ci/check_features.py).
 
 Run from the repository root (CI does): python3 scripts/ci/check_architecture.py
 """
@@ -22,7 +24,8 @@ problems = []
 for member in members:
     manifest = tomllib.loads((root / member / "Cargo.toml").read_text())
     name = manifest["package"]["name"]
-    deps = set(manifest.get("dependencies", {}))
+    pins = set(manifest.get("package", {}).get("metadata", {}).get("cargo-machete", {}).get("ignored", []))
+    deps = set(manifest.get("dependencies", {})) - pins
     if name not in rows:
         problems.append(f"ARCHITECTURE.md has no row for `{name}` ({member})")
         continue

@@ -38,14 +38,17 @@ def features(args):
 def main():
     tables = {name: features(args) for name, args in INVOCATIONS.items()}
     names = list(tables)
+    first, later = names[0], names[1:]
     bad = 0
-    for i, a in enumerate(names):
-        for b in names[i + 1:]:
-            for package in sorted(tables[a].keys() & tables[b].keys()):
-                fa, fb = tables[a][package], tables[b][package]
-                if fa != fb:
-                    bad += 1
-                    print(f"{package}: [{' / '.join(sorted(fa))}] in `{a}` but [{' / '.join(sorted(fb))}] in `{b}`")
+    # The test build runs first: every feature set a later build needs must be one it built (a package
+    # can appear with two sets, one built for the host, for a build script or proc macro, one for the
+    # target).
+    for b in later:
+        for package in sorted(tables[first].keys() & tables[b].keys()):
+            fa, fb = tables[first][package], tables[b][package]
+            if not fb <= fa:
+                bad += 1
+                print(f"{package}: [{' / '.join(sorted(fb))}] in `{b}` but only [{' / '.join(sorted(fa))}] in `{first}`")
     if bad:
         print(f"{bad} shared dependencies differ in features: add pins (crates/cli or crates/py Cargo.toml)")
         sys.exit(1)

@@ -6,6 +6,7 @@
 mod bench;
 mod bench_dp;
 mod collect;
+mod curate;
 mod dataset;
 mod instruct;
 mod lerobot;
@@ -67,6 +68,10 @@ enum Command {
     /// Text2Motion: a language instruction to a skill plan (LLM goal prediction and proposals,
     /// verified by STAP), executed in the table domain; or an evaluation over tasks and seeds.
     Instruct(Box<instruct::InstructArgs>),
+    /// CUPID: curate demonstrations by their influence on the policy's closed-loop success
+    /// (featurize, score, filter, select).
+    #[command(subcommand)]
+    Curate(curate::Command),
     /// Collect demonstrations with a scripted expert.
     #[command(subcommand)]
     Collect(collect::CollectCommand),
@@ -124,6 +129,7 @@ fn run(command: Command) -> anyhow::Result<ExitCode> {
         Command::Plan(a) => plan::run(a),
         Command::Tamp(a) => plan::run_tamp(&a),
         Command::Instruct(a) => instruct::run(&a),
+        Command::Curate(c) => curate::run(c),
         Command::Collect(c) => collect::run_collect(c),
         Command::Expert(c) => collect::run_expert(c),
         Command::Train(c) => policy::run_train(c),

@@ -18,6 +18,9 @@
 //!   vigil draws PushT resets exactly as gym-pusht does for the same seed.
 //! - [`DiffusionScoring`] is what the model-based baseline failure detectors (DDPM loss,
 //!   reconstruction, observation embedding) need from a diffusion policy.
+//! - [`OutputGradient`] is what data attribution (CUPID's TRAK features) needs from a policy: the
+//!   gradient of its scalar output function for one sample; [`attribution`] also cuts training samples
+//!   from episodes ([`SampleLayout`]).
 //! - [`external::python_json`] runs a reference implementation's script in the same run (benchmarks).
 //! - [`stats`] holds the one median, mean ± std and timing [`stats::Summary`] every report uses.
 //! - [`Error`] is the one error enum of this crate; every variant carries the offending values.
@@ -35,6 +38,7 @@
 //! ```
 #![warn(missing_docs)]
 
+pub mod attribution;
 mod chunk;
 mod env;
 mod episode;
@@ -47,6 +51,7 @@ pub mod rng;
 pub mod scoring;
 pub mod stats;
 
+pub use attribution::{OutputGradient, SampleLayout};
 pub use chunk::{ActionChunk, ChunkBatch};
 pub use env::{Env, Step};
 pub use episode::{Episode, EpisodeOutcome};

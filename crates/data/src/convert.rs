@@ -135,31 +135,12 @@ pub fn convert(
     let resumed_episodes = writer.num_episodes();
     let mut dropped_columns = Vec::new();
     for meta in &dataset.episodes()[resumed_episodes.min(dataset.num_episodes())..] {
-        let episode = dataset.read_episode(meta.episode_index)?;
-        let [task] = meta.tasks.as_slice() else {
-            return Err(DataError::Invalid {
-                path: dataset.episode_path(meta.episode_index)?,
-                field: format!("episode {} tasks", meta.episode_index),
-                value: format!("{:?}", meta.tasks),
-                reason: "vigil writes exactly one task per episode".to_owned(),
-            });
-        };
-        let mut buffer = EpisodeBuffer::new(task.clone());
-        buffer.success = meta.success;
-        buffer.extra.clone_from(&meta.extra);
-        for (name, column) in episode.columns() {
-            if name != "timestamp" && DEFAULT_FEATURES.contains(&name.as_str()) {
-                continue;
-            }
-            if !info.features.contains_key(name) {
-                if !dropped_columns.contains(name) {
-                    dropped_columns.push(name.clone());
-                }
-                continue;
-            }
-            buffer.set(name.clone(), column.data().clone());
-        }
-        writer.add_episode(&buffer)?;
+        copy_episode(
+            &dataset,
+            meta.episode_index,
+            &mut writer,
+            &mut dropped_columns,
+        )?;
     }
     copy_other_meta_files(input, writer.staging_dir())?;
     let (episodes, frames) = (writer.num_episodes(), writer.total_frames());
@@ -170,6 +151,142 @@ pub fn convert(
         to: options.version,
         episodes,
         resumed_episodes,
+        frames,
+        dropped_columns,
+    })
+}
+
+/// Adds episode `index` of `dataset` to `writer`: its values, task, success and other per-episode
+/// fields; columns `meta/info.json` does not declare are left out and named in `dropped`.
+fn copy_episode(
+    dataset: &Dataset,
+    index: usize,
+    writer: &mut DatasetWriter,
+    dropped: &mut Vec<String>,
+) -> Result<()> {
+    let info = dataset.info();
+    let meta = &dataset.episodes()[index];
+    let episode = dataset.read_episode(index)?;
+    let [task] = meta.tasks.as_slice() else {
+        return Err(DataError::Invalid {
+            path: dataset.episode_path(index)?,
+            field: format!("episode {index} tasks"),
+            value: format!("{:?}", meta.tasks),
+            reason: "vigil writes exactly one task per episode".to_owned(),
+        });
+    };
+    let mut buffer = EpisodeBuffer::new(task.clone());
+    buffer.success = meta.success;
+    buffer.extra.clone_from(&meta.extra);
+    for (name, column) in episode.columns() {
+        if name != "timestamp" && DEFAULT_FEATURES.contains(&name.as_str()) {
+            continue;
+        }
+        if !info.features.contains_key(name) {
+            if !dropped.contains(name) {
+                dropped.push(name.clone());
+            }
+            continue;
+        }
+        buffer.set(name.clone(), column.data().clone());
+    }
+    writer.add_episode(&buffer)?;
+    Ok(())
+}
+
+/// Writes a new dataset at `output` from chosen episodes of one or more datasets of the same
+/// features (`parts`: each dataset with the episode indices to take, in that order), atomically, in
+/// `options.version`. Per-episode fields (success, quality, seed, ...) and the first part's other
+/// `meta/` files are kept; `meta/vigil_subset.json` records where every episode came from.
+///
+/// # Errors
+/// [`DataError::Invalid`] for an episode index out of range or parts whose features differ; the
+/// reader's and writer's errors.
+pub fn subset(
+    parts: &[(&Path, &[usize])],
+    output: impl AsRef<Path>,
+    options: ConvertOptions,
+) -> Result<ConvertReport> {
+    let output = output.as_ref();
+    let Some(&(first_dir, _)) = parts.first() else {
+        return Err(DataError::Invalid {
+            path: output.to_owned(),
+            field: "parts".to_owned(),
+            value: "none".to_owned(),
+            reason: "a subset needs at least one source dataset".to_owned(),
+        });
+    };
+    let datasets: Vec<Dataset> = parts
+        .iter()
+        .map(|(dir, _)| Dataset::open(dir))
+        .collect::<Result<_>>()?;
+    let info = datasets[0].info();
+    let mut spec = DatasetSpec::new(
+        info.fps,
+        info.robot_type
+            .clone()
+            .unwrap_or_else(|| "unknown".to_owned()),
+    );
+    spec.chunks_size = DEFAULT_CHUNKS_SIZE;
+    for (name, feature) in &info.features {
+        if !DEFAULT_FEATURES.contains(&name.as_str()) {
+            spec.features.insert(name.clone(), feature.clone());
+        }
+    }
+    let mut sources = Vec::new();
+    for ((dir, indices), ds) in parts.iter().zip(&datasets) {
+        if ds.info().features != info.features {
+            return Err(DataError::Invalid {
+                path: dir.join(INFO_PATH),
+                field: "features".to_owned(),
+                value: format!("{:?}", ds.info().features.keys().collect::<Vec<_>>()),
+                reason: format!("differ from {}'s", first_dir.display()),
+            });
+        }
+        for &i in *indices {
+            if i >= ds.num_episodes() {
+                return Err(DataError::Invalid {
+                    path: dir.to_path_buf(),
+                    field: "episode index".to_owned(),
+                    value: i.to_string(),
+                    reason: format!("the dataset has {} episodes", ds.num_episodes()),
+                });
+            }
+            sources.push(
+                serde_json::json!({"dataset": dir.display().to_string(), "episode_index": i}),
+            );
+        }
+    }
+    let mut writer = DatasetWriter::create_with(
+        output,
+        spec,
+        WriteOptions {
+            overwrite: options.overwrite,
+            version: options.version,
+            data_files_size_in_mb: options.data_files_size_in_mb,
+        },
+    )?;
+    let mut dropped_columns = Vec::new();
+    for ((_, indices), ds) in parts.iter().zip(&datasets) {
+        for &i in *indices {
+            copy_episode(ds, i, &mut writer, &mut dropped_columns)?;
+        }
+    }
+    copy_other_meta_files(first_dir, writer.staging_dir())?;
+    let record = serde_json::to_vec_pretty(&serde_json::json!({ "episodes": sources }))
+        .expect("json serialises");
+    fsutil::write_atomic(
+        &writer.staging_dir().join("meta/vigil_subset.json"),
+        &record,
+    )?;
+    let (episodes, frames) = (writer.num_episodes(), writer.total_frames());
+    let output = writer.finish()?;
+    Ok(ConvertReport {
+        output,
+        from: datasets[0].version(),
+        to: options.version,
+        episodes,
+        resumed_episodes: 0,
         frames,
         dropped_columns,
     })

@@ -79,7 +79,7 @@ mod validate;
 mod writer;
 
 pub use buffer::{ColumnData, EpisodeBuffer};
-pub use convert::{ConvertOptions, ConvertReport, convert};
+pub use convert::{ConvertOptions, ConvertReport, convert, subset};
 pub use error::{DataError, Result};
 pub use reader::{Column, Dataset, Episode};
 pub use spec::{

@@ -185,6 +185,26 @@ impl ParamSet {
         to_torch(p.layout, &p.torch_shape, &p.data)
     }
 
+    /// Writes `values` (shaped like the parameters, compute layout, e.g. gradients from
+    /// [`Self::zeros_like`]) into `out` as one flat vector: the tensors in set order, each in PyTorch
+    /// layout, row-major (what `torch.cat([t.flatten() for t in model.parameters()])` gives when the
+    /// module registers its parameters in this order).
+    ///
+    /// # Panics
+    /// If `values` is not shaped like the set or `out` is not [`Self::num_scalars`] long (a
+    /// programming error).
+    pub fn flatten_torch(&self, values: &[Vec<f32>], out: &mut [f32]) {
+        assert_eq!(values.len(), self.params.len(), "one buffer per parameter");
+        assert_eq!(out.len(), self.num_scalars(), "flat output length");
+        let mut at = 0;
+        for (p, v) in self.params.iter().zip(values) {
+            let n = p.data.len();
+            assert_eq!(v.len(), n, "buffer of {}", p.name);
+            out[at..at + n].copy_from_slice(&to_torch(p.layout, &p.torch_shape, v));
+            at += n;
+        }
+    }
+
     /// The tensors in PyTorch layout, keyed by name, with a prefix (e.g. `ema.`).
     pub fn torch_tensors(&self, prefix: &str) -> Vec<(String, Vec<usize>, Vec<f32>)> {
         (0..self.params.len())

@@ -609,3 +609,148 @@ impl vigil_core::DiffusionScoring for DiffusionPolicy {
         Ok(self.embed_observation(obs_window)?)
     }
 }
+
+impl DiffusionPolicy {
+    /// The network inputs of the attribution output function for one sample: the normalised
+    /// conditioning (`[n_obs * obs_dim]`) and, per draw, the noised normalised chunk
+    /// `sqrt(abar_t) x0 + sqrt(1 - abar_t) noise` (`[D, h, A]`). `obs_window` and `chunk` are raw.
+    ///
+    /// # Errors
+    /// [`PolicyError::Shape`] on mismatched inputs, [`PolicyError::Config`] for a timestep beyond the
+    /// schedule.
+    pub fn output_function_inputs(
+        &self,
+        obs_window: &[f32],
+        chunk: &[f32],
+        timesteps: &[usize],
+        noise: &[f32],
+    ) -> Result<(Vec<f32>, Vec<f32>), PolicyError> {
+        let cond = self.embed_observation(obs_window)?;
+        let per = self.config.horizon * self.config.action_dim;
+        if chunk.len() != per {
+            return Err(PolicyError::Shape {
+                what: "action chunk".into(),
+                expected: per,
+                actual: chunk.len(),
+            });
+        }
+        if noise.len() != timesteps.len() * per {
+            return Err(PolicyError::Shape {
+                what: "draw noise [D, h, A]".into(),
+                expected: timesteps.len() * per,
+                actual: noise.len(),
+            });
+        }
+        if let Some(&t) = timesteps.iter().find(|&&t| t >= self.schedule.len()) {
+            return Err(PolicyError::Config(format!(
+                "draw timestep {t} is beyond the schedule's {} steps",
+                self.schedule.len()
+            )));
+        }
+        let mut x0 = chunk.to_vec();
+        self.config.action_normalizer.normalize(&mut x0);
+        let mut noisy = Vec::with_capacity(noise.len());
+        for (&t, e) in timesteps.iter().zip(noise.chunks(per)) {
+            let (sa, sb) = self.schedule.noising(t);
+            noisy.extend(x0.iter().zip(e).map(|(v, e)| sa as f32 * v + sb as f32 * e));
+        }
+        Ok((cond, noisy))
+    }
+}
+
+/// The attribution view of the policy (CUPID's TRAK features): the gradient of `l_square`, the mean
+/// over the draws of the mean over the chunk's elements of `eps_theta(noisy, obs, t)^2`, with respect
+/// to every parameter of the noise-prediction network, flattened in PyTorch order and layout.
+impl vigil_core::OutputGradient for DiffusionPolicy {
+    fn num_params(&self) -> usize {
+        self.params.num_scalars()
+    }
+
+    fn sample_layout(&self) -> vigil_core::SampleLayout {
+        vigil_core::SampleLayout {
+            obs_key: self.config.obs_key.clone(),
+            action_key: self.config.action_key.clone(),
+            obs_dim: self.config.obs_dim,
+            action_dim: self.config.action_dim,
+            n_obs_steps: self.config.n_obs_steps,
+            horizon: self.config.horizon,
+            n_action_steps: self.config.n_action_steps,
+        }
+    }
+
+    fn diffusion_steps(&self) -> usize {
+        self.schedule.len()
+    }
+
+    fn model_id(&self) -> String {
+        use sha2::Digest as _;
+        let mut h = sha2::Sha256::new();
+        for p in self.params.params() {
+            h.update(p.name.as_bytes());
+            for v in &p.data {
+                h.update(v.to_le_bytes());
+            }
+        }
+        h.finalize().iter().fold(String::new(), |mut s, b| {
+            use std::fmt::Write as _;
+            let _ = write!(s, "{b:02x}");
+            s
+        })
+    }
+
+    fn param_order(&self) -> Vec<(String, Vec<usize>)> {
+        self.params
+            .params()
+            .iter()
+            .map(|p| (p.name.clone(), p.torch_shape.clone()))
+            .collect()
+    }
+
+    fn output_gradient(
+        &self,
+        obs_window: &[f32],
+        chunk: &[f32],
+        timesteps: &[usize],
+        noise: &[f32],
+        grad: &mut [f32],
+    ) -> Result<f32, vigil_core::BoxError> {
+        let p = self.params.num_scalars();
+        if grad.len() != p {
+            return Err(Box::new(PolicyError::Shape {
+                what: "gradient buffer".into(),
+                expected: p,
+                actual: grad.len(),
+            }));
+        }
+        let draws = timesteps.len();
+        if draws == 0 {
+            return Err(Box::new(PolicyError::Config(
+                "the output function needs at least one draw".into(),
+            )));
+        }
+        let (cond, noisy) = self.output_function_inputs(obs_window, chunk, timesteps, noise)?;
+        let global: Vec<f32> = cond
+            .iter()
+            .copied()
+            .cycle()
+            .take(draws * cond.len())
+            .collect();
+        let ts: Vec<f32> = timesteps.iter().map(|&t| t as f32).collect();
+        let (pred, tape) = self.net.forward_train(
+            &self.params,
+            &noisy,
+            &ts,
+            &global,
+            draws,
+            self.config.horizon,
+        )?;
+        // f = (1/D) sum_d mean_e pred^2, so df/dpred = 2 pred / (D * h * A).
+        let n = pred.len() as f32;
+        let value = pred.iter().map(|v| v * v).sum::<f32>() / n;
+        let dy: Vec<f32> = pred.iter().map(|v| 2.0 * v / n).collect();
+        let mut grads = self.params.zeros_like();
+        self.net.backward(&self.params, &mut grads, tape, &dy);
+        self.params.flatten_torch(&grads, grad);
+        Ok(value)
+    }
+}

@@ -148,18 +148,14 @@ impl Demonstrations {
     }
 }
 
-/// The training windows: `(episode, start)` with `start` in `[-(n_obs - 1), len - h + n_action - 1]`
-/// (the reference's padding: up to `n_obs - 1` steps before an episode and `n_action - 1` after, filled
+/// The training windows: `(episode, start)` over [`vigil_core::attribution::training_windows`] (the
+/// reference's padding: up to `n_obs - 1` steps before an episode and `n_action - 1` after, filled
 /// with the first / last frame).
-fn windows(demos: &Demonstrations, cfg: &TrainConfig) -> Vec<(usize, i64)> {
+fn windows(demos: &Demonstrations, layout: &vigil_core::SampleLayout) -> Vec<(usize, i64)> {
     let mut out = Vec::new();
     for (e, o) in demos.obs.iter().enumerate() {
-        let len = (o.len() / demos.obs_dim) as i64;
-        let lo = -(cfg.n_obs_steps as i64 - 1);
-        let hi = len - cfg.horizon as i64 + cfg.n_action_steps as i64 - 1;
-        for s in lo..=hi.max(lo) {
-            out.push((e, s));
-        }
+        let len = o.len() / demos.obs_dim;
+        out.extend(vigil_core::attribution::training_windows(len, layout).map(|s| (e, s)));
     }
     out
 }
@@ -298,7 +294,16 @@ pub fn train(
         warmup_steps: cfg.warmup_steps,
         total_steps: cfg.steps,
     };
-    let wins = windows(&demos, cfg);
+    let layout = vigil_core::SampleLayout {
+        obs_key: cfg.obs_key.clone(),
+        action_key: cfg.action_key.clone(),
+        obs_dim: demos.obs_dim,
+        action_dim: demos.action_dim,
+        n_obs_steps: cfg.n_obs_steps,
+        horizon: cfg.horizon,
+        n_action_steps: cfg.n_action_steps,
+    };
+    let wins = windows(&demos, &layout);
     let (b, h, a, od, no) = (
         cfg.batch_size,
         cfg.horizon,
@@ -315,15 +320,14 @@ pub fn train(
         let mut cond = Vec::with_capacity(b * no * od);
         for _ in 0..b {
             let (e, s) = wins[rng.random_range(0..wins.len())];
-            let len = (demos.obs[e].len() / od) as i64;
-            for i in 0..no as i64 {
-                let t = (s + i).clamp(0, len - 1) as usize;
-                cond.extend_from_slice(&demos.obs[e][t * od..(t + 1) * od]);
-            }
-            for i in 0..h as i64 {
-                let t = (s + i).clamp(0, len - 1) as usize;
-                x0.extend_from_slice(&demos.actions[e][t * a..(t + 1) * a]);
-            }
+            vigil_core::attribution::gather_window(
+                &demos.obs[e],
+                &demos.actions[e],
+                s,
+                &layout,
+                &mut cond,
+                &mut x0,
+            );
         }
         obs_norm.normalize(&mut cond);
         act_norm.normalize(&mut x0);

@@ -1,0 +1,304 @@
+//! Demonstration scores from an [`InfluenceTable`]: CUPID's performance influence, the quality
+//! score, CUPID-Quality, and the random and oracle baselines; filter-k and select-k.
+//!
+//! - **Performance influence** (thesis eq. 3.3, alg. 1): `sum over rollouts of w(tau) * sum(tau, xi)`.
+//!   [`Aggregation::Sum`] (default, the reference code) takes `w = R` with `R = +1 / -1`;
+//!   [`Aggregation::Mean`] (the thesis's estimator) takes `w = R / (m * H_tau)`, `H_tau` the rollout's
+//!   samples. Rankings differ only where rollouts differ in length. [`ScoreConfig::baseline`]
+//!   subtracts the mean return from `R` first (beyond the thesis: a REINFORCE baseline against the
+//!   variance the thesis names; with all rollouts failing, or all succeeding, every weight is then 0).
+//! - **Quality** (eq. 3.4): `1/m sum over tau of max_of_min(tau, xi) - min_of_max(tau, xi)`; no returns.
+//! - **CUPID-Quality** (app. C.3, as the reference code combines them): `0.5 * mm(performance) +
+//!   0.25 * mm(mean max_of_min) + 0.25 * mm(-mean min_of_max)` with `mm` the min-max normalisation to
+//!   `[0, 1]` over the demonstrations scored; a term that is constant is left out and the weights
+//!   renormalised.
+//! - **Random**: seeded uniform scores. **Oracle**: the demonstrations' recorded `quality` tier
+//!   (`high` 2, `medium` 1, `low` 0), ties broken by a seeded draw.
+//!
+//! Higher is better throughout: filter-k removes the `k` lowest-scored training demonstrations,
+//! select-k adds the `k` highest-scored holdout ones.
+
+use rand::Rng as _;
+use serde::{Deserialize, Serialize};
+
+use crate::error::{CurateError, Result};
+use crate::features::SetKind;
+use crate::influence::InfluenceTable;
+
+/// A scoring method.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Method {
+    /// Performance influence (CUPID).
+    Cupid,
+    /// Performance influence with the quality terms (CUPID-Quality).
+    CupidQuality,
+    /// The quality score alone.
+    Quality,
+    /// Seeded random scores.
+    Random,
+    /// The recorded quality tier.
+    Oracle,
+}
+
+impl Method {
+    /// Every method.
+    pub const ALL: [Self; 5] = [
+        Self::Cupid,
+        Self::CupidQuality,
+        Self::Quality,
+        Self::Random,
+        Self::Oracle,
+    ];
+
+    /// The command-line name.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Cupid => "cupid",
+            Self::CupidQuality => "cupid-quality",
+            Self::Quality => "quality",
+            Self::Random => "random",
+            Self::Oracle => "oracle",
+        }
+    }
+}
+
+impl std::str::FromStr for Method {
+    type Err = String;
+    fn from_str(s: &str) -> std::result::Result<Self, String> {
+        Self::ALL
+            .into_iter()
+            .find(|m| m.name() == s)
+            .ok_or_else(|| {
+                let names: Vec<&str> = Self::ALL.iter().map(|m| m.name()).collect();
+                format!("unknown method {s:?} ({})", names.join(", "))
+            })
+    }
+}
+
+/// How rollouts are weighted in the performance influence.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Aggregation {
+    /// `R` per rollout (the reference code).
+    #[default]
+    Sum,
+    /// `R / (m * H_tau)` (the thesis's estimator).
+    Mean,
+}
+
+/// Settings of a scoring.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ScoreConfig {
+    /// The method (default CUPID).
+    pub method: Method,
+    /// Rollout weights (default the reference's plain sum).
+    pub aggregation: Aggregation,
+    /// Subtract the mean return (default off, as the thesis).
+    pub baseline: bool,
+    /// Seed of the random scores and the oracle's tie-break (default 0).
+    pub seed: u64,
+}
+
+impl Default for ScoreConfig {
+    fn default() -> Self {
+        Self {
+            method: Method::Cupid,
+            aggregation: Aggregation::Sum,
+            baseline: false,
+            seed: 0,
+        }
+    }
+}
+
+/// One demonstration's score and its parts.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct DemoScore {
+    /// Its set.
+    pub set: SetKind,
+    /// Its episode index in its dataset.
+    pub episode_index: usize,
+    /// The method's score (higher is better).
+    pub score: f64,
+    /// Performance influence.
+    pub performance: f64,
+    /// Mean over rollouts of max_of_min.
+    pub max_of_min: f64,
+    /// Mean over rollouts of min_of_max.
+    pub min_of_max: f64,
+    /// Its recorded quality tier, if any.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub quality: Option<String>,
+}
+
+/// Scores every demonstration of the table (training and holdout ones alike; each curation step
+/// reads its own set's).
+///
+/// # Errors
+/// [`CurateError::Argument`] for an empty table or the oracle without quality labels.
+pub fn score(table: &InfluenceTable, config: &ScoreConfig) -> Result<Vec<DemoScore>> {
+    let (m, n) = (table.rollouts.len(), table.demos.len());
+    if m == 0 || n == 0 {
+        return Err(CurateError::Argument {
+            name: "influence table".into(),
+            value: format!("{m} rollouts x {n} demonstrations"),
+            reason: "nothing to score".into(),
+        });
+    }
+    let returns: Vec<f64> = table
+        .rollouts
+        .iter()
+        .map(|r| if r.success == Some(true) { 1.0 } else { -1.0 })
+        .collect();
+    #[allow(clippy::cast_precision_loss)]
+    let mean_r = returns.iter().sum::<f64>() / m as f64;
+    let weights: Vec<f64> = table
+        .rollouts
+        .iter()
+        .zip(&returns)
+        .map(|(r, &ret)| {
+            let ret = if config.baseline { ret - mean_r } else { ret };
+            #[allow(clippy::cast_precision_loss)]
+            match config.aggregation {
+                Aggregation::Sum => ret,
+                Aggregation::Mean => ret / (m as f64 * r.rows.max(1) as f64),
+            }
+        })
+        .collect();
+    let mut out = Vec::with_capacity(n);
+    for (j, demo) in table.demos.iter().enumerate() {
+        let (mut perf, mut mom, mut mam) = (0f64, 0f64, 0f64);
+        for (t, w) in weights.iter().enumerate() {
+            perf += w * f64::from(table.sum.data[t * n + j]);
+            mom += f64::from(table.max_of_min.data[t * n + j]);
+            mam += f64::from(table.min_of_max.data[t * n + j]);
+        }
+        #[allow(clippy::cast_precision_loss)]
+        let mf = m as f64;
+        out.push(DemoScore {
+            set: demo.set,
+            episode_index: demo.rows.episode_index,
+            score: 0.0,
+            performance: perf,
+            max_of_min: mom / mf,
+            min_of_max: mam / mf,
+            quality: demo.rows.quality.clone(),
+        });
+    }
+    let mut rng = vigil_core::rng::seeded(vigil_core::rng::derive_seed(config.seed, 7));
+    match config.method {
+        Method::Cupid => out.iter_mut().for_each(|d| d.score = d.performance),
+        Method::Quality => out
+            .iter_mut()
+            .for_each(|d| d.score = d.max_of_min - d.min_of_max),
+        Method::CupidQuality => {
+            let terms = [
+                (0.5, out.iter().map(|d| d.performance).collect::<Vec<_>>()),
+                (0.25, out.iter().map(|d| d.max_of_min).collect()),
+                (0.25, out.iter().map(|d| -d.min_of_max).collect()),
+            ];
+            let kept: Vec<(f64, Vec<f64>)> = terms
+                .into_iter()
+                .filter_map(|(w, v)| min_max(&v).map(|v| (w, v)))
+                .collect();
+            let total: f64 = kept.iter().map(|(w, _)| w).sum();
+            for (i, d) in out.iter_mut().enumerate() {
+                d.score = if total > 0.0 {
+                    kept.iter().map(|(w, v)| w * v[i]).sum::<f64>() / total
+                } else {
+                    0.0
+                };
+            }
+        }
+        Method::Random => out.iter_mut().for_each(|d| d.score = rng.random()),
+        Method::Oracle => {
+            for d in &mut out {
+                let tier = match d.quality.as_deref() {
+                    Some("high") => 2.0,
+                    Some("medium") => 1.0,
+                    Some("low") => 0.0,
+                    other => {
+                        return Err(CurateError::Argument {
+                            name: "method".into(),
+                            value: "oracle".into(),
+                            reason: format!(
+                                "needs each demonstration's `quality` tier (high / medium / low); {} episode {} has {other:?}",
+                                d.set.name(),
+                                d.episode_index
+                            ),
+                        });
+                    }
+                };
+                // A tie-break below the tiers' spacing.
+                d.score = tier + 0.5 * rng.random::<f64>();
+            }
+        }
+    }
+    Ok(out)
+}
+
+/// Min-max normalisation to `[0, 1]`; `None` for a constant (or empty) vector.
+fn min_max(v: &[f64]) -> Option<Vec<f64>> {
+    let lo = v.iter().copied().fold(f64::INFINITY, f64::min);
+    let hi = v.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    (hi > lo).then(|| v.iter().map(|x| (x - lo) / (hi - lo)).collect())
+}
+
+/// The episode indices of `set` that filter-k keeps (every one but the `k` lowest-scored) and the
+/// ones it removes, both ascending.
+///
+/// # Errors
+/// [`CurateError::Argument`] when `k` is not below the set's size.
+pub fn filter_k(scores: &[DemoScore], k: usize) -> Result<(Vec<usize>, Vec<usize>)> {
+    let mut train: Vec<&DemoScore> = scores.iter().filter(|d| d.set == SetKind::Train).collect();
+    if k >= train.len() {
+        return Err(CurateError::Argument {
+            name: "k".into(),
+            value: k.to_string(),
+            reason: format!(
+                "filter-k must keep at least one of the {} training demonstrations",
+                train.len()
+            ),
+        });
+    }
+    train.sort_by(|a, b| {
+        a.score
+            .total_cmp(&b.score)
+            .then(a.episode_index.cmp(&b.episode_index))
+    });
+    let mut removed: Vec<usize> = train[..k].iter().map(|d| d.episode_index).collect();
+    let mut kept: Vec<usize> = train[k..].iter().map(|d| d.episode_index).collect();
+    removed.sort_unstable();
+    kept.sort_unstable();
+    Ok((kept, removed))
+}
+
+/// The holdout episode indices select-k adds (the `k` highest-scored), ascending.
+///
+/// # Errors
+/// [`CurateError::Argument`] when `k` exceeds the holdout set.
+pub fn select_k(scores: &[DemoScore], k: usize) -> Result<Vec<usize>> {
+    let mut holdout: Vec<&DemoScore> = scores
+        .iter()
+        .filter(|d| d.set == SetKind::Holdout)
+        .collect();
+    if k > holdout.len() || k == 0 {
+        return Err(CurateError::Argument {
+            name: "k".into(),
+            value: k.to_string(),
+            reason: format!(
+                "select-k takes 1 to {} holdout demonstrations",
+                holdout.len()
+            ),
+        });
+    }
+    holdout.sort_by(|a, b| {
+        b.score
+            .total_cmp(&a.score)
+            .then(a.episode_index.cmp(&b.episode_index))
+    });
+    let mut chosen: Vec<usize> = holdout[..k].iter().map(|d| d.episode_index).collect();
+    chosen.sort_unstable();
+    Ok(chosen)
+}
