@@ -83,6 +83,89 @@ pub enum Command {
     /// Text2Motion instances' wall time split into LLM, STAP, simulation and the rest, against one
     /// STAP plan of the oracle's skeleton on the same instance (same CEM budget) in the same run.
     T2m(Box<bench_t2m::T2mArgs>),
+    /// CUPID's featurisation: per-sample output gradient and projection of the shipped U-Net
+    /// (d = 4000, 64 draws), one by one and as `vigil curate featurize` runs them, against MadryLab's
+    /// traker 0.3.2 on the same network in the same run (`bash scripts/curate/setup_trak.sh`).
+    Curate(CurateArgs),
+}
+
+/// `vigil bench curate` options.
+#[derive(Debug, clap::Args)]
+pub struct CurateArgs {
+    /// Policy directory.
+    #[arg(long, default_value = "models/pusht-dp")]
+    policy: PathBuf,
+    /// Projection dimension d.
+    #[arg(long, default_value_t = 4000)]
+    proj_dim: usize,
+    /// Projection: srht or gaussian.
+    #[arg(long, default_value = "srht")]
+    projector: vigil_curate::ProjectorKind,
+    /// (timestep, noise) draws per sample.
+    #[arg(long, default_value_t = 64)]
+    draws: usize,
+    /// Samples timed (traker's projector batch is the same).
+    #[arg(long, default_value_t = 16)]
+    samples: usize,
+    /// Seed.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Python of the traker venv (default: $TRAK_VENV/bin/python, else /work/venvs/trak/bin/python).
+    #[arg(long)]
+    traker_python: Option<PathBuf>,
+    /// Skip the traker baseline.
+    #[arg(long)]
+    no_traker: bool,
+    /// Print JSON.
+    #[arg(long)]
+    json: bool,
+}
+
+fn run_curate(args: &CurateArgs) -> anyhow::Result<ExitCode> {
+    let policy = vigil_policy::diffusion::DiffusionPolicy::load(&args.policy)
+        .with_context(|| format!("loading the policy in {}", args.policy.display()))?;
+    let traker = if args.no_traker {
+        None
+    } else {
+        let python = args.traker_python.clone().unwrap_or_else(|| {
+            std::env::var_os("TRAK_VENV")
+                .map_or_else(|| PathBuf::from("/work/venvs/trak"), PathBuf::from)
+                .join("bin/python")
+        });
+        if python.exists() {
+            Some((
+                python,
+                PathBuf::from("scripts/curate/trak_torch.py"),
+                args.policy.clone(),
+            ))
+        } else {
+            eprintln!(
+                "note: {} not found, traker baseline skipped (make it with `bash scripts/curate/setup_trak.sh`)",
+                python.display()
+            );
+            None
+        }
+    };
+    let report = vigil_curate::bench::bench_featurize(
+        &policy,
+        &vigil_curate::bench::BenchOptions {
+            projector: vigil_curate::ProjectorConfig {
+                kind: args.projector,
+                dim: args.proj_dim,
+                seed: args.seed,
+            },
+            draws: args.draws,
+            samples: args.samples,
+            seed: args.seed,
+            traker,
+        },
+    )?;
+    if args.json {
+        print_json(&report)?;
+    } else {
+        print!("{report}");
+    }
+    Ok(ExitCode::SUCCESS)
 }
 
 /// `vigil bench stac` options.
@@ -250,6 +333,7 @@ pub fn run(command: Command) -> anyhow::Result<ExitCode> {
         Command::Skills(args) => return bench_skills::run(&args),
         Command::Stap(args) => return bench_stap::run(&args),
         Command::T2m(args) => return bench_t2m::run(&args),
+        Command::Curate(args) => return run_curate(&args),
     };
     run_pusht(&args)
 }

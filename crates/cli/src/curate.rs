@@ -30,6 +30,9 @@ pub enum Command {
     Filter(CurateArgs),
     /// Write the training set plus the `k` highest-scored holdout demonstrations.
     Select(CurateArgs),
+    /// Import features computed elsewhere (`.npy` rows + a JSON list of episodes per set) into a
+    /// features directory that `score`, `filter` and `select` take like vigil's own.
+    Import(ImportArgs),
     /// Write a check bundle (network inputs, projection, vigil's influences) for
     /// `scripts/curate/trak_torch.py check`.
     Bundle(BundleArgs),
@@ -129,6 +132,37 @@ pub struct CurateArgs {
 }
 
 #[derive(Debug, Args)]
+pub struct ImportArgs {
+    /// The training set's features, `[rows, d]` `.npy` (float32 or float64).
+    #[arg(long)]
+    train: PathBuf,
+    /// Its episodes: a JSON list of `{"episode_index", "rows"}` in row order.
+    #[arg(long)]
+    train_episodes: PathBuf,
+    /// The training dataset (what filter-k copies episodes of).
+    #[arg(long)]
+    demos: PathBuf,
+    /// Holdout features (select-k).
+    #[arg(long, requires_all = ["holdout_episodes", "holdout_demos"])]
+    holdout: Option<PathBuf>,
+    /// Holdout episodes (JSON).
+    #[arg(long)]
+    holdout_episodes: Option<PathBuf>,
+    /// The holdout dataset.
+    #[arg(long)]
+    holdout_demos: Option<PathBuf>,
+    /// Rollout features.
+    #[arg(long)]
+    rollouts: PathBuf,
+    /// Rollout episodes: JSON `{"episode_index", "rows", "success"}` in row order.
+    #[arg(long)]
+    rollout_episodes: PathBuf,
+    /// The features directory to write.
+    #[arg(long)]
+    out: PathBuf,
+}
+
+#[derive(Debug, Args)]
 pub struct BundleArgs {
     /// A features directory featurised with `--projector identity` or `gaussian` / `matrix` on a
     /// small policy (the projection is written as a dense matrix).
@@ -165,6 +199,7 @@ pub fn run(command: Command) -> anyhow::Result<ExitCode> {
         Command::Score(a) => score(&a),
         Command::Filter(a) => curate(&a, false),
         Command::Select(a) => curate(&a, true),
+        Command::Import(a) => import(&a),
         Command::Bundle(a) => bundle(&a),
     }
 }
@@ -316,6 +351,40 @@ fn curate(a: &CurateArgs, select: bool) -> anyhow::Result<ExitCode> {
             report.removed
         );
     }
+    Ok(ExitCode::SUCCESS)
+}
+
+fn import(a: &ImportArgs) -> anyhow::Result<ExitCode> {
+    use vigil_curate::features::ImportSet;
+    let mut sets = vec![ImportSet {
+        kind: SetKind::Train,
+        features: a.train.clone(),
+        episodes: a.train_episodes.clone(),
+        dataset: a.demos.clone(),
+    }];
+    if let (Some(f), Some(e), Some(d)) = (&a.holdout, &a.holdout_episodes, &a.holdout_demos) {
+        sets.push(ImportSet {
+            kind: SetKind::Holdout,
+            features: f.clone(),
+            episodes: e.clone(),
+            dataset: d.clone(),
+        });
+    }
+    sets.push(ImportSet {
+        kind: SetKind::Rollouts,
+        features: a.rollouts.clone(),
+        episodes: a.rollout_episodes.clone(),
+        dataset: PathBuf::new(),
+    });
+    let meta = features::import(&sets, &a.out)
+        .with_context(|| format!("importing into {}", a.out.display()))?;
+    println!(
+        "imported {} sets (d = {}) into {} as model {}",
+        meta.sets.len(),
+        meta.dim,
+        a.out.display(),
+        meta.model_id
+    );
     Ok(ExitCode::SUCCESS)
 }
 

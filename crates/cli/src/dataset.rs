@@ -59,6 +59,91 @@ pub enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Write one dataset from episodes of several (same features): `SRC` takes every episode,
+    /// `SRC:0,3,7-9` the listed ones, in that order. Atomic; per-episode fields are kept and
+    /// `meta/vigil_subset.json` says where each episode came from.
+    Merge {
+        /// Sources, each `DIR` or `DIR:EPISODES`.
+        #[arg(required = true)]
+        sources: Vec<String>,
+        /// The dataset to write.
+        #[arg(long)]
+        out: PathBuf,
+        /// Keep only the episodes recorded as successful.
+        #[arg(long)]
+        successful: bool,
+        /// Replace an existing dataset at --out.
+        #[arg(long)]
+        overwrite: bool,
+    },
+}
+
+/// `DIR` or `DIR:0,3,7-9` -> the directory and its episode indices (`None`: all).
+fn parse_source(spec: &str) -> anyhow::Result<(PathBuf, Option<Vec<usize>>)> {
+    let Some((dir, list)) = spec.rsplit_once(':').filter(|(_, l)| {
+        !l.is_empty()
+            && l.chars()
+                .all(|c| c.is_ascii_digit() || c == ',' || c == '-')
+    }) else {
+        return Ok((PathBuf::from(spec), None));
+    };
+    let mut out = Vec::new();
+    for part in list.split(',').filter(|p| !p.is_empty()) {
+        if let Some((a, b)) = part.split_once('-') {
+            let (a, b): (usize, usize) = (a.parse()?, b.parse()?);
+            anyhow::ensure!(a <= b, "{spec}: episode range {part} is empty");
+            out.extend(a..=b);
+        } else {
+            out.push(
+                part.parse()
+                    .with_context(|| format!("{spec}: episode {part:?}"))?,
+            );
+        }
+    }
+    Ok((PathBuf::from(dir), Some(out)))
+}
+
+fn merge(
+    sources: &[String],
+    out: &std::path::Path,
+    successful: bool,
+    overwrite: bool,
+) -> anyhow::Result<ExitCode> {
+    let mut parts = Vec::new();
+    for spec in sources {
+        let (dir, episodes) = parse_source(spec)?;
+        let ds = vigil_data::Dataset::open(&dir)?;
+        let mut episodes = episodes.unwrap_or_else(|| (0..ds.num_episodes()).collect());
+        if successful {
+            episodes.retain(|&i| {
+                ds.episodes()
+                    .get(i)
+                    .is_some_and(|e| e.success == Some(true))
+            });
+        }
+        parts.push((dir, episodes));
+    }
+    let refs: Vec<(&std::path::Path, &[usize])> = parts
+        .iter()
+        .map(|(d, e)| (d.as_path(), e.as_slice()))
+        .collect();
+    let report = vigil_data::subset(
+        &refs,
+        out,
+        ConvertOptions {
+            overwrite,
+            ..ConvertOptions::default()
+        },
+    )
+    .with_context(|| format!("writing {}", out.display()))?;
+    println!(
+        "wrote {} ({} episodes, {} frames from {} sources)",
+        report.output.display(),
+        report.episodes,
+        report.frames,
+        parts.len()
+    );
+    Ok(ExitCode::SUCCESS)
 }
 
 /// Runs a dataset command.
@@ -66,6 +151,12 @@ pub fn run(command: Command) -> anyhow::Result<ExitCode> {
     match command {
         Command::Info { path, json } => info(&path, json),
         Command::Dump { path } => dump(&path),
+        Command::Merge {
+            sources,
+            out,
+            successful,
+            overwrite,
+        } => merge(&sources, &out, successful, overwrite),
         Command::Convert {
             input,
             output,

@@ -45,7 +45,8 @@ struct Cli {
 enum Command {
     /// The most complete end-to-end pipeline so far, on the embedded defaults: collect expert
     /// demonstrations on PushT, validate the dataset, replay it into a GIF, watch the shipped policy
-    /// with STAC, sample the table-domain tasks, try the shipped skills, plan and execute a STAP task.
+    /// with STAC, sample the table-domain tasks, try the shipped skills, plan and execute a STAP task,
+    /// run a Text2Motion instruction, and rank the demonstrations with CUPID.
     Quickstart(quickstart::Args),
     /// Inspect and validate datasets (LeRobot v2.1 layout).
     #[command(subcommand)]

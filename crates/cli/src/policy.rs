@@ -393,7 +393,7 @@ pub fn run_rollout(command: RolloutCommand) -> anyhow::Result<ExitCode> {
         write_sentinel_records(writer.staging_dir(), live, &records)?;
     }
     vigil_policy::rollout::write_rollouts(&mut writer, &rollouts, &opts, args.gif_dir.as_deref())?;
-    write_run_file(writer.staging_dir(), &args, &opts)?;
+    write_run_file(writer.staging_dir(), &args, &opts, &policy)?;
     writer.finish()?;
     let s = EvalSummary::of(&rollouts, &set, start.elapsed().as_secs_f64());
     eprintln!(
@@ -429,7 +429,9 @@ fn write_run_file(
     staging: &std::path::Path,
     args: &RolloutArgs,
     opts: &RolloutOptions,
+    policy: &DiffusionPolicy,
 ) -> anyhow::Result<()> {
+    use vigil_core::OutputGradient as _;
     let line = std::env::args().collect::<Vec<_>>().join(" ");
     crate::util::write_atomic(
         &staging.join("meta/vigil_run.json"),
@@ -437,6 +439,8 @@ fn write_run_file(
             "vigil_version": env!("CARGO_PKG_VERSION"),
             "command": line,
             "policy": args.run.policy,
+            // The policy's fingerprint: `vigil curate featurize` refuses rollouts of another policy.
+            "policy_id": policy.model_id(),
             "episodes": args.run.episodes,
             "seed": args.run.seed,
             "variation": args.run.variation,

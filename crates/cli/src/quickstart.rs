@@ -4,8 +4,8 @@
 //! replay the first episode from the dataset into a GIF, roll out the shipped diffusion policy in and out
 //! of distribution into GIFs, sample a scene for each table-domain task and render one, print where
 //! everything went, try the shipped skill models on fresh table scenes, plan and execute a STAP task,
-//! and run one Text2Motion instruction end to end (the local LLM, then the scripted control). Later
-//! systems (CUPID) extend it.
+//! run one Text2Motion instruction end to end (the local LLM, then the scripted control), and score the
+//! step-1 demonstrations with CUPID against fresh rollouts of the shipped policy.
 
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -42,6 +42,9 @@ pub struct Args {
     /// first use), `scripted` (the symbolic TAMP planner, a control), or both, in that order.
     #[arg(long, value_delimiter = ',', default_value = "llm,scripted")]
     t2m_proposer: Vec<String>,
+    /// Policy rollouts CUPID attributes in step 9 (in distribution, recorded).
+    #[arg(long, default_value_t = 6)]
+    curate_rollouts: usize,
     /// Optionally a VLM beside STAC in step 4 (Sentinel); none by default, as none is reachable here.
     #[command(flatten)]
     vlm: crate::monitor_vlm::VlmArgs,
@@ -59,6 +62,7 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
     try_skills(args)?;
     plan_task(args)?;
     instruct(args)?;
+    curate_demos(args, &demos)?;
     println!(
         "done in {:.1} s. Next: `vigil dataset info {}`",
         started.elapsed().as_secs_f64(),
@@ -71,7 +75,7 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
 fn collect_demos(args: &Args) -> anyhow::Result<PathBuf> {
     let demos = args.out.join("pusht-demos");
     println!(
-        "[1/8] collecting {} PushT demonstrations with the scripted expert (seeds {}..{})",
+        "[1/9] collecting {} PushT demonstrations with the scripted expert (seeds {}..{})",
         args.episodes,
         args.seed,
         args.seed + args.episodes as u64
@@ -103,14 +107,14 @@ fn collect_demos(args: &Args) -> anyhow::Result<PathBuf> {
 
 /// Steps 2 and 3: validate the demonstrations, replay episode 0 from the dataset into a GIF.
 fn validate_and_replay(args: &Args, demos: &Path) -> anyhow::Result<()> {
-    println!("[2/8] validating the dataset");
+    println!("[2/9] validating the dataset");
     let report = vigil_data::validate(demos)?;
     println!("      {report}");
     if !report.is_valid() {
         bail!("the dataset vigil just wrote does not validate");
     }
 
-    println!("[3/8] replaying episode 0 from the dataset (seed + recorded actions) into a GIF");
+    println!("[3/9] replaying episode 0 from the dataset (seed + recorded actions) into a GIF");
     let gif = args.out.join("pusht-episode-000000.gif");
     let replay = vigil_policy::collect::replay_episode_gif(demos, 0, &gif, 256)?;
     println!(
@@ -135,7 +139,7 @@ fn monitor_policy(args: &Args) -> anyhow::Result<()> {
         .with_context(|| format!("{}: config", calibration_path.display()))?;
     let batch = fitted.batch.unwrap_or(128);
     println!(
-        "[4/8] rolling out the diffusion policy in {} ({} episodes per variation, seeds from 100000) with STAC \
+        "[4/9] rolling out the diffusion policy in {} ({} episodes per variation, seeds from 100000) with STAC \
          live: {batch} sampled chunks per inference step, alarm when the cumulative MMD exceeds {:.3} \
          (calibrated on {} successful rollouts, delta {})",
         args.policy.display(),
@@ -224,7 +228,7 @@ fn print_detection_table(
 /// Step 5: a scene for each table-domain task, the first rendered.
 fn sample_table_scenes(args: &Args) -> anyhow::Result<()> {
     println!(
-        "[5/8] sampling a scene for each of the 16 table-domain tasks (STAP, Text2Motion), seed {}",
+        "[5/9] sampling a scene for each of the 16 table-domain tasks (STAP, Text2Motion), seed {}",
         args.seed
     );
     let tasks = vigil_envs::table::tasks::builtin_tasks()?;
@@ -252,7 +256,7 @@ fn sample_table_scenes(args: &Args) -> anyhow::Result<()> {
 /// Step 6: each shipped skill's actor, one try, on fresh feasible scenes, beside a random action.
 fn try_skills(args: &Args) -> anyhow::Result<()> {
     println!(
-        "[6/8] the shipped skill library ({}): each actor's mean action, one try, on {} fresh feasible \
+        "[6/9] the shipped skill library ({}): each actor's mean action, one try, on {} fresh feasible \
          scenes (seed {}; the full evaluation: `vigil skills eval`, results/skills.md)",
         args.skills.display(),
         args.skill_scenes,
@@ -302,7 +306,7 @@ fn plan_task(args: &Args) -> anyhow::Result<()> {
         table,
     };
     println!(
-        "[7/8] STAP: policy CEM (10 x 10,000 candidates) plans {} on scene seed {} with the shipped \
+        "[7/9] STAP: policy CEM (10 x 10,000 candidates) plans {} on scene seed {} with the shipped \
          skills, then the simulator executes the plan (all tasks and methods: `vigil plan eval`, \
          results/stap.md)",
         task.name, args.seed
@@ -351,7 +355,7 @@ fn instruct(args: &Args) -> anyhow::Result<()> {
     };
     let state = vigil_plan::run::sample_instance(&task, args.seed, &table)?;
     println!(
-        "[8/8] Text2Motion: \"{}\" on {} scene seed {}, hybrid planner (shooting, else greedy \
+        "[8/9] Text2Motion: \"{}\" on {} scene seed {}, hybrid planner (shooting, else greedy \
          steps), STAP policy CEM 5 x 1,000 inside (all tasks and planners: `vigil instruct --task all`, \
          results/text2motion.md)",
         task.instruction.as_deref().unwrap_or(""),
@@ -450,4 +454,123 @@ fn print_episode(
         gif.display()
     );
     Ok(vigil_monitor::EpisodeScores::new(!r.success, cumulative))
+}
+
+/// Step 9: CUPID on the step-1 demonstrations: record rollouts of the shipped policy, featurise both
+/// (a small projection and few draws, so it takes seconds), score by performance influence and write
+/// the filtered dataset.
+fn curate_demos(args: &Args, demos: &Path) -> anyhow::Result<()> {
+    use vigil_curate::{
+        FeaturizeConfig, ProjectorConfig, ProjectorKind, ScoreConfig, Shard, Sources,
+    };
+    let (dim, draws) = (512, 8);
+    println!(
+        "[9/9] CUPID: {} recorded rollouts of {} (seeds from 200000) attribute their successes and \
+         failures to the step-1 demonstrations (TRAK features: SRHT to d = {dim}, {draws} draws; the \
+         thesis's d = 4000 and 64 draws are `vigil curate featurize`'s defaults)",
+        args.curate_rollouts,
+        args.policy.display()
+    );
+    let policy = vigil_policy::diffusion::DiffusionPolicy::load(&args.policy)
+        .with_context(|| format!("loading the shipped policy {}", args.policy.display()))?;
+    let opts = vigil_policy::rollout::RolloutOptions::default();
+    let set = vigil_policy::episodes::EpisodeSet {
+        episodes: args.curate_rollouts,
+        first_seed: 200_000,
+        env: vigil_envs::pusht::PushTConfig::default(),
+        options: opts.clone(),
+    };
+    let rollouts_dir = args.out.join("curate/rollouts");
+    let mut writer = vigil_policy::rollout::create_rollout_dataset(
+        &rollouts_dir,
+        &policy,
+        &set.env,
+        &opts,
+        vigil_data::WriteOptions {
+            overwrite: true,
+            ..vigil_data::WriteOptions::default()
+        },
+    )?;
+    let rollouts: Vec<_> = crate::policy::run_monitored(&policy, &set, None, "rolling out", None)?
+        .into_iter()
+        .map(|(r, _)| r)
+        .collect();
+    vigil_policy::rollout::write_rollouts(&mut writer, &rollouts, &opts, None)?;
+    writer.finish()?;
+    let successes = rollouts.iter().filter(|r| r.success).count();
+    let features = args.out.join("curate/features");
+    let _ = std::fs::remove_dir_all(&features);
+    let started = Instant::now();
+    let config = FeaturizeConfig {
+        projector: ProjectorConfig {
+            kind: ProjectorKind::Srht,
+            dim,
+            seed: 0,
+        },
+        draws,
+        ..FeaturizeConfig::default()
+    };
+    let sources = Sources {
+        train: demos.to_path_buf(),
+        holdout: None,
+        rollouts: Some(rollouts_dir.clone()),
+    };
+    let meta = vigil_curate::featurize(
+        &policy,
+        &sources,
+        &config,
+        &features,
+        Shard::default(),
+        |_| {},
+    )?;
+    let samples: usize = meta.sets.iter().map(|s| s.rows).sum();
+    // A small ridge: with d = 512 and few demonstrations X^T X can be singular.
+    let lambda = 1e-3;
+    let scores = vigil_curate::curate::score_features(&features, lambda, &ScoreConfig::default())?;
+    println!(
+        "      {successes} of {} rollouts succeeded; {samples} samples featurised in {:.1} s; \
+         performance influence (lambda {lambda}), most helpful first:",
+        rollouts.len(),
+        started.elapsed().as_secs_f64()
+    );
+    let mut ranked: Vec<_> = scores.demos.iter().collect();
+    ranked.sort_by(|a, b| b.score.total_cmp(&a.score));
+    for d in &ranked {
+        println!(
+            "        demonstration {:>2}  {:+.3e}",
+            d.episode_index, d.score
+        );
+    }
+    if successes == 0 || successes == rollouts.len() {
+        println!(
+            "      (every rollout {}: R is the same sign everywhere, so the scores rank by action influence alone)",
+            if successes == 0 {
+                "failed"
+            } else {
+                "succeeded"
+            }
+        );
+    }
+    let k = (ranked.len() / 4).max(1);
+    if ranked.len() > k {
+        let filtered = args.out.join("curate/demos-filtered");
+        let report = vigil_curate::curate::write_curated(
+            &scores,
+            &meta.layout,
+            vigil_curate::curate::Curation::Filter(k),
+            &filtered,
+            vigil_data::ConvertOptions {
+                overwrite: true,
+                ..vigil_data::ConvertOptions::default()
+            },
+        )?;
+        println!(
+            "      filter-{k} wrote {} ({} episodes; removed {:?}); retrain on it with `vigil train pusht-dp --data {}`",
+            report.output.display(),
+            report.episodes,
+            report.removed,
+            report.output.display()
+        );
+    }
+    Ok(())
 }

@@ -370,7 +370,8 @@ fn collect_and_expert_run_the_same_episodes() {
 
 /// Issue 13: `rollout`, `collect`, `eval` and `expert` write what the binary before the move wrote
 /// (`crates/policy/tests/fixtures`, commands in its README), byte for byte. Skipped, only in
-/// `meta/vigil_run.json`: the command line and the version; in the `--json` outputs: `seconds`.
+/// `meta/vigil_run.json`: the command line, the version and (added since) the policy's fingerprint
+/// `policy_id`; in the `--json` outputs: `seconds`.
 #[test]
 fn issue_13_outputs_are_byte_identical_to_v0() {
     use sha2::Digest as _;
@@ -515,6 +516,8 @@ fn issue_13_outputs_are_byte_identical_to_v0() {
             serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap();
         let map = v.as_object_mut().unwrap();
         assert!(map.remove("command").is_some() && map.remove("vigil_version").is_some());
+        // Added after v0 (issue 17): the policy's fingerprint in rollout runs.
+        map.remove("policy_id");
         v
     };
     for (name, v0) in [

@@ -121,6 +121,9 @@ pub struct SetRef {
     pub content_id: String,
     /// Its episodes.
     pub episodes: usize,
+    /// Imported features (checked by episode count, not by sample fingerprint).
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub external: bool,
 }
 
 /// Scores the demonstrations of a features directory.
@@ -136,6 +139,7 @@ pub fn score_features(dir: &Path, lambda: f64, config: &ScoreConfig) -> Result<S
             dataset: s.dataset.clone(),
             content_id: s.content_id.clone(),
             episodes: s.episodes.len(),
+            external: s.external,
         })
     };
     Ok(ScoresFile {
@@ -210,6 +214,18 @@ pub fn write_curated(
     options: vigil_data::ConvertOptions,
 ) -> Result<CurationReport> {
     let check = |r: &SetRef, kind: SetKind| -> Result<()> {
+        if r.external {
+            let n = vigil_data::Dataset::open(&r.dataset)?.num_episodes();
+            if n != r.episodes {
+                return Err(CurateError::Mismatch {
+                    path: r.dataset.clone(),
+                    field: "episodes".into(),
+                    found: n.to_string(),
+                    expected: format!("{} (the imported {} features)", r.episodes, kind.name()),
+                });
+            }
+            return Ok(());
+        }
         let s = features::demo_samples(&r.dataset, kind, layout)?;
         if s.meta.content_id != r.content_id {
             return Err(CurateError::Mismatch {

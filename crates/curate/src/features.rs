@@ -89,6 +89,10 @@ pub struct SetMeta {
     pub rows: usize,
     /// Its episodes, in dataset order.
     pub episodes: Vec<EpisodeRows>,
+    /// Features computed elsewhere and imported ([`import`]): `content_id` is then the features'
+    /// own fingerprint, and a curation step checks the dataset's episode count instead.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub external: bool,
 }
 
 impl SetMeta {
@@ -177,6 +181,7 @@ pub fn demo_samples(dir: &Path, kind: SetKind, layout: &SampleLayout) -> Result<
         content_id: String::new(),
         rows: 0,
         episodes: Vec::new(),
+        external: false,
     };
     let (mut windows, mut chunks) = (Vec::new(), Vec::new());
     for em in ds.episodes() {
@@ -233,6 +238,7 @@ pub fn rollout_samples(dir: &Path, layout: &SampleLayout) -> Result<Samples> {
         content_id: String::new(),
         rows: 0,
         episodes: Vec::new(),
+        external: false,
     };
     let (mut windows, mut chunks) = (Vec::new(), Vec::new());
     for em in ds.episodes() {
@@ -267,6 +273,44 @@ pub fn rollout_samples(dir: &Path, layout: &SampleLayout) -> Result<Samples> {
         windows,
         chunks,
     })
+}
+
+/// The fingerprint a rollout run recorded for its policy (`meta/vigil_run.json`, field `policy_id`,
+/// written by `vigil rollout`), if any.
+///
+/// # Errors
+/// [`CurateError::Invalid`] for a run file that is not JSON.
+pub fn recorded_policy_id(dir: &Path) -> Result<Option<String>> {
+    let path = dir.join("meta/vigil_run.json");
+    let Ok(text) = std::fs::read_to_string(&path) else {
+        return Ok(None);
+    };
+    let run: serde_json::Value = serde_json::from_str(&text).map_err(|e| CurateError::Invalid {
+        path: path.clone(),
+        field: "json".into(),
+        value: e.to_string(),
+        reason: "the rollout run file is not JSON".into(),
+    })?;
+    Ok(run
+        .get("policy_id")
+        .and_then(|v| v.as_str())
+        .map(str::to_owned))
+}
+
+/// Rollouts recorded by another policy than the one featurising are refused (their actions were not
+/// this policy's); rollouts without a recorded fingerprint (other tools) are taken as they are.
+fn check_rollout_policy(dir: &Path, model_id: &str) -> Result<()> {
+    match recorded_policy_id(dir)? {
+        Some(id) if id != model_id => Err(CurateError::Mismatch {
+            path: dir.join("meta/vigil_run.json"),
+            field: "policy_id".into(),
+            found: id,
+            expected: format!(
+                "{model_id} (the policy being featurised): these rollouts are another policy's"
+            ),
+        }),
+        _ => Ok(()),
+    }
 }
 
 fn check_width(ep: &vigil_data::Episode, column: &str, len: usize, width: usize) -> Result<()> {
@@ -422,6 +466,7 @@ pub fn featurize(
         samples.push(demo_samples(h, SetKind::Holdout, &layout)?);
     }
     if let Some(r) = &sources.rollouts {
+        check_rollout_policy(r, &model.model_id())?;
         samples.push(rollout_samples(r, &layout)?);
     }
     let meta = FeaturesMeta {
@@ -656,4 +701,159 @@ pub fn read_set(dir: &Path, meta: &FeaturesMeta, kind: SetKind) -> Result<Matrix
         out.data[r0 * meta.dim..(r0 + want) * meta.dim].copy_from_slice(&m.data);
     }
     Ok(out)
+}
+
+/// One set of externally computed features to [`import`].
+#[derive(Debug, Clone)]
+pub struct ImportSet {
+    /// Which set.
+    pub kind: SetKind,
+    /// `[rows, d]` float32 (or float64) `.npy` features, one row per sample.
+    pub features: PathBuf,
+    /// A JSON list with one object per episode, in row order: `episode_index`, `rows` and, for
+    /// rollouts, `success` (optionally `quality`).
+    pub episodes: PathBuf,
+    /// The dataset the rows come from (what filter-k / select-k copy episodes of).
+    pub dataset: PathBuf,
+}
+
+/// Imports features computed elsewhere (for instance by a PyTorch user's own TRAK featuriser) into a
+/// features directory that [`crate::curate::score_features`] scores like vigil's own. The model is
+/// identified by the features' fingerprint (`external:<sha256>`).
+///
+/// # Errors
+/// [`CurateError::Invalid`] naming the file when rows do not add up, a rollout lacks its success,
+/// dimensions differ between sets, or a value is not finite; I/O errors.
+pub fn import(sets: &[ImportSet], out: &Path) -> Result<FeaturesMeta> {
+    let chunk_rows = FeaturizeConfig::default().chunk_rows;
+    let mut metas = Vec::new();
+    let mut matrices = Vec::new();
+    let mut all = sha2::Sha256::new();
+    let mut dim = None;
+    for set in sets {
+        let m = npy::read(&set.features)?;
+        if let Some(d) = dim.filter(|&d| d != m.cols) {
+            return Err(CurateError::Invalid {
+                path: set.features.clone(),
+                field: "columns".into(),
+                value: m.cols.to_string(),
+                reason: format!("the other sets have {d}"),
+            });
+        }
+        dim = Some(m.cols);
+        if let Some((i, v)) = m.data.iter().enumerate().find(|(_, v)| !v.is_finite()) {
+            return Err(CurateError::Invalid {
+                path: set.features.clone(),
+                field: format!("row {}", i / m.cols.max(1)),
+                value: v.to_string(),
+                reason: "features must be finite".into(),
+            });
+        }
+        let text = std::fs::read_to_string(&set.episodes)
+            .map_err(|e| CurateError::io(&set.episodes, e))?;
+        #[derive(Deserialize)]
+        struct Ep {
+            episode_index: usize,
+            rows: usize,
+            #[serde(default)]
+            success: Option<bool>,
+            #[serde(default)]
+            quality: Option<String>,
+        }
+        let eps: Vec<Ep> = serde_json::from_str(&text).map_err(|e| CurateError::Invalid {
+            path: set.episodes.clone(),
+            field: format!("line {}", e.line()),
+            value: e.to_string(),
+            reason: "expected a list of {episode_index, rows, success?, quality?}".into(),
+        })?;
+        let mut meta = SetMeta {
+            kind: set.kind,
+            dataset: set.dataset.clone(),
+            content_id: String::new(),
+            rows: 0,
+            episodes: Vec::new(),
+            external: true,
+        };
+        for e in eps {
+            if set.kind == SetKind::Rollouts && e.success.is_none() {
+                return Err(CurateError::Invalid {
+                    path: set.episodes.clone(),
+                    field: format!("episode {} success", e.episode_index),
+                    value: "absent".into(),
+                    reason: "rollouts need their outcome (R = +1 / -1)".into(),
+                });
+            }
+            meta.episodes.push(EpisodeRows {
+                episode_index: e.episode_index,
+                first_row: meta.rows,
+                rows: e.rows,
+                success: e.success,
+                quality: e.quality,
+            });
+            meta.rows += e.rows;
+        }
+        if meta.rows != m.rows {
+            return Err(CurateError::Invalid {
+                path: set.episodes.clone(),
+                field: "rows".into(),
+                value: meta.rows.to_string(),
+                reason: format!("{} has {} rows", set.features.display(), m.rows),
+            });
+        }
+        let mut h = sha2::Sha256::new();
+        for v in &m.data {
+            h.update(v.to_le_bytes());
+        }
+        let id = hex(&h.finalize());
+        all.update(id.as_bytes());
+        meta.content_id = id;
+        metas.push(meta);
+        matrices.push(m);
+    }
+    if !metas.iter().any(|m| m.kind == SetKind::Train) {
+        return Err(CurateError::Argument {
+            name: "sets".into(),
+            value: format!("{}", metas.len()),
+            reason: "an import needs the training set".into(),
+        });
+    }
+    let meta = FeaturesMeta {
+        format: FORMAT,
+        model_id: format!("external:{}", hex(&all.finalize())),
+        num_params: 0,
+        dim: dim.unwrap_or(0),
+        layout: SampleLayout {
+            obs_key: String::new(),
+            action_key: String::new(),
+            obs_dim: 0,
+            action_dim: 0,
+            n_obs_steps: 0,
+            horizon: 0,
+            n_action_steps: 0,
+        },
+        config: FeaturizeConfig {
+            chunk_rows,
+            ..FeaturizeConfig::default()
+        },
+        sets: metas,
+    };
+    std::fs::create_dir_all(out).map_err(|e| CurateError::io(out, e))?;
+    for (set, m) in meta.sets.iter().zip(&matrices) {
+        let dir = out.join(set.kind.name());
+        std::fs::create_dir_all(&dir).map_err(|e| CurateError::io(&dir, e))?;
+        for c in 0..set.chunks(chunk_rows) {
+            let r0 = c * chunk_rows;
+            let r1 = (r0 + chunk_rows).min(set.rows);
+            let block = Matrix {
+                rows: r1 - r0,
+                cols: m.cols,
+                data: m.data[r0 * m.cols..r1 * m.cols].to_vec(),
+            };
+            npy::write(&chunk_path(out, set.kind, c), &block)?;
+        }
+    }
+    let path = out.join(META_FILE);
+    let text = serde_json::to_vec_pretty(&meta).expect("metadata serialises");
+    vigil_core::fs::write_atomic(&path, &text).map_err(|e| CurateError::io(&path, e))?;
+    Ok(meta)
 }

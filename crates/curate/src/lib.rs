@@ -20,9 +20,10 @@
 //!    `lambda`), [`curate::ScoresFile`] (what `vigil curate score --out` writes), and
 //!    [`curate::write_curated`] (checks the dataset is the one featurised).
 //!
-//! [`npy`] reads and writes the float32 `.npy` matrices (what numpy users bring and take).
+//! [`mod@bench`] times featurisation against traker (`vigil bench curate`); [`npy`] reads and writes the float32 `.npy` matrices (what numpy users bring and take).
 #![warn(missing_docs)]
 
+pub mod bench;
 pub mod curate;
 mod error;
 pub mod features;

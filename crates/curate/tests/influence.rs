@@ -485,3 +485,85 @@ fn curation_writes_the_kept_and_selected_episodes_and_checks_its_inputs() -> Res
     );
     Ok(())
 }
+
+#[test]
+fn imported_features_score_like_vigils_own() -> Result<()> {
+    let fx = fixture()?;
+    let m = model();
+    let out = fx.root.join("features");
+    let sources = Sources {
+        train: fx.train.clone(),
+        holdout: None,
+        rollouts: Some(fx.rollouts.clone()),
+    };
+    let meta = vigil_curate::featurize(
+        &m,
+        &sources,
+        &identity_config(),
+        &out,
+        Shard::default(),
+        |_| {},
+    )?;
+    // Write each set as one .npy and its episodes as JSON, as a user of another featuriser would.
+    let mut sets = Vec::new();
+    for kind in [SetKind::Train, SetKind::Rollouts] {
+        let x = features::read_set(&out, &meta, kind)?;
+        let f = fx.root.join(format!("{}.npy", kind.name()));
+        vigil_curate::npy::write(&f, &x)?;
+        let eps: Vec<serde_json::Value> = meta
+            .set(kind)
+            .unwrap()
+            .episodes
+            .iter()
+            .map(|e| serde_json::json!({"episode_index": e.episode_index, "rows": e.rows, "success": e.success}))
+            .collect();
+        let e = fx.root.join(format!("{}.json", kind.name()));
+        std::fs::write(&e, serde_json::to_string(&eps)?)?;
+        sets.push(features::ImportSet {
+            kind,
+            features: f,
+            episodes: e,
+            dataset: if kind == SetKind::Train {
+                fx.train.clone()
+            } else {
+                std::path::PathBuf::new()
+            },
+        });
+    }
+    let imported = fx.root.join("imported");
+    let im = features::import(&sets, &imported)?;
+    assert!(im.model_id.starts_with("external:"));
+    let a = vigil_curate::curate::score_features(&out, 0.1, &ScoreConfig::default())?;
+    let b = vigil_curate::curate::score_features(&imported, 0.1, &ScoreConfig::default())?;
+    let sa: Vec<f64> = a.demos.iter().map(|d| d.score).collect();
+    let sb: Vec<f64> = b.demos.iter().map(|d| d.score).collect();
+    assert_eq!(sa, sb);
+    // Filter-k on imported features checks the dataset by its episode count.
+    let report = vigil_curate::curate::write_curated(
+        &b,
+        &im.layout,
+        vigil_curate::curate::Curation::Filter(1),
+        &fx.root.join("f"),
+        vigil_data::ConvertOptions::default(),
+    )?;
+    assert_eq!(report.episodes, 5);
+    let mut wrong = b.clone();
+    wrong.train.dataset = fx.holdout.clone();
+    let err = vigil_curate::curate::write_curated(
+        &wrong,
+        &im.layout,
+        vigil_curate::curate::Curation::Filter(1),
+        &fx.root.join("g"),
+        vigil_data::ConvertOptions::default(),
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(err.contains("episodes"), "{err}");
+    // Rows that do not add up are refused, naming the file.
+    std::fs::write(&sets[0].episodes, r#"[{"episode_index": 0, "rows": 3}]"#)?;
+    let err = features::import(&sets, &fx.root.join("bad"))
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("train.json") && err.contains("rows"), "{err}");
+    Ok(())
+}

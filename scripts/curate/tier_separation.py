@@ -1,0 +1,36 @@
+#!/usr/bin/env python3
+"""How each CUPID method's scores order the expert's quality tiers (scripts/curate/mixed_quality.sh):
+per method and set, the mean score rank of each tier (0 = lowest, 1 = highest) and the AUROC of the
+score for telling high-tier from low-tier demonstrations (1 = every high above every low, 0.5 =
+chance). Prints one JSON object.
+"""
+import json
+import sys
+from pathlib import Path
+
+out = Path(sys.argv[1])
+result = {"dir": str(out), "methods": {}}
+for f in sorted(out.glob("scores-*.json")):
+    s = json.loads(f.read_text())
+    name = f.stem[len("scores-"):]
+    per_set = {}
+    for set_name in ("train", "holdout"):
+        demos = [d for d in s["demos"] if d["set"] == set_name]
+        if not demos:
+            continue
+        order = sorted(demos, key=lambda d: d["score"])
+        rank = {id(d): i / max(1, len(order) - 1) for i, d in enumerate(order)}
+        tiers = {}
+        for d in demos:
+            tiers.setdefault(d.get("quality") or "unknown", []).append(rank[id(d)])
+        hi = [d["score"] for d in demos if d.get("quality") == "high"]
+        lo = [d["score"] for d in demos if d.get("quality") == "low"]
+        pairs = [(a > b) + 0.5 * (a == b) for a in hi for b in lo]
+        per_set[set_name] = {
+            "demos": len(demos),
+            "mean_rank_by_tier": {k: sum(v) / len(v) for k, v in sorted(tiers.items())},
+            "count_by_tier": {k: len(v) for k, v in sorted(tiers.items())},
+            "auroc_high_vs_low": sum(pairs) / len(pairs) if pairs else None,
+        }
+    result["methods"][name] = {"rollouts": s["rollouts"], "successes": s["successes"], **per_set}
+print(json.dumps(result, indent=1))
