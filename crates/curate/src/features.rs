@@ -717,6 +717,17 @@ pub struct ImportSet {
     pub dataset: PathBuf,
 }
 
+/// One line of an import's episode list.
+#[derive(Deserialize)]
+struct ImportEpisode {
+    episode_index: usize,
+    rows: usize,
+    #[serde(default)]
+    success: Option<bool>,
+    #[serde(default)]
+    quality: Option<String>,
+}
+
 /// Imports features computed elsewhere (for instance by a PyTorch user's own TRAK featuriser) into a
 /// features directory that [`crate::curate::score_features`] scores like vigil's own. The model is
 /// identified by the features' fingerprint (`external:<sha256>`).
@@ -751,16 +762,7 @@ pub fn import(sets: &[ImportSet], out: &Path) -> Result<FeaturesMeta> {
         }
         let text = std::fs::read_to_string(&set.episodes)
             .map_err(|e| CurateError::io(&set.episodes, e))?;
-        #[derive(Deserialize)]
-        struct Ep {
-            episode_index: usize,
-            rows: usize,
-            #[serde(default)]
-            success: Option<bool>,
-            #[serde(default)]
-            quality: Option<String>,
-        }
-        let eps: Vec<Ep> = serde_json::from_str(&text).map_err(|e| CurateError::Invalid {
+        let eps: Vec<ImportEpisode> = serde_json::from_str(&text).map_err(|e| CurateError::Invalid {
             path: set.episodes.clone(),
             field: format!("line {}", e.line()),
             value: e.to_string(),
