@@ -72,30 +72,30 @@ pub fn bench_featurize(model: &dyn OutputGradient, options: &BenchOptions) -> Re
     let windows: Vec<f32> = (0..n * wl).map(|_| rng.random_range(0.0..512.0)).collect();
     let chunks: Vec<f32> = (0..n * cl).map(|_| rng.random_range(0.0..512.0)).collect();
     let steps = model.diffusion_steps();
-    let model_err = |i: usize| {
-        move |source| CurateError::Model {
-            set: "bench".into(),
-            episode: 0,
-            sample: i,
-            source,
-        }
+    // Sample i's output gradient into g.
+    let gradient = |i: usize, g: &mut [f32]| -> Result<()> {
+        let (ts, noise) =
+            features::draws(options.seed, SetKind::Train, i, options.draws, steps, cl);
+        let (w, c) = (
+            &windows[i * wl..(i + 1) * wl],
+            &chunks[i * cl..(i + 1) * cl],
+        );
+        model
+            .output_gradient(w, c, &ts, &noise, g)
+            .map(|_| ())
+            .map_err(|source| CurateError::Model {
+                set: "bench".into(),
+                episode: 0,
+                sample: i,
+                source,
+            })
     };
     let (mut grad_ms, mut proj_ms) = (Vec::new(), Vec::new());
     let mut grad = vec![0f32; p];
     let mut out = vec![0f32; d];
     for i in 0..n {
-        let (ts, noise) =
-            features::draws(options.seed, SetKind::Train, i, options.draws, steps, cl);
         let t0 = Instant::now();
-        model
-            .output_gradient(
-                &windows[i * wl..(i + 1) * wl],
-                &chunks[i * cl..(i + 1) * cl],
-                &ts,
-                &noise,
-                &mut grad,
-            )
-            .map_err(model_err(i))?;
+        gradient(i, &mut grad)?;
         let t1 = Instant::now();
         projector.project(&grad, 1, &mut out);
         let t2 = Instant::now();
@@ -109,18 +109,8 @@ pub fn bench_featurize(model: &dyn OutputGradient, options: &BenchOptions) -> Re
         .par_chunks_mut(d)
         .enumerate()
         .try_for_each(|(i, o)| -> Result<()> {
-            let (ts, noise) =
-                features::draws(options.seed, SetKind::Train, i, options.draws, steps, cl);
             let mut g = vec![0f32; p];
-            model
-                .output_gradient(
-                    &windows[i * wl..(i + 1) * wl],
-                    &chunks[i * cl..(i + 1) * cl],
-                    &ts,
-                    &noise,
-                    &mut g,
-                )
-                .map_err(model_err(i))?;
+            gradient(i, &mut g)?;
             projector.project(&g, 1, o);
             Ok(())
         })?;

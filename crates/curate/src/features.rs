@@ -762,12 +762,13 @@ pub fn import(sets: &[ImportSet], out: &Path) -> Result<FeaturesMeta> {
         }
         let text = std::fs::read_to_string(&set.episodes)
             .map_err(|e| CurateError::io(&set.episodes, e))?;
-        let eps: Vec<ImportEpisode> = serde_json::from_str(&text).map_err(|e| CurateError::Invalid {
-            path: set.episodes.clone(),
-            field: format!("line {}", e.line()),
-            value: e.to_string(),
-            reason: "expected a list of {episode_index, rows, success?, quality?}".into(),
-        })?;
+        let eps: Vec<ImportEpisode> =
+            serde_json::from_str(&text).map_err(|e| CurateError::Invalid {
+                path: set.episodes.clone(),
+                field: format!("line {}", e.line()),
+                value: e.to_string(),
+                reason: "expected a list of {episode_index, rows, success?, quality?}".into(),
+            })?;
         let mut meta = SetMeta {
             kind: set.kind,
             dataset: set.dataset.clone(),

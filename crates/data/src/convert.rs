@@ -86,29 +86,7 @@ pub fn convert(
     let input = input.as_ref();
     let output = output.as_ref();
     let dataset = Dataset::open(input)?;
-    let info = dataset.info();
-    let info_path = input.join(INFO_PATH);
-    let mut spec = DatasetSpec::new(
-        info.fps,
-        info.robot_type
-            .clone()
-            .unwrap_or_else(|| "unknown".to_owned()),
-    );
-    spec.chunks_size = DEFAULT_CHUNKS_SIZE;
-    for (name, feature) in &info.features {
-        if DEFAULT_FEATURES.contains(&name.as_str()) {
-            continue;
-        }
-        if matches!(feature.dtype, DType::Video | DType::Other(_)) {
-            return Err(DataError::Invalid {
-                path: info_path,
-                field: format!("key `features.{name}.dtype`"),
-                value: feature.dtype.to_string(),
-                reason: "vigil converts float32/float64/int64/bool/string/image features only (it reads no videos)".to_owned(),
-            });
-        }
-        spec.features.insert(name.clone(), feature.clone());
-    }
+    let spec = spec_of(&dataset, &input.join(INFO_PATH))?;
 
     let mut writer = if options.resume && staging_dir(output)?.is_dir() {
         let writer = DatasetWriter::resume(output)?;
@@ -154,6 +132,37 @@ pub fn convert(
         frames,
         dropped_columns,
     })
+}
+
+/// The spec a copy of `dataset` is written with: its fps, robot type and features (the default columns
+/// left to the writer), in vigil's chunking.
+///
+/// # Errors
+/// [`DataError::Invalid`] (naming `info_path`) for a video feature or one of a dtype vigil cannot write.
+fn spec_of(dataset: &Dataset, info_path: &Path) -> Result<DatasetSpec> {
+    let info = dataset.info();
+    let mut spec = DatasetSpec::new(
+        info.fps,
+        info.robot_type
+            .clone()
+            .unwrap_or_else(|| "unknown".to_owned()),
+    );
+    spec.chunks_size = DEFAULT_CHUNKS_SIZE;
+    for (name, feature) in &info.features {
+        if DEFAULT_FEATURES.contains(&name.as_str()) {
+            continue;
+        }
+        if matches!(feature.dtype, DType::Video | DType::Other(_)) {
+            return Err(DataError::Invalid {
+                path: info_path.to_owned(),
+                field: format!("key `features.{name}.dtype`"),
+                value: feature.dtype.to_string(),
+                reason: "vigil converts float32/float64/int64/bool/string/image features only (it reads no videos)".to_owned(),
+            });
+        }
+        spec.features.insert(name.clone(), feature.clone());
+    }
+    Ok(spec)
 }
 
 /// Adds episode `index` of `dataset` to `writer`: its values, task, success and other per-episode
@@ -221,18 +230,7 @@ pub fn subset(
         .map(|(dir, _)| Dataset::open(dir))
         .collect::<Result<_>>()?;
     let info = datasets[0].info();
-    let mut spec = DatasetSpec::new(
-        info.fps,
-        info.robot_type
-            .clone()
-            .unwrap_or_else(|| "unknown".to_owned()),
-    );
-    spec.chunks_size = DEFAULT_CHUNKS_SIZE;
-    for (name, feature) in &info.features {
-        if !DEFAULT_FEATURES.contains(&name.as_str()) {
-            spec.features.insert(name.clone(), feature.clone());
-        }
-    }
+    let spec = spec_of(&datasets[0], &first_dir.join(INFO_PATH))?;
     let mut sources = Vec::new();
     for ((dir, indices), ds) in parts.iter().zip(&datasets) {
         if ds.info().features != info.features {
