@@ -1,0 +1,62 @@
+#!/usr/bin/env bash
+# Experiment 1's curves (issue 17): policies retrained on curated data vs the number of demonstrations
+# kept, per method. Needs a finished `scripts/curate/mixed_quality.sh` directory (its scores-*.json).
+# Each point: filter-k (or select-k) -> train (STEPS, DOWN_DIMS, seed s) -> 200 evaluation episodes.
+# Every output is skipped when it exists, and training resumes inside a point, so the script can be
+# stopped and restarted at any time (or run point by point on several machines with POINTS=i/n).
+# Usage: OUT=target/cupid-mq-30k bash scripts/curate/curves.sh   (env: METHODS, FILTER_KS, SELECT_KS,
+#        SEEDS, STEPS, DOWN_DIMS, POINTS; writes $OUT/curves.json with every finished point)
+set -euo pipefail
+root="$(cd "$(dirname "${BASH_SOURCE[0]}")/../.." && pwd)"
+vigil="${VIGIL:-$root/target/release/vigil}"
+out="${OUT:?set OUT to a mixed_quality.sh directory}"
+methods="${METHODS:-cupid cupid-quality quality random oracle}"
+filter_ks="${FILTER_KS:-10 20 30}"
+select_ks="${SELECT_KS:-5 10 20}"
+seeds="${SEEDS:-0 1 2}"
+steps="${STEPS:-30000}"
+dims="${DOWN_DIMS:-32,64,128}"
+points="${POINTS:-0/1}"
+shard="${points%/*}"; nshard="${points#*/}"
+cd "$out"
+mkdir -p curated policies evals
+log() { printf '[%s] %s\n' "$(date +%T)" "$*" >&2; }
+i=0
+for mode in filter select; do
+    ks="$filter_ks"; [ "$mode" = select ] && ks="$select_ks"
+    for method in $methods; do
+        for k in $ks; do
+            data="curated/$mode-$method-k$k"
+            [ -d "$data" ] || "$vigil" curate "$mode" --scores "scores-$method.json" --k "$k" --out "$data" >/dev/null
+            for s in $seeds; do
+                name="$mode-$method-k$k-s$s"
+                if [ $((i % nshard)) -eq "$shard" ] && [ ! -f "evals/$name.json" ]; then
+                    log "$name: training ($steps steps)"
+                    "$vigil" train pusht-dp --data "$data" --out "policies/$name" --steps "$steps" \
+                        --down-dims "$dims" --lr 3e-4 --seed "$s" >/dev/null
+                    "$vigil" eval pusht --policy "policies/$name" --episodes 200 --seed 300000 --json \
+                        > "evals/$name.json.tmp"
+                    mv "evals/$name.json.tmp" "evals/$name.json"
+                fi
+                i=$((i + 1))
+            done
+        done
+    done
+done
+python3 - <<'PY'
+import json, math, pathlib
+rows = []
+for f in sorted(pathlib.Path("evals").glob("*.json")):
+    e = json.loads(f.read_text())
+    mode, rest = f.stem.split("-", 1)
+    method, k, seed = rest.rsplit("-", 2)
+    n, s = e["episodes"], e["successes"]
+    p = s / n
+    z = 1.96
+    c = (p + z * z / (2 * n)) / (1 + z * z / n)
+    h = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+    rows.append({"mode": mode, "method": method, "k": int(k[1:]), "seed": int(seed[1:]),
+                 "success": p, "wilson95": [c - h, c + h], "episodes": n})
+json.dump({"points": rows}, open("curves.json", "w"), indent=1)
+print(f"{len(rows)} points in curves.json")
+PY
