@@ -299,15 +299,34 @@ def run_check(path):
             tensors[k] = f.get_tensor(k)
     model = model_from_metadata(meta).float().eval()
     inputs = {k: tensors.pop(k) for k in ("input.sample", "input.timesteps", "input.global_cond", "expected.output")}
+    # Optional: the gradient of sum(output * input.grad_out) with respect to every parameter.
+    grad_out = tensors.pop("input.grad_out", None)
+    expected_grads = {k[len("expected.grad."):]: tensors.pop(k) for k in list(tensors) if k.startswith("expected.grad.")}
     state = {k: v.float() for k, v in tensors.items()}
     model.load_state_dict(state, strict=True)
+    args = (inputs["input.sample"].float(), inputs["input.timesteps"].float(), inputs["input.global_cond"].float())
     with torch.inference_mode():
-        out = model(inputs["input.sample"].float(), inputs["input.timesteps"].float(), inputs["input.global_cond"].float())
+        out = model(*args)
     exp = inputs["expected.output"].float()
     if out.shape != exp.shape:
         raise ValueError(f"output shape {tuple(out.shape)} != expected.output {tuple(exp.shape)}")
-    return {"max_abs_diff": float((out - exp).abs().max()), "max_abs": float(exp.abs().max()),
-            "file": path, "shape": list(exp.shape)}
+    result = {"max_abs_diff": float((out - exp).abs().max()), "max_abs": float(exp.abs().max()),
+              "file": path, "shape": list(exp.shape)}
+    if grad_out is not None:
+        model.zero_grad()
+        (model(*args) * grad_out.float()).sum().backward()
+        worst, worst_name = 0.0, None
+        for name, p in model.named_parameters():
+            if name not in expected_grads:
+                raise KeyError(f"{path}: no expected.grad.{name}")
+            e = expected_grads[name].float()
+            rel = float((p.grad - e).abs().max()) / max(float(e.abs().max()), 1e-12)
+            if rel >= worst:
+                worst, worst_name = rel, name
+        result["grad_worst_rel_diff"] = worst
+        result["grad_worst_param"] = worst_name
+        result["grad_params"] = len(expected_grads)
+    return result
 
 
 def write_check_file(path, model, meta, batch, horizon, gen):

@@ -10,15 +10,19 @@
 //! - [`optim::AdamW`], [`optim::CosineSchedule`], [`optim::Ema`]: training utilities whose state is
 //!   plain data, so that checkpoints resume exactly.
 //! - [`normalizer::RangeNormalizer`]: per-dimension affine maps to `[-1, 1]`, fitted on data.
-//! - [`ops`]: the channels-last kernels (im2col convolutions, GroupNorm, Mish) they are built from.
+//! - [`ops`]: the channels-last kernels (im2col convolutions, GroupNorm, Mish) they are built from;
+//!   [`fused`]: the U-Net's `GroupNorm -> Mish -> FiLM` in one vectorised pass, forward and backward.
+//! - [`peak::fma_peak`]: the CPU's measured FMA peak, what benchmarks compare their GFLOP/s with.
 
 use std::path::{Path, PathBuf};
 
+pub mod fused;
 pub mod mlp;
 pub mod normalizer;
 pub mod ops;
 pub mod optim;
 pub mod params;
+pub mod peak;
 pub mod scheduler;
 mod scratch;
 pub mod unet;

@@ -193,7 +193,7 @@ impl Taps {
     }
 }
 
-/// im2col: `src` `[B, t_src, C]` -> `col` `[B * t_dst, k * C]` with
+/// im2col, on the calling thread (the U-Net splits its batch across threads): `src` `[B, t_src, C]` -> `col` `[B * t_dst, k * C]` with
 /// `col[(b, o), j * C + c] = src[b, o * stride + j - pad, c]` (zero outside).
 pub fn unfold(
     src: &[f32],
@@ -236,14 +236,10 @@ pub fn unfold_into(
             }
         }
     };
-    if col.len() >= PAR_MIN {
-        col.par_chunks_mut(width).enumerate().for_each(work);
-    } else {
-        col.chunks_mut(width).enumerate().for_each(work);
-    }
+    col.chunks_mut(width).enumerate().for_each(work);
 }
 
-/// col2im, the adjoint of [`unfold`]: scatters `col` `[B * t_dst, k * C]` into `dst` `[B, t_src, C]`
+/// col2im, the adjoint of [`unfold`], on the calling thread: scatters `col` `[B * t_dst, k * C]` into `dst` `[B, t_src, C]`
 /// (accumulating).
 pub fn fold_into(
     col: &[f32],
@@ -274,11 +270,7 @@ pub fn fold_into(
             }
         }
     };
-    if dst.len() >= PAR_MIN {
-        dst.par_chunks_mut(per_batch).enumerate().for_each(work);
-    } else {
-        dst.chunks_mut(per_batch).enumerate().for_each(work);
-    }
+    dst.chunks_mut(per_batch).enumerate().for_each(work);
 }
 
 /// `mish(x) = x tanh(softplus(x))`, computed with one exponential as `x w / (w + 2)`,

@@ -17,10 +17,12 @@
 //! 45-65 GFLOP/s. Here every convolution is one channels-last im2col product over all `B * T`
 //! positions (see `results/dp-bench.md`).
 
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::NnError;
-use crate::ops::{self, GroupNormCache, NormShape, Taps};
+use crate::fused::{self, Film, FilmGrad, NormMishSaved};
+use crate::ops::{self, NormShape, Taps};
 use crate::params::{Init, Layout, ParamSet};
 use crate::scratch::{Scratch, ScratchPool};
 
@@ -206,7 +208,7 @@ impl Conv {
             Some(col)
         };
         let a = col.as_deref().unwrap_or(x);
-        ops::matmul(
+        ops::matmul_serial(
             a,
             false,
             p.get(self.w),
@@ -244,7 +246,7 @@ impl Conv {
     ) -> Option<Vec<f32>> {
         let rows = batch * t_out;
         let width = self.taps.k * self.cin;
-        ops::matmul(
+        ops::matmul_serial(
             col,
             true,
             dy,
@@ -260,7 +262,7 @@ impl Conv {
             return None;
         }
         let mut dcol = vec![0f32; rows * width];
-        ops::matmul(
+        ops::matmul_serial(
             dy,
             false,
             p.get(self.w),
@@ -326,7 +328,7 @@ impl ConvT {
         let t_out = self.taps.conv_transpose_out(t);
         let width = self.taps.k * self.cout;
         let mut ycol = s.take(batch * t * width);
-        ops::matmul(
+        ops::matmul_serial(
             x,
             false,
             p.get(self.w),
@@ -359,7 +361,7 @@ impl ConvT {
     ) -> Vec<f32> {
         let width = self.taps.k * self.cout;
         let dycol = ops::unfold(dy, batch, t_out, self.cout, t_in, self.taps);
-        ops::matmul(
+        ops::matmul_serial(
             x,
             true,
             &dycol,
@@ -372,7 +374,7 @@ impl ConvT {
         );
         ops::col_sum_into(dy, &mut g[self.b]);
         let mut dx = vec![0f32; batch * t_in * self.cin];
-        ops::matmul(
+        ops::matmul_serial(
             &dycol,
             false,
             p.get(self.w),
@@ -411,7 +413,7 @@ impl Lin {
 
     fn forward(&self, p: &ParamSet, x: &[f32], rows: usize, s: &mut Scratch) -> Vec<f32> {
         let mut y = s.take(rows * self.fout);
-        ops::matmul(
+        ops::matmul_serial(
             x,
             false,
             p.get(self.w),
@@ -435,7 +437,7 @@ impl Lin {
         rows: usize,
         dx: Option<&mut [f32]>,
     ) {
-        ops::matmul(
+        ops::matmul_serial(
             x,
             true,
             dy,
@@ -448,7 +450,7 @@ impl Lin {
         );
         ops::col_sum_into(dy, &mut g[self.b]);
         if let Some(dx) = dx {
-            ops::matmul(
+            ops::matmul_serial(
                 dy,
                 false,
                 p.get(self.w),
@@ -475,9 +477,8 @@ struct ConvBlock {
 #[derive(Debug, Default)]
 struct ConvBlockCache {
     col: Vec<f32>,
-    gn: GroupNormCache,
-    /// GroupNorm output (Mish input).
-    pre: Vec<f32>,
+    /// What the fused GroupNorm -> Mish (-> FiLM) backward needs.
+    norm: NormMishSaved,
 }
 
 impl ConvBlock {
@@ -508,53 +509,48 @@ impl ConvBlock {
         }
     }
 
+    /// Conv -> GroupNorm -> Mish, then FiLM when given (the first block of a residual block), the
+    /// last three fused into one pass ([`fused::norm_mish`]).
+    #[allow(clippy::too_many_arguments)]
     fn forward(
         &self,
         p: &ParamSet,
         x: &[f32],
         batch: usize,
         t: usize,
+        film: Option<Film<'_>>,
         keep: bool,
         s: &mut Scratch,
     ) -> (Vec<f32>, Option<ConvBlockCache>) {
         let (h, _, col) = self.conv.forward(p, x, batch, t, keep, s);
-        let c = self.conv.cout;
         let shape = NormShape {
             batch,
             t,
-            c,
+            c: self.conv.cout,
             groups: self.groups,
         };
-        let mut n = s.take(h.len());
-        let mut gn = keep.then(|| GroupNormCache {
-            xhat: vec![0f32; h.len()],
-            rstd: vec![0f32; batch * self.groups],
-        });
-        ops::group_norm_into(
+        let mut y = s.take(h.len());
+        let mut saved = keep.then(|| NormMishSaved::for_shape(shape, film.is_some()));
+        fused::norm_mish(
             &h,
             shape,
             p.get(self.gamma),
             p.get(self.beta),
             GN_EPS,
-            &mut n,
-            gn.as_mut(),
+            film,
+            &mut y,
+            saved.as_mut(),
         );
         s.give(h);
-        let mut y = s.take(n.len());
-        ops::mish_into(&n, &mut y);
-        let cache = if keep {
-            Some(ConvBlockCache {
-                col: col.unwrap_or_default(),
-                gn: gn.unwrap_or_default(),
-                pre: n,
-            })
-        } else {
-            s.give(n);
-            None
-        };
+        let cache = saved.map(|norm| ConvBlockCache {
+            col: col.unwrap_or_default(),
+            norm,
+        });
         (y, cache)
     }
 
+    /// Backward from `dy` (the gradient of the block's output, FiLM included when `film` is given);
+    /// returns `dx` when asked.
     #[allow(clippy::too_many_arguments)]
     fn backward(
         &self,
@@ -565,23 +561,18 @@ impl ConvBlock {
         batch: usize,
         t: usize,
         need_dx: bool,
+        film: Option<FilmGrad<'_>>,
     ) -> Option<Vec<f32>> {
-        ops::mish_backward(&cache.pre, &mut dy);
-        let c = self.conv.cout;
-        let (dg, rest) = split_two(g, self.gamma, self.beta);
-        let dh = ops::group_norm_backward(
-            &cache.gn,
-            &dy,
+        let shape = NormShape {
             batch,
             t,
-            c,
-            self.groups,
-            p.get(self.gamma),
-            dg,
-            rest,
-        );
+            c: self.conv.cout,
+            groups: self.groups,
+        };
+        let (dg, db) = split_two(g, self.gamma, self.beta);
+        fused::norm_mish_backward(&cache.norm, &mut dy, shape, p.get(self.gamma), dg, db, film);
         self.conv
-            .backward(p, g, &cache.col, &dh, batch, t, t, need_dx)
+            .backward(p, g, &cache.col, &dy, batch, t, t, need_dx)
     }
 }
 
@@ -606,9 +597,8 @@ struct ResBlock {
 #[derive(Debug)]
 struct ResBlockCache {
     x: Vec<f32>,
+    /// Block 0, its Mish output (the FiLM input) kept in `b0.norm.post`.
     b0: ConvBlockCache,
-    /// Output of block 0 (FiLM input).
-    a0: Vec<f32>,
     /// FiLM embedding `[B, 2C]` (or `[B, C]`).
     embed: Vec<f32>,
     b1: ConvBlockCache,
@@ -664,31 +654,13 @@ impl ResBlock {
         keep: bool,
         s: &mut Scratch,
     ) -> (Vec<f32>, Option<ResBlockCache>) {
-        let c = self.cout;
-        let (a0, b0) = self.block0.forward(p, x, batch, t, keep, s);
         let embed = self.film.forward(p, cond, batch, s);
-        // Training keeps block 0's output for the backward pass; inference modulates it in place.
-        let (mut f, a0) = if keep {
-            (s.copy_of(&a0), Some(a0))
-        } else {
-            (a0, None)
+        let film = Film {
+            embed: &embed,
+            scale: self.scale,
         };
-        for b in 0..batch {
-            let e = &embed[b * self.film.fout..(b + 1) * self.film.fout];
-            for ti in 0..t {
-                let row = &mut f[(b * t + ti) * c..(b * t + ti + 1) * c];
-                if self.scale {
-                    for ch in 0..c {
-                        row[ch] = row[ch] * e[ch] + e[c + ch];
-                    }
-                } else {
-                    for ch in 0..c {
-                        row[ch] += e[ch];
-                    }
-                }
-            }
-        }
-        let (mut out, b1) = self.block1.forward(p, &f, batch, t, keep, s);
+        let (f, b0) = self.block0.forward(p, x, batch, t, Some(film), keep, s);
+        let (mut out, b1) = self.block1.forward(p, &f, batch, t, None, keep, s);
         s.give(f);
         match &self.residual {
             Some(conv) => {
@@ -698,13 +670,12 @@ impl ResBlock {
             }
             None => ops::add_assign(&mut out, x),
         }
-        let cache = if let Some(a0) = a0 {
+        let cache = if let (Some(b0), Some(b1)) = (b0, b1) {
             Some(ResBlockCache {
                 x: x.to_vec(),
-                b0: b0.expect("kept"),
-                a0,
+                b0,
                 embed,
-                b1: b1.expect("kept"),
+                b1,
             })
         } else {
             s.give(embed);
@@ -726,37 +697,23 @@ impl ResBlock {
         batch: usize,
         t: usize,
     ) -> Vec<f32> {
-        let c = self.cout;
         let df = self
             .block1
-            .backward(p, g, &cache.b1, dout.to_vec(), batch, t, true)
+            .backward(p, g, &cache.b1, dout.to_vec(), batch, t, true, None)
             .expect("dx");
-        // FiLM backward.
-        let fo = self.film.fout;
-        let mut da0 = df.clone();
-        let mut dembed = vec![0f32; batch * fo];
-        for b in 0..batch {
-            let e = &cache.embed[b * fo..(b + 1) * fo];
-            let de = &mut dembed[b * fo..(b + 1) * fo];
-            for ti in 0..t {
-                let r = (b * t + ti) * c;
-                for ch in 0..c {
-                    let d = df[r + ch];
-                    if self.scale {
-                        de[ch] += d * cache.a0[r + ch];
-                        de[c + ch] += d;
-                        da0[r + ch] = d * e[ch];
-                    } else {
-                        de[ch] += d;
-                    }
-                }
-            }
-        }
-        self.film.backward(p, g, cond, &dembed, batch, Some(dcond));
+        let mut dembed = vec![0f32; batch * self.film.fout];
+        let film = FilmGrad {
+            film: Film {
+                embed: &cache.embed,
+                scale: self.scale,
+            },
+            dembed: &mut dembed,
+        };
         let mut dx = self
             .block0
-            .backward(p, g, &cache.b0, da0, batch, t, true)
+            .backward(p, g, &cache.b0, df, batch, t, true, Some(film))
             .expect("dx");
+        self.film.backward(p, g, cond, &dembed, batch, Some(dcond));
         match &self.residual {
             Some(conv) => {
                 let dr = conv
@@ -800,9 +757,17 @@ pub struct ConditionalUnet1D {
     scratch: ScratchPool,
 }
 
-/// Everything the backward pass needs from a training forward pass.
+/// Everything the backward pass needs from a training forward pass: one [`PartTape`] per part of the
+/// batch (see [`ConditionalUnet1D::forward`] on the split).
 #[derive(Debug)]
 pub struct Tape {
+    /// Per part: its first sample and the part's tape.
+    parts: Vec<(usize, PartTape)>,
+}
+
+/// The tape of one part of the batch.
+#[derive(Debug)]
+struct PartTape {
     batch: usize,
     horizon: usize,
     emb: Vec<f32>,
@@ -815,6 +780,40 @@ pub struct Tape {
     up: Vec<(ResBlockCache, ResBlockCache, Vec<f32>, usize)>,
     final_block: ConvBlockCache,
     final_in: Vec<f32>,
+}
+
+/// Parts of a batch of `batch` samples, as `(first sample, samples)`: one per thread of the rayon pool
+/// (at most one sample each), as equal as can be. The U-Net runs each part through the whole network
+/// on one thread, with no hand-off between layers; every kernel inside is serial.
+fn split_batch(batch: usize) -> Vec<(usize, usize)> {
+    let parts = rayon::current_num_threads().clamp(1, batch.max(1));
+    (0..parts)
+        .map(|i| {
+            let (a, b) = (batch * i / parts, batch * (i + 1) / parts);
+            (a, b - a)
+        })
+        .collect()
+}
+
+/// The inputs of a forward pass, cut into the parts of [`split_batch`].
+#[derive(Clone, Copy)]
+struct PartInputs<'a> {
+    sample: &'a [f32],
+    timesteps: &'a [f32],
+    global_cond: &'a [f32],
+    horizon: usize,
+}
+
+impl<'a> PartInputs<'a> {
+    /// `len` samples from `start`: (sample, timesteps, global conditioning).
+    fn part(&self, c: &UnetConfig, start: usize, len: usize) -> (&'a [f32], &'a [f32], &'a [f32]) {
+        let (a, g) = (self.horizon * c.input_dim, c.global_cond_dim);
+        (
+            &self.sample[start * a..(start + len) * a],
+            &self.timesteps[start..start + len],
+            &self.global_cond[start * g..(start + len) * g],
+        )
+    }
 }
 
 impl ConditionalUnet1D {
@@ -1027,20 +1026,48 @@ impl ConditionalUnet1D {
         horizon: usize,
     ) -> Result<Vec<f32>, NnError> {
         self.check_shapes(batch, horizon, sample, timesteps, global_cond)?;
-        let mut scratch = self.scratch.lend();
-        scratch.begin();
-        let y = self.run(
-            p,
+        let a = self.config.input_dim;
+        let mut y = vec![0f32; batch * horizon * a];
+        // One part per thread; each part runs the whole network on its samples, on its thread.
+        let parts = split_batch(batch);
+        let mut outs = Vec::with_capacity(parts.len());
+        let mut rest = y.as_mut_slice();
+        for &(_, len) in &parts {
+            let (head, tail) = rest.split_at_mut(len * horizon * a);
+            outs.push(head);
+            rest = tail;
+        }
+        let inputs = PartInputs {
             sample,
             timesteps,
             global_cond,
-            batch,
             horizon,
-            None,
-            &mut scratch,
-        );
-        scratch.end();
-        self.scratch.restore(scratch);
+        };
+        // Scratches are lent in part order and restored in reverse, so that part i gets the buffers
+        // it had in the previous call (when no other caller interleaves).
+        let mut scratches: Vec<Scratch> = parts.iter().map(|_| self.scratch.lend()).collect();
+        let work =
+            |((&(start, len), out), scratch): ((&(usize, usize), &mut [f32]), &mut Scratch)| {
+                scratch.begin();
+                let (x, ts, c) = inputs.part(&self.config, start, len);
+                let part = self.run(p, x, ts, c, len, horizon, None, scratch);
+                out.copy_from_slice(&part);
+                scratch.give(part);
+                scratch.end();
+            };
+        if parts.len() == 1 {
+            let out = outs.pop().expect("one part");
+            work(((&parts[0], out), &mut scratches[0]));
+        } else {
+            parts
+                .par_iter()
+                .zip(outs.into_par_iter())
+                .zip(scratches.par_iter_mut())
+                .for_each(work);
+        }
+        for scratch in scratches.into_iter().rev() {
+            self.scratch.restore(scratch);
+        }
         Ok(y)
     }
 
@@ -1058,19 +1085,41 @@ impl ConditionalUnet1D {
         horizon: usize,
     ) -> Result<(Vec<f32>, Tape), NnError> {
         self.check_shapes(batch, horizon, sample, timesteps, global_cond)?;
-        let mut tape = None;
-        // A scratch of this call only: most buffers move into the tape.
-        let y = self.run(
-            p,
+        let inputs = PartInputs {
             sample,
             timesteps,
             global_cond,
-            batch,
             horizon,
-            Some(&mut tape),
-            &mut Scratch::default(),
-        );
-        Ok((y, tape.expect("tape filled")))
+        };
+        let work = |&(start, len): &(usize, usize)| {
+            let (x, ts, c) = inputs.part(&self.config, start, len);
+            let mut tape = None;
+            // A scratch of this call only: most buffers move into the tape.
+            let y = self.run(
+                p,
+                x,
+                ts,
+                c,
+                len,
+                horizon,
+                Some(&mut tape),
+                &mut Scratch::default(),
+            );
+            (y, (start, tape.expect("tape filled")))
+        };
+        let parts = split_batch(batch);
+        let done: Vec<(Vec<f32>, (usize, PartTape))> = if parts.len() == 1 {
+            vec![work(&parts[0])]
+        } else {
+            parts.par_iter().map(work).collect()
+        };
+        let mut y = Vec::with_capacity(sample.len());
+        let mut tapes = Vec::with_capacity(done.len());
+        for (part, tape) in done {
+            y.extend_from_slice(&part);
+            tapes.push(tape);
+        }
+        Ok((y, Tape { parts: tapes }))
     }
 
     /// The forward pass; buffers come from and dead ones go back to `s`. With a tape, what the
@@ -1084,7 +1133,7 @@ impl ConditionalUnet1D {
         global_cond: &[f32],
         batch: usize,
         horizon: usize,
-        tape: Option<&mut Option<Tape>>,
+        tape: Option<&mut Option<PartTape>>,
         s: &mut Scratch,
     ) -> Vec<f32> {
         let keep = tape.is_some();
@@ -1101,7 +1150,7 @@ impl ConditionalUnet1D {
         }
         let step_hidden_pre = self.step0.forward(p, &emb, batch, s);
         let mut step_hidden = s.take(step_hidden_pre.len());
-        ops::mish_into(&step_hidden_pre, &mut step_hidden);
+        fused::mish_into(&step_hidden_pre, &mut step_hidden);
         let step_out = self.step1.forward(p, &step_hidden, batch, s);
         let mut cond_pre = s.take(step_out.len() + global_cond.len());
         ops::concat_cols_into(
@@ -1113,7 +1162,7 @@ impl ConditionalUnet1D {
         );
         s.give(step_out);
         let mut cond = s.take(cond_pre.len());
-        ops::mish_into(&cond_pre, &mut cond);
+        fused::mish_into(&cond_pre, &mut cond);
 
         let mut x = s.copy_of(sample);
         let mut t = horizon;
@@ -1177,11 +1226,11 @@ impl ConditionalUnet1D {
         for (skip, _) in skips {
             s.give(skip);
         }
-        let (h, fb) = self.final_block.forward(p, &x, batch, t, keep, s);
+        let (h, fb) = self.final_block.forward(p, &x, batch, t, None, keep, s);
         s.give(x);
         let (y, _, _) = self.final_conv.forward(p, &h, batch, t, false, s);
         if let Some(slot) = tape {
-            *slot = Some(Tape {
+            *slot = Some(PartTape {
                 batch,
                 horizon,
                 emb,
@@ -1205,8 +1254,46 @@ impl ConditionalUnet1D {
 
     /// Accumulates into `grads` (shaped like the parameters, see [`ParamSet::zeros_like`]) the gradient
     /// of `sum(dy * output)` of the forward pass recorded in `tape`.
+    ///
+    /// Each part of the batch runs on its own thread into its own gradient buffers, which are then
+    /// added to `grads` in part order: for a given thread count the result is the same on every run.
+    ///
+    /// # Panics
+    /// If `dy` is not shaped like the forward's output.
     pub fn backward(&self, p: &ParamSet, grads: &mut [Vec<f32>], tape: Tape, dy: &[f32]) {
-        let Tape {
+        let per_sample = match tape.parts.first() {
+            Some((_, t)) => t.horizon * self.config.input_dim,
+            None => return,
+        };
+        let batch: usize = tape.parts.iter().map(|(_, t)| t.batch).sum();
+        assert_eq!(dy.len(), batch * per_sample, "backward: dy shape");
+        let mut parts = tape.parts.into_iter();
+        let (start0, first) = parts.next().expect("one part");
+        let rest: Vec<(usize, PartTape)> = parts.collect();
+        let mut extra: Vec<Vec<Vec<f32>>> = rest
+            .iter()
+            .map(|_| grads.iter().map(|g| vec![0f32; g.len()]).collect())
+            .collect();
+        let dy_of =
+            |start: usize, t: &PartTape| &dy[start * per_sample..(start + t.batch) * per_sample];
+        rayon::scope(|sc| {
+            for ((start, t), g) in rest.into_iter().zip(extra.iter_mut()) {
+                let d = dy_of(start, &t);
+                sc.spawn(move |_| self.backward_part(p, g, t, d));
+            }
+            let d = dy_of(start0, &first);
+            self.backward_part(p, grads, first, d);
+        });
+        for g in extra {
+            for (acc, part) in grads.iter_mut().zip(&g) {
+                ops::add_assign(acc, part);
+            }
+        }
+    }
+
+    /// [`Self::backward`] of one part, on the calling thread.
+    fn backward_part(&self, p: &ParamSet, grads: &mut [Vec<f32>], tape: PartTape, dy: &[f32]) {
+        let PartTape {
             batch,
             horizon,
             emb,
@@ -1229,7 +1316,7 @@ impl ConditionalUnet1D {
             .expect("dx");
         let mut dx = self
             .final_block
-            .backward(p, grads, &final_block, dh, batch, t_final, true)
+            .backward(p, grads, &final_block, dh, batch, t_final, true, None)
             .expect("dx");
         // Decoder, last level first. Gradients flowing into skips are collected per down level.
         let levels = self.down.len();
@@ -1276,7 +1363,7 @@ impl ConditionalUnet1D {
                 .backward(p, grads, c0, &cond, &mut dcond, &dh, batch, t);
         }
         // Conditioning: mish, then the step encoder (no gradient to the global conditioning).
-        ops::mish_backward(&cond_pre, &mut dcond);
+        fused::mish_backward(&cond_pre, &mut dcond);
         let dsed = self.config.diffusion_step_embed_dim;
         let (dstep_out, _) = ops::split_cols(&dcond, dsed, self.config.global_cond_dim);
         let mut dhidden = vec![0f32; batch * dsed * 4];
@@ -1288,7 +1375,7 @@ impl ConditionalUnet1D {
             batch,
             Some(&mut dhidden),
         );
-        ops::mish_backward(&step_hidden_pre, &mut dhidden);
+        fused::mish_backward(&step_hidden_pre, &mut dhidden);
         self.step0.backward(p, grads, &emb, &dhidden, batch, None);
     }
 }
@@ -1439,20 +1526,77 @@ mod tests {
         let bits = |v: &[f32]| v.iter().map(|f| f.to_bits()).collect::<Vec<_>>();
         let run3 = || net.forward(&p, &x3, &ts3, &c3, 3, horizon).unwrap();
         assert_eq!(bits(&run3()), bits(&y3), "first call");
-        let (bytes, allocated) = net.scratch.pooled()[0];
-        assert!(bytes > 0, "buffers kept after a call");
+        let pooled = net.scratch.pooled();
+        assert!(
+            pooled.iter().all(|&(b, _)| b > 0),
+            "buffers kept after a call"
+        );
         assert_eq!(bits(&run3()), bits(&y3), "second call, on reused buffers");
         assert_eq!(
             net.scratch.pooled(),
-            vec![(bytes, allocated + 1)],
-            "the second call allocates only its output"
+            pooled,
+            "the second call allocates nothing but its output (outside the scratches)"
         );
         let y = net.forward(&p, &x2, &ts2, &c2, 2, horizon).unwrap();
         assert_eq!(bits(&y), bits(&y2), "another batch size");
         assert_eq!(bits(&run3()), bits(&y3), "back to the first batch size");
         assert_eq!(bits(&run3()), bits(&y3), "and again");
-        assert_eq!(net.scratch.pooled().len(), 1);
-        assert_eq!(net.scratch.pooled()[0].0, bytes, "old sizes dropped");
+        let again = net.scratch.pooled();
+        assert_eq!(again.len(), pooled.len());
+        assert_eq!(
+            again.iter().map(|p| p.0).collect::<Vec<_>>(),
+            pooled.iter().map(|p| p.0).collect::<Vec<_>>(),
+            "old sizes dropped"
+        );
+    }
+
+    #[test]
+    fn results_are_deterministic_and_the_batch_split_changes_only_gradient_rounding() {
+        let cfg = UnetConfig {
+            input_dim: 2,
+            global_cond_dim: 5,
+            down_dims: vec![16, 32],
+            kernel_size: 5,
+            n_groups: 4,
+            diffusion_step_embed_dim: 8,
+            cond_predict_scale: true,
+        };
+        let (net, mut p) = ConditionalUnet1D::new(&cfg).unwrap();
+        p.init(11);
+        let (batch, horizon) = (7, 8);
+        let (x, ts, c) = inputs(batch, horizon, &cfg);
+        let w: Vec<f32> = (0..x.len()).map(|i| ((i * 7 % 5) as f32) - 2.0).collect();
+        let on = |threads: usize| {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap();
+            pool.install(|| {
+                assert_eq!(split_batch(batch).len(), threads.min(batch));
+                let y = net.forward(&p, &x, &ts, &c, batch, horizon).unwrap();
+                let (y_train, tape) = net.forward_train(&p, &x, &ts, &c, batch, horizon).unwrap();
+                assert_eq!(y, y_train);
+                let mut grads = p.zeros_like();
+                net.backward(&p, &mut grads, tape, &w);
+                (y, grads)
+            })
+        };
+        let (y1, g1) = on(1);
+        let (y3, g3) = on(3);
+        assert_eq!(on(3), (y3.clone(), g3.clone()), "same threads, same bits");
+        // Each sample's output is computed by the same operations whatever part it falls in.
+        assert_eq!(y1, y3, "outputs do not depend on the split");
+        // Gradients are summed over parts, so their rounding does.
+        for (i, (a, b)) in g1.iter().zip(&g3).enumerate() {
+            let scale = a.iter().fold(0f32, |m, v| m.max(v.abs())).max(1e-3);
+            for (u, v) in a.iter().zip(b) {
+                assert!(
+                    (u - v).abs() <= 1e-5 * scale,
+                    "{}: {u} vs {v}",
+                    p.params()[i].name
+                );
+            }
+        }
     }
 
     #[test]

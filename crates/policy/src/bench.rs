@@ -90,6 +90,8 @@ pub struct TrainTiming {
     pub median_step_s: f64,
     /// Samples per second.
     pub samples_per_s: f64,
+    /// GFLOP/s, counting a step as three forward passes (the backward's two products per layer).
+    pub gflops: f64,
 }
 
 /// vigil's timings.
@@ -116,6 +118,86 @@ pub struct DpBenchReport {
     pub torch: Option<serde_json::Value>,
     /// PyTorch's time over vigil's: `sampling_<name>` and `train_step`.
     pub speedup_vs_torch: BTreeMap<String, f64>,
+    /// The cores' measured FMA peak ([`vigil_nn::peak::fma_peak`]), the yardstick of the GFLOP/s.
+    pub peak: Option<vigil_nn::peak::Peak>,
+    /// PyTorch's check of vigil's forward and backward on a batch of [`CHECK_BATCH`] (perturbed
+    /// GroupNorm affines, [`write_check_file`]): `max_abs_diff`, `max_abs`, `grad_worst_rel_diff`,
+    /// `grad_worst_param` (with the baseline only).
+    pub check: Option<serde_json::Value>,
+}
+
+/// Samples in the numerical check file of `vigil bench dp`.
+pub const CHECK_BATCH: usize = 6;
+
+/// Deterministic values in `[-1, 1)` for the check inputs.
+fn pseudo(n: usize, salt: usize) -> Vec<f32> {
+    (0..n)
+        .map(|i| (((i + salt) * 7919 + salt * 104_729) % 2000) as f32 / 1000.0 - 1.0)
+        .collect()
+}
+
+/// Writes the check file `scripts/bench/dp_torch.py --check` compares against PyTorch
+/// (`scripts/bench/README.md`): `policy`'s weights with the GroupNorm affines perturbed (so that their
+/// gradients are not trivial), `batch` inputs (one fractional timestep), vigil's output and the
+/// gradient of `sum(output * grad_out)` with respect to every parameter, from the same forward and
+/// backward passes training uses.
+///
+/// # Errors
+/// Writing the file ([`PolicyError::Nn`]).
+pub fn write_check_file(
+    policy: &DiffusionPolicy,
+    path: &std::path::Path,
+    batch: usize,
+) -> Result<()> {
+    let net = policy.network();
+    let mut params = policy.params().clone();
+    for i in 0..params.len() {
+        if params.params()[i].name.contains(".block.1.") {
+            for (j, v) in params.get_mut(i).iter_mut().enumerate() {
+                *v += 0.1 * ((j % 7) as f32 - 3.0) / 3.0;
+            }
+        }
+    }
+    let c = net.config();
+    let a = c.input_dim;
+    let x = pseudo(batch * HORIZON * a, 1);
+    let ts: Vec<f32> = (0..batch)
+        .map(|i| (i * 37 % 100) as f32 + if i == 1 { 0.5 } else { 0.0 })
+        .collect();
+    let cond = pseudo(batch * c.global_cond_dim, 2);
+    let grad_out = pseudo(batch * HORIZON * a, 3);
+    let (y, tape) = net.forward_train(&params, &x, &ts, &cond, batch, HORIZON)?;
+    let mut grads = params.zeros_like();
+    net.backward(&params, &mut grads, tape, &grad_out);
+    let mut tensors = params.torch_tensors("");
+    let mut grad_set = params.clone();
+    grad_set.set_flat(&grads)?;
+    tensors.extend(grad_set.torch_tensors("expected.grad."));
+    let bta = vec![batch, HORIZON, a];
+    tensors.push(("input.sample".into(), bta.clone(), x));
+    tensors.push(("input.timesteps".into(), vec![batch], ts));
+    tensors.push((
+        "input.global_cond".into(),
+        vec![batch, c.global_cond_dim],
+        cond,
+    ));
+    tensors.push(("input.grad_out".into(), bta.clone(), grad_out));
+    tensors.push(("expected.output".into(), bta, y));
+    let dims: Vec<String> = c.down_dims.iter().map(ToString::to_string).collect();
+    let meta = std::collections::HashMap::from([
+        ("down_dims".to_owned(), dims.join(",")),
+        ("dsed".to_owned(), c.diffusion_step_embed_dim.to_string()),
+        ("kernel_size".to_owned(), c.kernel_size.to_string()),
+        ("n_groups".to_owned(), c.n_groups.to_string()),
+        ("input_dim".to_owned(), a.to_string()),
+        ("global_cond_dim".to_owned(), c.global_cond_dim.to_string()),
+        (
+            "cond_predict_scale".to_owned(),
+            c.cond_predict_scale.to_string(),
+        ),
+    ]);
+    vigil_nn::params::write_safetensors(path, &tensors, Some(meta))?;
+    Ok(())
 }
 
 /// The benchmarked policy: `down_dims` and `dsed` as given, seeded weights, identity normalisers.
@@ -208,6 +290,7 @@ fn time_train_step(policy: &DiffusionPolicy, b: usize, repeats: usize) -> Result
         batch: b,
         median_step_s: s,
         samples_per_s: b as f64 / s,
+        gflops: 3.0 * net.flops_per_sample(HORIZON) * b as f64 / s / 1e9,
     })
 }
 
@@ -246,11 +329,25 @@ pub fn bench_dp(opts: &DpBenchOptions) -> Result<DpBenchReport> {
     let train = (opts.train_batch > 0)
         .then(|| time_train_step(&policy, opts.train_batch, repeats))
         .transpose()?;
+    let peak = Some(vigil_nn::peak::fma_peak(0.2, 3));
     let torch = opts
         .torch_python
         .as_deref()
-        .map(|python| run_torch(python, opts, repeats))
+        .map(|python| {
+            let path = std::env::temp_dir().join(format!(
+                "vigil-bench-dp-check-{}.safetensors",
+                std::process::id()
+            ));
+            write_check_file(&policy, &path, CHECK_BATCH)?;
+            let out = run_torch(python, opts, repeats, &path);
+            let _ = std::fs::remove_file(&path);
+            out
+        })
         .transpose()?;
+    let check = torch
+        .as_ref()
+        .map(|t| t["check"].clone())
+        .filter(|c| !c.is_null());
     let mut speedup_vs_torch = BTreeMap::new();
     if let Some(t) = &torch {
         for (name, v) in &sampling {
@@ -278,6 +375,8 @@ pub fn bench_dp(opts: &DpBenchOptions) -> Result<DpBenchReport> {
         vigil: VigilTimings { sampling, train },
         torch,
         speedup_vs_torch,
+        peak,
+        check,
     })
 }
 
@@ -285,6 +384,7 @@ fn run_torch(
     python: &std::path::Path,
     opts: &DpBenchOptions,
     repeats: usize,
+    check_file: &std::path::Path,
 ) -> Result<serde_json::Value> {
     let threads = std::thread::available_parallelism().map_or(1, std::num::NonZero::get);
     let dims: Vec<String> = opts.down_dims.iter().map(ToString::to_string).collect();
@@ -300,6 +400,7 @@ fn run_torch(
         ("--train-batch", opts.train_batch.to_string()),
         ("--repeats", repeats.to_string()),
         ("--threads", threads.to_string()),
+        ("--check", check_file.display().to_string()),
     ]
     .into_iter()
     .flat_map(|(k, v)| [k.to_owned(), v])
@@ -316,10 +417,21 @@ impl std::fmt::Display for DpBenchReport {
             "U-Net {:?} ({} parameters), B = {}, {:.2} GFLOP per forward, {} threads",
             c.down_dims, self.params, c.batch, self.gflop_per_forward, c.threads
         )?;
+        if let Some(p) = &self.peak {
+            writeln!(
+                f,
+                "measured FMA peak: {:.1} GFLOP/s on 1 thread, {:.1} on {} ({} f32 lanes)",
+                p.one_thread_gflops, p.all_threads_gflops, p.threads, p.lanes
+            )?;
+        }
+        let of_peak = |gflops: f64| {
+            self.peak
+                .map_or(f64::NAN, |p| 100.0 * gflops / p.all_threads_gflops)
+        };
         write!(
             f,
-            "{:<12} {:>14} {:>12} {:>14} {:>12} {:>9}",
-            "measurement", "vigil s", "vigil GF/s", "torch s", "torch GF/s", "speedup"
+            "{:<12} {:>14} {:>12} {:>7} {:>14} {:>12} {:>9}",
+            "measurement", "vigil s", "vigil GF/s", "% peak", "torch s", "torch GF/s", "speedup"
         )?;
         let null = serde_json::Value::Null;
         let torch = self.torch.as_ref().unwrap_or(&null);
@@ -329,10 +441,11 @@ impl std::fmt::Display for DpBenchReport {
             let speedup = self.speedup_vs_torch.get(&format!("sampling_{name}"));
             write!(
                 f,
-                "\n{:<12} {:>14.4} {:>12.1} {:>14.4} {:>12.1} {:>9.2}",
+                "\n{:<12} {:>14.4} {:>12.1} {:>7.1} {:>14.4} {:>12.1} {:>9.2}",
                 name,
                 v.median_s,
                 v.gflops,
+                of_peak(v.gflops),
                 nan(&t["median_s"]),
                 nan(&t["gflops"]),
                 speedup.copied().unwrap_or(f64::NAN),
@@ -343,16 +456,27 @@ impl std::fmt::Display for DpBenchReport {
             let speedup = self.speedup_vs_torch.get("train_step");
             write!(
                 f,
-                "\n{:<12} {:>14.4} {:>12} {:>14.4} {:>12} {:>9.2}   (train step, batch {}; samples/s vigil {:.0}, torch {:.0})",
+                "\n{:<12} {:>14.4} {:>12.1} {:>7.1} {:>14.4} {:>12} {:>9.2}   (train step, batch {}; samples/s vigil {:.0}, torch {:.0})",
                 "train",
                 v.median_step_s,
-                "",
+                v.gflops,
+                of_peak(v.gflops),
                 nan(&t["median_step_s"]),
                 "",
                 speedup.copied().unwrap_or(f64::NAN),
                 v.batch,
                 v.samples_per_s,
                 nan(&t["samples_per_s"]),
+            )?;
+        }
+        if let Some(c) = &self.check {
+            write!(
+                f,
+                "\ncheck vs PyTorch (B = {CHECK_BATCH}): output max |diff| {:.2e} (max |out| {:.2}), gradients worst relative diff {:.2e} ({})",
+                nan(&c["max_abs_diff"]),
+                nan(&c["max_abs"]),
+                nan(&c["grad_worst_rel_diff"]),
+                c["grad_worst_param"].as_str().unwrap_or("?"),
             )?;
         }
         Ok(())
