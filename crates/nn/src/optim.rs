@@ -141,15 +141,23 @@ struct AdamStep {
 }
 
 impl AdamStep {
+    /// One pass over a chunk, compiled for the CPU's widest vectors (chosen at run time; the same
+    /// IEEE operations, so the same bits, on every path).
     fn apply(self, p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32]) {
         let (b1, b2) = (self.b1, self.b2);
-        for (((p, &g), m), v) in p.iter_mut().zip(g).zip(m.iter_mut()).zip(v.iter_mut()) {
-            *p *= self.decay;
-            *m = b1 * *m + (1.0 - b1) * g;
-            *v = b2 * *v + (1.0 - b2) * g * g;
-            let denom = v.sqrt() / self.bc2_sqrt + self.eps;
-            *p -= self.step_size * *m / denom;
-        }
+        #[allow(clippy::inline_always)] // inlined into pulp's per-instruction-set entry points
+        pulp::Arch::new().dispatch(
+            #[inline(always)]
+            || {
+                for (((p, &g), m), v) in p.iter_mut().zip(g).zip(m.iter_mut()).zip(v.iter_mut()) {
+                    *p *= self.decay;
+                    *m = b1 * *m + (1.0 - b1) * g;
+                    *v = b2 * *v + (1.0 - b2) * g * g;
+                    let denom = v.sqrt() / self.bc2_sqrt + self.eps;
+                    *p -= self.step_size * *m / denom;
+                }
+            },
+        );
     }
 }
 

@@ -755,6 +755,59 @@ pub struct ConditionalUnet1D {
     final_conv: Conv,
     /// Activation buffers [`Self::forward`] reuses between calls (one scratch per concurrent call).
     scratch: ScratchPool,
+    /// Gradient buffers of the second and later parts of a split backward, kept between calls.
+    grad_pool: GradPool,
+}
+
+/// Spare per-parameter gradient buffers (a clone starts empty).
+#[derive(Debug, Default)]
+struct GradPool(std::sync::Mutex<Vec<Vec<Vec<f32>>>>);
+
+impl Clone for GradPool {
+    fn clone(&self) -> Self {
+        Self::default()
+    }
+}
+
+impl GradPool {
+    /// `n` zeroed buffer sets shaped like `like`.
+    fn take(&self, n: usize, like: &[Vec<f32>]) -> Vec<Vec<Vec<f32>>> {
+        let mut pool = self
+            .0
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner);
+        (0..n)
+            .map(|_| {
+                let fits = |set: &Vec<Vec<f32>>| {
+                    set.len() == like.len() && set.iter().zip(like).all(|(a, b)| a.len() == b.len())
+                };
+                match pool.iter().rposition(fits) {
+                    Some(i) => {
+                        let mut set = pool.swap_remove(i);
+                        for g in &mut set {
+                            g.fill(0.0);
+                        }
+                        set
+                    }
+                    None => like.iter().map(|g| vec![0f32; g.len()]).collect(),
+                }
+            })
+            .collect()
+    }
+
+    /// Keeps `sets` for the next call (at most as many as the machine has threads).
+    fn give(&self, sets: Vec<Vec<Vec<f32>>>) {
+        let mut pool = self
+            .0
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner);
+        let cap = rayon::current_num_threads();
+        for set in sets {
+            if pool.len() < cap {
+                pool.push(set);
+            }
+        }
+    }
 }
 
 /// Everything the backward pass needs from a training forward pass: one [`PartTape`] per part of the
@@ -920,6 +973,7 @@ impl ConditionalUnet1D {
                 final_block,
                 final_conv,
                 scratch: ScratchPool::default(),
+                grad_pool: GradPool::default(),
             },
             p,
         ))
@@ -1270,10 +1324,7 @@ impl ConditionalUnet1D {
         let mut parts = tape.parts.into_iter();
         let (start0, first) = parts.next().expect("one part");
         let rest: Vec<(usize, PartTape)> = parts.collect();
-        let mut extra: Vec<Vec<Vec<f32>>> = rest
-            .iter()
-            .map(|_| grads.iter().map(|g| vec![0f32; g.len()]).collect())
-            .collect();
+        let mut extra = self.grad_pool.take(rest.len(), grads);
         let dy_of =
             |start: usize, t: &PartTape| &dy[start * per_sample..(start + t.batch) * per_sample];
         rayon::scope(|sc| {
@@ -1284,11 +1335,12 @@ impl ConditionalUnet1D {
             let d = dy_of(start0, &first);
             self.backward_part(p, grads, first, d);
         });
-        for g in extra {
-            for (acc, part) in grads.iter_mut().zip(&g) {
+        for g in &extra {
+            for (acc, part) in grads.iter_mut().zip(g) {
                 ops::add_assign(acc, part);
             }
         }
+        self.grad_pool.give(extra);
     }
 
     /// [`Self::backward`] of one part, on the calling thread.
