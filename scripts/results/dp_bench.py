@@ -36,6 +36,21 @@ def combine(runs):
                 v[key] = median([x[side]["sampling"][name][key] for x in runs])
         for key in ("median_step_s", "samples_per_s"):
             r[side]["train"][key] = median([x[side]["train"][key] for x in runs])
+        if r[side]["train"].get("gflops") is not None:
+            r[side]["train"]["gflops"] = median([x[side]["train"]["gflops"] for x in runs])
+    if r.get("peak"):
+        for key in ("one_thread_gflops", "all_threads_gflops"):
+            r["peak"][key] = median([x["peak"][key] for x in runs])
+    # The check: the worst of the runs (each run writes and checks its own file; they are identical).
+    checks = [x["check"] for x in runs if x.get("check")]
+    if checks:
+        r["check"] = {
+            "max_abs_diff": max(c["max_abs_diff"] for c in checks),
+            "max_abs": max(c["max_abs"] for c in checks),
+            "grad_worst_rel_diff": max(c.get("grad_worst_rel_diff", float("nan")) for c in checks),
+            "grad_worst_param": max(checks, key=lambda c: c.get("grad_worst_rel_diff", 0))["grad_worst_param"],
+            "grad_params": checks[0].get("grad_params"),
+        }
     r["speedup_range"] = {}
     for key in r["speedup_vs_torch"]:
         values = [x["speedup_vs_torch"][key] for x in runs]
@@ -101,11 +116,30 @@ def main() -> int:
         "- the same ConditionalUnet1D (kernel 5, GroupNorm 8, step embedding 128, FiLM scale+bias), observation "
         "window 2 x 20, chunk 16 x 2, DDPM 100 steps / DDIM-K, the same batch; GFLOP/s counts 2 x the "
         "multiply-accumulates of the convolutions and linear layers",
-        "- speedup = torch time / vigil time (> 1: vigil faster)",
-        "",
-        "| U-Net | params | measurement | vigil | torch | vigil GFLOP/s | torch GFLOP/s | speedup |",
-        "|---|---|---|---|---|---|---|---|",
+        "- speedup = torch time / vigil time (> 1: vigil faster); % peak = vigil's GFLOP/s over the cores' "
+        "measured FMA peak (`vigil_nn::peak`, all threads, median over the runs); a training step counts as three "
+        "forward passes",
     ]
+    if t0.get("peak"):
+        p = t0["peak"]
+        lines.append(f"- measured FMA peak: {p['one_thread_gflops']:.1f} GFLOP/s on one thread, "
+                     f"{p['all_threads_gflops']:.1f} on {p['threads']} ({p['lanes']} f32 lanes)")
+    for r in reports:
+        c = r.get("check")
+        if c:
+            dims = "[" + ", ".join(str(d) for d in r["config"]["down_dims"]) + "]"
+            lines.append(f"- PyTorch's check of vigil's forward and backward, {dims}, B = 6 (perturbed GroupNorm "
+                         f"affines; worst over the runs): output max |diff| {c['max_abs_diff']:.1e} (max |out| "
+                         f"{c['max_abs']:.2f}); gradients of all {c['grad_params']} parameters, worst max |diff| / "
+                         f"max |grad| {c['grad_worst_rel_diff']:.1e} (`{c['grad_worst_param']}`)")
+    lines += [
+        "",
+        "| U-Net | params | measurement | vigil | torch | vigil GFLOP/s | % peak | torch GFLOP/s | speedup |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+
+    def of_peak(r, gflops):
+        return f"{100 * gflops / r['peak']['all_threads_gflops']:.0f} %" if r.get("peak") else ""
     for r in reports:
         dims = "[" + ", ".join(str(d) for d in r["config"]["down_dims"]) + "]"
         b = r["config"]["batch"]
@@ -113,25 +147,43 @@ def main() -> int:
             t = r["torch"]["sampling"][name]
             lines.append(f"| {dims} | {r['params'] / 1e6:.2f} M | sample B = {b}, {name} | {v['median_s']:.3f} s "
                          f"({v['chunks_per_s']:.0f} chunks/s) | {t['median_s']:.3f} s ({t['chunks_per_s']:.0f}/s) | "
-                         f"{v['gflops']:.1f} | {t['gflops']:.1f} | {r['speedup_vs_torch']['sampling_' + name]:.2f}x"
+                         f"{v['gflops']:.1f} | {of_peak(r, v['gflops'])} | {t['gflops']:.1f} | "
+                         f"{r['speedup_vs_torch']['sampling_' + name]:.2f}x"
                          f"{spread(r, 'sampling_' + name)} |")
         v, t = r["vigil"]["train"], r["torch"]["train"]
         lines.append(f"| {dims} | {r['params'] / 1e6:.2f} M | train step, batch {v['batch']} | {v['median_step_s'] * 1e3:.1f} ms "
                      f"({v['samples_per_s']:.0f} samples/s) | {t['median_step_s'] * 1e3:.1f} ms ({t['samples_per_s']:.0f}/s) "
-                     f"| | | {r['speedup_vs_torch']['train_step']:.2f}x{spread(r, 'train_step')} |")
+                     f"| {v.get('gflops', float('nan')):.1f} | {of_peak(r, v.get('gflops', float('nan')))} | "
+                     f"| {r['speedup_vs_torch']['train_step']:.2f}x{spread(r, 'train_step')} |")
     lines += [
         "",
-        "## Where the time goes (vigil, `perf record` of B = 256 DDPM sampling)",
-        "- matrix products (`gemm` crate, its AVX2/FMA kernel `fma::f32::x2x6` was selected) ~45 %;",
-        "- GroupNorm ~9 % (f64 statistics), `expf` of Mish ~6.5 %, rayon scheduling ~8 %, copies (`memmove`)",
-        "  ~4.5 %, zero-filling (`memset`) 1.4 %. The inference forward reuses its buffers across denoising",
-        "  steps (`vigil_nn` `ScratchPool`, bit-identical outputs): before that, `memset` took 7.3 % and DDPM-100",
-        "  ran at 0.91x PyTorch (2026-12-14).",
-        "- The target (>= 1.0x PyTorch's sampling throughput) is met for DDPM-100, DDIM-16 and DDIM-10; the",
-        "  moonshot (2x, > 40 % of the cores' peak) is not: both run at 60-80 GFLOP/s. Fusing GroupNorm + FiLM +",
-        "  Mish into one pass and a vectorised exp are the next steps (they change the floating-point results).",
-        "- Measure on a quiet machine: with a second process competing for the two cores, the rayon / gemm",
-        "  threads of both implementations lose 2-3x (their workers spin and yield).",
+        "## Where the time goes",
+        "",
+        "`perf record` of `target/release/examples/unet_step 64,128,256` (a training step; `cargo build --release "
+        "-p vigil-nn --example unet_step`), AMD EPYC (AVX2, no AVX-512), 2026-12-23: the `gemm` microkernels ~66 %,",
+        "its packing ~11 %, the fused GroupNorm / Mish / FiLM kernels with AdamW ~9 %, zero-filling (`memset`,",
+        "mostly the tape's fresh buffers) ~6 %. `unet_step products` measures `gemm` alone on one thread at the U-Net's shapes: 77-88 GFLOP/s,",
+        "80-88 % of the one-thread peak; the network as a whole reaches about 60 % of the two cores' peak when",
+        "sampling and 50 % when training. What the kernels do (since 2026-12-23, `crates/nn/src/fused.rs`):",
+        "",
+        "- the batch is split into one part per thread, and each part runs the whole network on its thread",
+        "  (serial `gemm`, serial elementwise kernels): one parallel region per pass instead of one per layer",
+        "  and op. Outputs are bit-identical whatever the split; gradients are summed over the parts in a fixed",
+        "  order (the same bits for a given thread count);",
+        "- GroupNorm -> Mish -> FiLM is one function forward and one backward, `f32` two-pass statistics",
+        "  accumulated along channels, a polynomial `exp` (within 2 ulp), compiled for AVX-512 / AVX2+FMA /",
+        "  NEON at run time through `pulp`; AdamW likewise;",
+        "- `gemm` with its `x86-v4` feature: its AVX-512 kernels are chosen at run time on CPUs that have",
+        "  AVX-512 (stable Rust since 1.89), the AVX2/FMA ones otherwise. This machine has no AVX-512, so the",
+        "  AVX-512 path is not measured here.",
+        "",
+        "Before (2026-12-15, Intel Xeon with AVX-512, per-op rayon parallelism, `gemm` on AVX2): sampling",
+        "1.15-1.17x PyTorch and training 1.02x on [32, 64, 128], at 60-80 GFLOP/s; GroupNorm (`f64`",
+        "statistics) ~9 %, `expf` ~6.5 %, rayon scheduling ~8 % of sampling. The two runs are on different",
+        "machines: compare the ratios, each measured against PyTorch in the same run.",
+        "",
+        "Measure on a quiet machine: with a second process competing for the two cores both implementations",
+        "lose 2-3x, and PyTorch's timings vary by up to 2x between runs here (hence the paired runs).",
         "",
         "candle 0.11, tried first for this network: 3.5 GFLOP/s for [32, 64, 128] and 9.2 GFLOP/s for",
         "[64, 128, 256] at B = 256 (forward only, measured with another job on the machine); its CPU conv1d",
