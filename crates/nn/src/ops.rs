@@ -577,22 +577,6 @@ pub fn concat_cols_into(a: &[f32], ca: usize, b: &[f32], cb: usize, out: &mut [f
     }
 }
 
-/// [`split_cols`] into `a` (`[rows, ca]`) and `b` (`[rows, cb]`), whose previous contents are ignored.
-///
-/// # Panics
-/// If `a` and `b` together are not as long as `x`.
-pub fn split_cols_into(x: &[f32], ca: usize, cb: usize, a: &mut [f32], b: &mut [f32]) {
-    assert_eq!(x.len(), a.len() + b.len(), "split_cols_into sizes");
-    for ((row, ra), rb) in x
-        .chunks_exact(ca + cb)
-        .zip(a.chunks_exact_mut(ca))
-        .zip(b.chunks_exact_mut(cb))
-    {
-        ra.copy_from_slice(&row[..ca]);
-        rb.copy_from_slice(&row[ca..]);
-    }
-}
-
 /// Splits `[rows, ca + cb]` into its first `ca` and last `cb` columns.
 pub fn split_cols(x: &[f32], ca: usize, cb: usize) -> (Vec<f32>, Vec<f32>) {
     let w = ca + cb;

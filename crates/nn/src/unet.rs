@@ -221,7 +221,7 @@ impl Conv {
         );
         ops::add_bias(&mut y, p.get(self.b));
         let saved = if keep {
-            Some(col.unwrap_or_else(|| s.copy_of(x)))
+            Some(col.unwrap_or_else(|| x.to_vec()))
         } else {
             if let Some(col) = col {
                 s.give(col);
@@ -231,8 +231,7 @@ impl Conv {
         (y, t_out, saved)
     }
 
-    /// Backward from `dy` `[B, t_out, cout]`; `col` is the saved im2col; returns `dx` `[B, t_in, cin]`
-    /// (buffers from `s`).
+    /// Backward from `dy` `[B, t_out, cout]`; `col` is the saved im2col; returns `dx` `[B, t_in, cin]`.
     #[allow(clippy::too_many_arguments)]
     fn backward(
         &self,
@@ -244,7 +243,6 @@ impl Conv {
         t_in: usize,
         t_out: usize,
         need_dx: bool,
-        s: &mut Scratch,
     ) -> Option<Vec<f32>> {
         let rows = batch * t_out;
         let width = self.taps.k * self.cin;
@@ -263,8 +261,7 @@ impl Conv {
         if !need_dx {
             return None;
         }
-        // Fully written by the product (beta = 0).
-        let mut dcol = s.take(rows * width);
+        let mut dcol = vec![0f32; rows * width];
         ops::matmul_serial(
             dy,
             false,
@@ -279,9 +276,8 @@ impl Conv {
         if self.taps.k == 1 && self.taps.stride == 1 && self.taps.pad == 0 {
             return Some(dcol);
         }
-        let mut dx = s.take_zeroed(batch * t_in * self.cin);
+        let mut dx = vec![0f32; batch * t_in * self.cin];
         ops::fold_into(&dcol, batch, t_in, self.cin, t_out, self.taps, &mut dx);
-        s.give(dcol);
         Some(dx)
     }
 }
@@ -362,11 +358,9 @@ impl ConvT {
         batch: usize,
         t_in: usize,
         t_out: usize,
-        s: &mut Scratch,
     ) -> Vec<f32> {
         let width = self.taps.k * self.cout;
-        let mut dycol = s.take(batch * t_in * width);
-        ops::unfold_into(dy, batch, t_out, self.cout, t_in, self.taps, &mut dycol);
+        let dycol = ops::unfold(dy, batch, t_out, self.cout, t_in, self.taps);
         ops::matmul_serial(
             x,
             true,
@@ -379,7 +373,7 @@ impl ConvT {
             1.0,
         );
         ops::col_sum_into(dy, &mut g[self.b]);
-        let mut dx = s.take(batch * t_in * self.cin);
+        let mut dx = vec![0f32; batch * t_in * self.cin];
         ops::matmul_serial(
             &dycol,
             false,
@@ -391,7 +385,6 @@ impl ConvT {
             self.cin,
             0.0,
         );
-        s.give(dycol);
         dx
     }
 }
@@ -488,21 +481,6 @@ struct ConvBlockCache {
     norm: NormMishSaved,
 }
 
-impl ConvBlockCache {
-    /// Gives the buffers back to `s`.
-    fn recycle(self, s: &mut Scratch) {
-        let NormMishSaved {
-            xhat,
-            rstd,
-            pre,
-            post,
-        } = self.norm;
-        for v in [self.col, xhat, rstd, pre, post] {
-            s.give(v);
-        }
-    }
-}
-
 impl ConvBlock {
     fn new(p: &mut ParamSet, name: &str, cin: usize, cout: usize, k: usize, groups: usize) -> Self {
         let taps = Taps {
@@ -552,18 +530,7 @@ impl ConvBlock {
             groups: self.groups,
         };
         let mut y = s.take(h.len());
-        // Every value of these is written by the kernel.
-        let n = h.len();
-        let mut saved = keep.then(|| NormMishSaved {
-            xhat: s.take(n),
-            rstd: s.take(batch * self.groups),
-            pre: s.take(n),
-            post: if film.is_some() {
-                s.take(n)
-            } else {
-                Vec::new()
-            },
-        });
+        let mut saved = keep.then(|| NormMishSaved::for_shape(shape, film.is_some()));
         fused::norm_mish(
             &h,
             shape,
@@ -583,19 +550,18 @@ impl ConvBlock {
     }
 
     /// Backward from `dy` (the gradient of the block's output, FiLM included when `film` is given);
-    /// returns `dx` when asked. The cache's buffers and `dy` go back to `s`.
+    /// returns `dx` when asked.
     #[allow(clippy::too_many_arguments)]
     fn backward(
         &self,
         p: &ParamSet,
         g: &mut [Vec<f32>],
-        cache: ConvBlockCache,
+        cache: &ConvBlockCache,
         mut dy: Vec<f32>,
         batch: usize,
         t: usize,
         need_dx: bool,
         film: Option<FilmGrad<'_>>,
-        s: &mut Scratch,
     ) -> Option<Vec<f32>> {
         let shape = NormShape {
             batch,
@@ -605,12 +571,8 @@ impl ConvBlock {
         };
         let (dg, db) = split_two(g, self.gamma, self.beta);
         fused::norm_mish_backward(&cache.norm, &mut dy, shape, p.get(self.gamma), dg, db, film);
-        let dx = self
-            .conv
-            .backward(p, g, &cache.col, &dy, batch, t, t, need_dx, s);
-        s.give(dy);
-        cache.recycle(s);
-        dx
+        self.conv
+            .backward(p, g, &cache.col, &dy, batch, t, t, need_dx)
     }
 }
 
@@ -710,7 +672,7 @@ impl ResBlock {
         }
         let cache = if let (Some(b0), Some(b1)) = (b0, b1) {
             Some(ResBlockCache {
-                x: s.copy_of(x),
+                x: x.to_vec(),
                 b0,
                 embed,
                 b1,
@@ -722,8 +684,8 @@ impl ResBlock {
         (out, cache)
     }
 
-    /// Returns `dx` and accumulates into `dcond`; the cache's buffers go back to `s`.
-    #[allow(clippy::too_many_arguments)]
+    /// Returns `dx` and accumulates into `dcond`.
+    #[allow(clippy::too_many_arguments, clippy::needless_pass_by_value)]
     fn backward(
         &self,
         p: &ParamSet,
@@ -734,39 +696,32 @@ impl ResBlock {
         dout: &[f32],
         batch: usize,
         t: usize,
-        s: &mut Scratch,
     ) -> Vec<f32> {
-        let ResBlockCache { x, b0, embed, b1 } = cache;
-        let dout_copy = s.copy_of(dout);
         let df = self
             .block1
-            .backward(p, g, b1, dout_copy, batch, t, true, None, s)
+            .backward(p, g, &cache.b1, dout.to_vec(), batch, t, true, None)
             .expect("dx");
-        let mut dembed = s.take_zeroed(batch * self.film.fout);
+        let mut dembed = vec![0f32; batch * self.film.fout];
         let film = FilmGrad {
             film: Film {
-                embed: &embed,
+                embed: &cache.embed,
                 scale: self.scale,
             },
             dembed: &mut dembed,
         };
         let mut dx = self
             .block0
-            .backward(p, g, b0, df, batch, t, true, Some(film), s)
+            .backward(p, g, &cache.b0, df, batch, t, true, Some(film))
             .expect("dx");
         self.film.backward(p, g, cond, &dembed, batch, Some(dcond));
         match &self.residual {
             Some(conv) => {
                 let dr = conv
-                    .backward(p, g, &x, dout, batch, t, t, true, s)
+                    .backward(p, g, &cache.x, dout, batch, t, t, true)
                     .expect("dx");
                 ops::add_assign(&mut dx, &dr);
-                s.give(dr);
             }
             None => ops::add_assign(&mut dx, dout),
-        }
-        for v in [x, embed, dembed] {
-            s.give(v);
         }
         dx
     }
@@ -878,8 +833,6 @@ struct PartTape {
     up: Vec<(ResBlockCache, ResBlockCache, Vec<f32>, usize)>,
     final_block: ConvBlockCache,
     final_in: Vec<f32>,
-    /// The scratch the forward took its buffers from (they return to it in the backward).
-    scratch: Scratch,
 }
 
 /// Parts of a batch of `batch` samples, as `(first sample, samples)`: one per thread of the rayon pool
@@ -1194,14 +1147,19 @@ impl ConditionalUnet1D {
         };
         let work = |&(start, len): &(usize, usize)| {
             let (x, ts, c) = inputs.part(&self.config, start, len);
-            let mut tape: Option<PartTape> = None;
-            // A pooled scratch: most buffers move into the tape, and the backward gives them all back.
-            let mut scratch = self.scratch.lend();
-            scratch.begin();
-            let y = self.run(p, x, ts, c, len, horizon, Some(&mut tape), &mut scratch);
-            let mut tape = tape.expect("tape filled");
-            tape.scratch = scratch;
-            (y, (start, tape))
+            let mut tape = None;
+            // A scratch of this call only: most buffers move into the tape.
+            let y = self.run(
+                p,
+                x,
+                ts,
+                c,
+                len,
+                horizon,
+                Some(&mut tape),
+                &mut Scratch::default(),
+            );
+            (y, (start, tape.expect("tape filled")))
         };
         let parts = split_batch(batch);
         let done: Vec<(Vec<f32>, (usize, PartTape))> = if parts.len() == 1 {
@@ -1339,7 +1297,6 @@ impl ConditionalUnet1D {
                 up: up_caches,
                 final_block: fb.expect("kept"),
                 final_in: h,
-                scratch: Scratch::default(),
             });
         } else {
             for v in [emb, step_hidden_pre, step_hidden, cond_pre, cond, h] {
@@ -1401,99 +1358,67 @@ impl ConditionalUnet1D {
             up,
             final_block,
             final_in,
-            scratch,
         } = tape;
-        // The forward's scratch: temporaries come from it, and every buffer of the tape goes back to
-        // it, so the next training step allocates (and page-faults) nothing large.
-        let mut s = scratch;
-        let s = &mut s;
         let cond_dim = self.config.cond_dim();
-        let mut dcond = s.take_zeroed(batch * cond_dim);
+        let mut dcond = vec![0f32; batch * cond_dim];
         let t_final = horizon;
         let dh = self
             .final_conv
-            .backward(p, grads, &final_in, dy, batch, t_final, t_final, true, s)
+            .backward(p, grads, &final_in, dy, batch, t_final, t_final, true)
             .expect("dx");
         let mut dx = self
             .final_block
-            .backward(p, grads, final_block, dh, batch, t_final, true, None, s)
+            .backward(p, grads, &final_block, dh, batch, t_final, true, None)
             .expect("dx");
         // Decoder, last level first. Gradients flowing into skips are collected per down level.
         let levels = self.down.len();
         let mut dskips: Vec<Option<Vec<f32>>> = vec![None; levels];
         let mut t = t_final;
         for (j, (level, (c0, c1, h, t_level))) in self.up.iter().zip(up).enumerate().rev() {
-            let dh = level.up.backward(p, grads, &h, &dx, batch, t_level, t, s);
-            s.give(std::mem::take(&mut dx));
-            s.give(h);
+            let dh = level.up.backward(p, grads, &h, &dx, batch, t_level, t);
             t = t_level;
-            let dh1 = level
+            let dh = level
                 .res1
-                .backward(p, grads, c1, &cond, &mut dcond, &dh, batch, t, s);
-            s.give(dh);
+                .backward(p, grads, c1, &cond, &mut dcond, &dh, batch, t);
             let dxin = level
                 .res0
-                .backward(p, grads, c0, &cond, &mut dcond, &dh1, batch, t, s);
-            s.give(dh1);
+                .backward(p, grads, c0, &cond, &mut dcond, &dh, batch, t);
             // up level j consumed the skip of down level (levels - 1 - j).
             let skip_level = levels - 1 - j;
             let cs = self.down[skip_level].res1.cout;
-            let rows = batch * t;
-            let cx = dxin.len() / rows - cs;
-            let (mut dxa, mut dskip) = (s.take(rows * cx), s.take(rows * cs));
-            ops::split_cols_into(&dxin, cx, cs, &mut dxa, &mut dskip);
-            s.give(dxin);
+            let cx = dxin.len() / (batch * t) - cs;
+            let (dxa, dskip) = ops::split_cols(&dxin, cx, cs);
             dskips[skip_level] = Some(dskip);
             dx = dxa;
         }
         for (block, cache) in self.mid.iter().zip(mid).rev() {
-            let next = block.backward(p, grads, cache, &cond, &mut dcond, &dx, batch, t, s);
-            s.give(std::mem::replace(&mut dx, next));
+            dx = block.backward(p, grads, cache, &cond, &mut dcond, &dx, batch, t);
         }
         for (i, (level, (c0, c1, h, t_level))) in self.down.iter().zip(down).enumerate().rev() {
             let mut dh = match (&level.down, h) {
                 (Some(d), Some(h)) => {
-                    let mut col = s.take(batch * t * d.taps.k * d.cin);
-                    ops::unfold_into(&h, batch, t_level, d.cin, t, d.taps, &mut col);
-                    let dh = d
-                        .backward(p, grads, &col, &dx, batch, t_level, t, true, s)
-                        .expect("dx");
-                    for v in [col, h, std::mem::take(&mut dx)] {
-                        s.give(v);
-                    }
-                    dh
+                    let col = ops::unfold(&h, batch, t_level, d.cin, t, d.taps);
+                    d.backward(p, grads, &col, &dx, batch, t_level, t, true)
+                        .expect("dx")
                 }
-                _ => std::mem::take(&mut dx),
+                _ => dx,
             };
             t = t_level;
             if let Some(ds) = dskips[i].take() {
                 ops::add_assign(&mut dh, &ds);
-                s.give(ds);
             }
-            let dh1 = level
+            let dh = level
                 .res1
-                .backward(p, grads, c1, &cond, &mut dcond, &dh, batch, t, s);
-            s.give(dh);
+                .backward(p, grads, c1, &cond, &mut dcond, &dh, batch, t);
             dx = level
                 .res0
-                .backward(p, grads, c0, &cond, &mut dcond, &dh1, batch, t, s);
-            s.give(dh1);
+                .backward(p, grads, c0, &cond, &mut dcond, &dh, batch, t);
         }
         // Conditioning: mish, then the step encoder (no gradient to the global conditioning).
         fused::mish_backward(&cond_pre, &mut dcond);
         let dsed = self.config.diffusion_step_embed_dim;
-        let (mut dstep_out, mut dglobal) = (
-            s.take(batch * dsed),
-            s.take(batch * self.config.global_cond_dim),
-        );
-        ops::split_cols_into(
-            &dcond,
-            dsed,
-            self.config.global_cond_dim,
-            &mut dstep_out,
-            &mut dglobal,
-        );
-        let mut dhidden = s.take_zeroed(batch * dsed * 4);
+        let (dstep_out, _) = ops::split_cols(&dcond, dsed, self.config.global_cond_dim);
+        let mut dhidden = vec![0f32; batch * dsed * 4];
         self.step1.backward(
             p,
             grads,
@@ -1504,24 +1429,6 @@ impl ConditionalUnet1D {
         );
         fused::mish_backward(&step_hidden_pre, &mut dhidden);
         self.step0.backward(p, grads, &emb, &dhidden, batch, None);
-        for v in [
-            dx,
-            dcond,
-            dstep_out,
-            dglobal,
-            dhidden,
-            emb,
-            step_hidden_pre,
-            step_hidden,
-            cond_pre,
-            cond,
-            final_in,
-        ] {
-            s.give(v);
-        }
-        s.end();
-        let s = std::mem::take(s);
-        self.scratch.restore(s);
     }
 }
 
