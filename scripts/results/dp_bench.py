@@ -130,7 +130,7 @@ def main() -> int:
             dims = "[" + ", ".join(str(d) for d in r["config"]["down_dims"]) + "]"
             lines.append(f"- PyTorch's check of vigil's forward and backward, {dims}, B = 6 (perturbed GroupNorm "
                          f"affines; worst over the runs): output max |diff| {c['max_abs_diff']:.1e} (max |out| "
-                         f"{c['max_abs']:.2f}); gradients of all {c['grad_params']} parameters, worst max |diff| / "
+                         f"{c['max_abs']:.2f}); gradients of all {c['grad_params']} parameter tensors, worst max |diff| / "
                          f"max |grad| {c['grad_worst_rel_diff']:.1e} (`{c['grad_worst_param']}`)")
     lines += [
         "",
@@ -163,8 +163,8 @@ def main() -> int:
         "-p vigil-nn --example unet_step`), AMD EPYC (AVX2, no AVX-512), 2026-12-23: the `gemm` microkernels ~66 %,",
         "its packing ~11 %, the fused GroupNorm / Mish / FiLM kernels with AdamW ~9 %, zero-filling (`memset`,",
         "mostly the tape's fresh buffers) ~6 %. `unet_step products` measures `gemm` alone on one thread at the U-Net's shapes: 77-88 GFLOP/s,",
-        "80-88 % of the one-thread peak; the network as a whole reaches about 60 % of the two cores' peak when",
-        "sampling and 50 % when training. What the kernels do (since 2026-12-23, `crates/nn/src/fused.rs`):",
+        "80-88 % of the one-thread peak; the network as a whole reaches 54-68 % of the two cores' peak when",
+        "sampling and 35-47 % when training (the table). What the kernels do (since 2026-12-23, `crates/nn/src/fused.rs`):",
         "",
         "- the batch is split into one part per thread, and each part runs the whole network on its thread",
         "  (serial `gemm`, serial elementwise kernels): one parallel region per pass instead of one per layer",

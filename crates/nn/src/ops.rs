@@ -3,7 +3,9 @@
 //! Activations of the 1-D U-Net are kept channels-last, `[B, T, C]` (rows `B * T`, columns `C`), so
 //! that every convolution is one large matrix product over all `B * T` positions (im2col), which is
 //! what small channel counts need to run near the machine's peak. Matrix products go through
-//! the `gemm` crate; elementwise kernels split large buffers across the rayon pool.
+//! the `gemm` crate; the GroupNorm and Mish kernels here split large buffers across the rayon pool
+//! (the U-Net itself uses the serial, fused ones of [`crate::fused`] and splits its batch instead; these
+//! stay as the straightforward reference the fused kernels are tested against).
 
 use rayon::prelude::*;
 

@@ -15,7 +15,16 @@
 //! Why hand-written: with candle 0.11 on this CPU the same network ran at 3.5-9 GFLOP/s (its conv1d
 //! runs one small matrix product per sample, and conv-transpose has no backward), against PyTorch's
 //! 45-65 GFLOP/s. Here every convolution is one channels-last im2col product over all `B * T`
-//! positions (see `results/dp-bench.md`).
+//! positions of a part of the batch, and GroupNorm -> Mish -> FiLM one fused pass
+//! ([`crate::fused`]).
+//!
+//! Threads: [`ConditionalUnet1D::forward`], [`ConditionalUnet1D::forward_train`] and
+//! [`ConditionalUnet1D::backward`] cut the batch into one part per thread of the rayon pool and run
+//! each part through the whole network on its thread, every kernel serial: one parallel region per
+//! pass, no hand-off between layers. A sample's output does not depend on the part it falls in (the
+//! same operations in the same order), so outputs are bit-identical whatever the thread count;
+//! gradients are summed over the parts in part order, so they are the same bits for a given thread
+//! count and differ in rounding across thread counts (`results/dp-bench.md` has the figures).
 
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
