@@ -819,7 +819,7 @@ impl GradPool {
     }
 }
 
-/// Everything the backward pass needs from a training forward pass: one [`PartTape`] per part of the
+/// Everything the backward pass needs from a training forward pass: one part tape per part of the
 /// batch (see [`ConditionalUnet1D::forward`] on the split).
 #[derive(Debug)]
 pub struct Tape {
@@ -1076,6 +1076,10 @@ impl ConditionalUnet1D {
     /// concurrent caller), so that repeated calls with the same batch and horizon, as in sampling,
     /// allocate nothing large; a change of shape drops the old buffers. Results do not depend on
     /// what the buffers held.
+    ///
+    /// The batch is cut into one part per thread of the rayon pool (at most one sample each), and
+    /// each part runs the whole network on its thread; a sample's output is the same bits whatever
+    /// part it falls in (see the module documentation).
     ///
     /// # Errors
     /// A message naming the mismatched input.
