@@ -3,15 +3,9 @@
 //! Activations of the 1-D U-Net are kept channels-last, `[B, T, C]` (rows `B * T`, columns `C`), so
 //! that every convolution is one large matrix product over all `B * T` positions (im2col), which is
 //! what small channel counts need to run near the machine's peak. Matrix products go through
-//! the `gemm` crate; the GroupNorm and Mish kernels here split large buffers across the rayon pool
-//! (the U-Net itself uses the serial, fused ones of [`crate::fused`] and splits its batch instead; these
-//! stay as the straightforward reference the fused kernels are tested against).
-
-use rayon::prelude::*;
-
-/// Elementwise kernels split buffers longer than this across threads.
-const PAR_MIN: usize = 1 << 15;
-const PAR_CHUNK: usize = 1 << 13;
+//! the `gemm` crate. The GroupNorm and Mish kernels here are the plain, serial reference (`f64`
+//! statistics, the C library's `expf`) that the fused, vectorised ones of [`crate::fused`], which the
+//! U-Net runs, are tested against.
 
 /// Products smaller than this many multiply-accumulates run on the calling thread.
 const GEMM_PAR_MIN: usize = 1 << 18;
@@ -313,35 +307,15 @@ pub fn mish(x: &[f32]) -> Vec<f32> {
 /// If `out` and `x` differ in length.
 pub fn mish_into(x: &[f32], out: &mut [f32]) {
     assert_eq!(out.len(), x.len(), "mish_into output size");
-    if x.len() >= PAR_MIN {
-        out.par_chunks_mut(PAR_CHUNK)
-            .zip(x.par_chunks(PAR_CHUNK))
-            .for_each(|(o, i)| {
-                for (o, i) in o.iter_mut().zip(i) {
-                    *o = mish_scalar(*i);
-                }
-            });
-    } else {
-        for (o, i) in out.iter_mut().zip(x) {
-            *o = mish_scalar(*i);
-        }
+    for (o, i) in out.iter_mut().zip(x) {
+        *o = mish_scalar(*i);
     }
 }
 
 /// In place: `grad *= mish'(x)`.
 pub fn mish_backward(x: &[f32], grad: &mut [f32]) {
-    if x.len() >= PAR_MIN {
-        grad.par_chunks_mut(PAR_CHUNK)
-            .zip(x.par_chunks(PAR_CHUNK))
-            .for_each(|(g, i)| {
-                for (g, i) in g.iter_mut().zip(i) {
-                    *g *= mish_grad_scalar(*i);
-                }
-            });
-    } else {
-        for (g, i) in grad.iter_mut().zip(x) {
-            *g *= mish_grad_scalar(*i);
-        }
+    for (g, i) in grad.iter_mut().zip(x) {
+        *g *= mish_grad_scalar(*i);
     }
 }
 
@@ -459,7 +433,6 @@ pub fn group_norm_into(
                 }
             }
         };
-    let parallel = x.len() >= PAR_MIN;
     if let Some(cache) = cache {
         let GroupNormCache { xhat, rstd } = cache;
         assert!(
@@ -470,26 +443,14 @@ pub fn group_norm_into(
         let work = |(b, ((yb, hb), rb)): (usize, ((&mut [f32], &mut [f32]), &mut [f32]))| {
             sample(b, yb, Some(hb), Some(rb));
         };
-        if parallel {
-            y.par_chunks_mut(per_batch)
-                .zip(xhat.par_chunks_mut(per_batch))
-                .zip(rstd.par_chunks_mut(groups))
-                .enumerate()
-                .for_each(work);
-        } else {
-            y.chunks_mut(per_batch)
-                .zip(xhat.chunks_mut(per_batch))
-                .zip(rstd.chunks_mut(groups))
-                .enumerate()
-                .for_each(work);
-        }
+        y.chunks_mut(per_batch)
+            .zip(xhat.chunks_mut(per_batch))
+            .zip(rstd.chunks_mut(groups))
+            .enumerate()
+            .for_each(work);
     } else {
         let work = |(b, yb): (usize, &mut [f32])| sample(b, yb, None, None);
-        if parallel {
-            y.par_chunks_mut(per_batch).enumerate().for_each(work);
-        } else {
-            y.chunks_mut(per_batch).enumerate().for_each(work);
-        }
+        y.chunks_mut(per_batch).enumerate().for_each(work);
     }
 }
 
@@ -541,11 +502,7 @@ pub fn group_norm_backward(
             }
         }
     };
-    if dy.len() >= PAR_MIN {
-        dx.par_chunks_mut(per_batch).enumerate().for_each(work);
-    } else {
-        dx.chunks_mut(per_batch).enumerate().for_each(work);
-    }
+    dx.chunks_mut(per_batch).enumerate().for_each(work);
     dx
 }
 
