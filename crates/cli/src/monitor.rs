@@ -11,7 +11,9 @@ use vigil_monitor::eval::{
 };
 use vigil_monitor::report::{markdown_table, summary_table, write_report};
 use vigil_monitor::{
-    Calibration, JointCalibration, QuantileRule, RolloutEpisode, ScoreConfig, ScoreRegistry, Scorer,
+    Calibration, CalibrationOptions, EpisodeStatistic, JointCalibration, KdeBandwidth,
+    QuantileRule, RolloutEpisode, ScoreConfig, ScoreKind, ScoreRegistry, Scorer, Statistic,
+    ThresholdRule,
 };
 
 use crate::monitor_vlm::{Vlm, VlmArgs};
@@ -30,6 +32,73 @@ pub enum Command {
     /// Check the false-positive guarantee on real rollouts: pool the successful episodes of the given
     /// datasets, re-draw calibration/test splits, and report the mean false-positive rate of each rule.
     Splits(SplitsArgs),
+    /// Detection metrics when only the first T inference steps count, for a range of T: each
+    /// calibration is re-derived at every T from the series it keeps (episode length taken out).
+    Sweep(Box<SweepArgs>),
+    /// The false-positive guarantee on fresh episodes: calibrate on each of several rollout datasets
+    /// (disjoint calibration sets) and test each on the successes of other datasets.
+    Fpr(Box<FprArgs>),
+}
+
+/// `vigil monitor sweep` options.
+#[derive(Debug, clap::Args)]
+pub struct SweepArgs {
+    /// Calibration files or directories (version 2: they keep their series).
+    #[arg(long, num_args = 1.., required = true)]
+    pub calibration: Vec<PathBuf>,
+    /// Test rollout datasets (each one split).
+    #[arg(long, num_args = 1.., required = true)]
+    pub rollouts: Vec<PathBuf>,
+    /// Pools `NAME=SPLIT,SPLIT`, as `vigil monitor eval --pool` (default: one pool of every split).
+    #[arg(long)]
+    pub pool: Vec<String>,
+    /// Cut-offs T in inference steps: a list `5,10,20` or a range `FIRST:LAST[:STEP]` (default 5:37).
+    #[arg(long, default_value = "5:37")]
+    pub cutoffs: String,
+    /// Threshold rules, comma-separated: constant, per-step, band.
+    #[arg(long, value_delimiter = ',', default_value = "constant")]
+    pub rules: Vec<String>,
+    /// The policy, for calibrations of scores that need it (the scores' settings come from the
+    /// calibration files).
+    #[arg(long)]
+    pub policy: Option<PathBuf>,
+    /// Also write sweep.json and the plots (balanced accuracy and AUROC vs T) into this directory.
+    #[arg(long)]
+    pub report: Option<PathBuf>,
+    /// Print JSON.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// `vigil monitor fpr` options.
+#[derive(Debug, clap::Args)]
+pub struct FprArgs {
+    /// Calibration rollout datasets: each one's first --episodes successes form one calibration set.
+    #[arg(long, num_args = 1.., required = true)]
+    pub calibration_rollouts: Vec<PathBuf>,
+    /// Test rollout datasets (other seeds): every successful episode is a test episode.
+    #[arg(long, num_args = 1.., required = true)]
+    pub test_rollouts: Vec<PathBuf>,
+    /// Score functions, comma-separated.
+    #[arg(long, value_delimiter = ',', default_value = "stac-mmd")]
+    pub score: Vec<String>,
+    /// Successful episodes per calibration set, M.
+    #[arg(long, default_value_t = 50)]
+    pub episodes: usize,
+    /// Miscoverage.
+    #[arg(long, default_value_t = 0.05)]
+    pub delta: f64,
+    /// Threshold rules, comma-separated: constant, per-step, band.
+    #[arg(long, value_delimiter = ',', default_value = "constant,band,per-step")]
+    pub rules: Vec<String>,
+    /// The per-episode statistic of the constant rule: `max` or `final`.
+    #[arg(long, default_value = "max")]
+    pub calibrate_on: String,
+    #[command(flatten)]
+    pub options: ScoreOptions,
+    /// Print JSON.
+    #[arg(long)]
+    pub json: bool,
 }
 
 /// `vigil monitor splits` options.
@@ -80,6 +149,10 @@ pub struct ScoreOptions {
     /// horizon-limited evaluation that takes episode length out of the comparison; default: all).
     #[arg(long)]
     pub horizon: Option<usize>,
+    /// The KDE bandwidth of stac-fkl and stac-rkl: `max-eig` (sigma = sqrt(lambda_max), the reference
+    /// code's) or `thesis-beta` (the thesis's exp(-||x - y||^2 / beta), beta = sqrt(lambda_max)).
+    #[arg(long, default_value = "max-eig")]
+    pub kde_bandwidth: String,
 }
 
 /// `vigil monitor calibrate` options.
@@ -101,6 +174,15 @@ pub struct CalibrateArgs {
     /// Successful episodes to calibrate on (the first ones of the dataset).
     #[arg(long, default_value_t = 50)]
     pub episodes: usize,
+    /// The per-episode statistic a constant threshold is the quantile of: `max` (the maximum of the
+    /// cumulative score; what the alarm rule needs) or `final` (its last value, the reference code's).
+    #[arg(long, default_value = "max")]
+    pub calibrate_on: String,
+    /// How the threshold depends on the inference step: `constant`, `per-step` (the conformal quantile
+    /// at each step; a per-step guarantee only) or `band` (a split-conformal band; an episode-level
+    /// guarantee).
+    #[arg(long, default_value = "constant")]
+    pub threshold_rule: String,
     #[command(flatten)]
     pub vlm: VlmArgs,
     /// With --vlm and one score: also calibrate STAC OR VLM jointly (one conformal quantile over both,
@@ -170,6 +252,8 @@ pub fn run(command: Command) -> anyhow::Result<ExitCode> {
         Command::Eval(args) => eval(&args),
         Command::Scores(args) => scores(&args),
         Command::Splits(args) => splits(&args),
+        Command::Sweep(args) => sweep(&args),
+        Command::Fpr(args) => fpr(&args),
     }
 }
 
@@ -195,13 +279,80 @@ fn score_config(
     name: &str,
     options: &ScoreOptions,
 ) -> anyhow::Result<ScoreConfig> {
-    Ok(ScoreConfig {
+    let mut config = ScoreConfig {
         model_samples: options.model_samples,
         dims: options.dims.clone(),
         batch_limit: options.batch,
         horizon: options.horizon,
         ..registry.config(name)?
-    })
+    };
+    let bandwidth = match options.kde_bandwidth.as_str() {
+        "max-eig" => KdeBandwidth::MaxEig,
+        "thesis-beta" => KdeBandwidth::ThesisBeta,
+        other => bail!("--kde-bandwidth {other:?}: expected `max-eig` or `thesis-beta`"),
+    };
+    if bandwidth != KdeBandwidth::default() {
+        config.statistic = match config.kind {
+            ScoreKind::StacFkl => Some(Statistic::ForwardKl { bandwidth }),
+            ScoreKind::StacRkl => Some(Statistic::ReverseKl { bandwidth }),
+            _ => config.statistic,
+        };
+    }
+    Ok(config)
+}
+
+fn quantile_rule(name: &str) -> anyhow::Result<QuantileRule> {
+    match name {
+        "conformal" => Ok(QuantileRule::Conformal),
+        "plain" => Ok(QuantileRule::Plain),
+        other => bail!("--rule {other:?}: expected `conformal` or `plain`"),
+    }
+}
+
+fn episode_statistic(name: &str) -> anyhow::Result<EpisodeStatistic> {
+    match name {
+        "max" => Ok(EpisodeStatistic::MaxCumulative),
+        "final" => Ok(EpisodeStatistic::FinalCumulative),
+        other => bail!("--calibrate-on {other:?}: expected `max` or `final`"),
+    }
+}
+
+fn threshold_rules(names: &[String]) -> anyhow::Result<Vec<ThresholdRule>> {
+    names
+        .iter()
+        .map(|n| ThresholdRule::from_name(n).with_context(|| format!("--rules {n}")))
+        .collect()
+}
+
+/// Parses `5,10,20` or `FIRST:LAST[:STEP]` into cut-offs (each at least 1).
+fn parse_cutoffs(spec: &str) -> anyhow::Result<Vec<usize>> {
+    let bad =
+        || format!("--cutoffs {spec:?}: expected `5,10,20` or `FIRST:LAST[:STEP]` (steps >= 1)");
+    let cutoffs: Vec<usize> = if spec.contains(':') {
+        let parts: Vec<usize> = spec
+            .split(':')
+            .map(|p| p.trim().parse::<usize>())
+            .collect::<Result<_, _>>()
+            .with_context(bad)?;
+        let (first, last, step) = match parts[..] {
+            [a, b] => (a, b, 1),
+            [a, b, c] => (a, b, c),
+            _ => bail!(bad()),
+        };
+        if step == 0 || first > last {
+            bail!(bad());
+        }
+        (first..=last).step_by(step).collect()
+    } else {
+        spec.split(',')
+            .map(|p| p.trim().parse::<usize>())
+            .collect::<Result<_, _>>()
+            .with_context(bad)?
+    };
+    if cutoffs.is_empty() || cutoffs.contains(&0) {
+        bail!(bad());
+    }
+    Ok(cutoffs)
 }
 
 /// The names `--score` selects (`all`: every registered score).
@@ -227,10 +378,14 @@ fn success_criterion() -> String {
 }
 
 fn calibrate(args: &CalibrateArgs) -> anyhow::Result<ExitCode> {
-    let rule = match args.rule.as_str() {
-        "conformal" => QuantileRule::Conformal,
-        "plain" => QuantileRule::Plain,
-        other => bail!("--rule {other:?}: expected `conformal` or `plain`"),
+    let rule = quantile_rule(&args.rule)?;
+    let options = CalibrationOptions {
+        delta: args.delta,
+        quantile: rule,
+        threshold: ThresholdRule::from_name(&args.threshold_rule)
+            .with_context(|| format!("--threshold-rule {}", args.threshold_rule))?,
+        statistic: episode_statistic(&args.calibrate_on)?,
+        cutoff: None,
     };
     let registry = ScoreRegistry::builtin();
     let names = score_names(&registry, &args.score)?;
@@ -269,7 +424,7 @@ fn calibrate(args: &CalibrateArgs) -> anyhow::Result<ExitCode> {
         let config = score_config(&registry, name, &args.options)?;
         let scorer = registry.scorer(config, scoring(policy.as_ref()))?;
         let calibration = scorer
-            .calibrate(&successes, args.delta, rule)
+            .calibrate_with(&successes, &options)
             .with_context(|| format!("calibrating {name} on {}", args.rollouts.display()))?;
         let path = if several {
             args.out.join(format!("{name}.json"))
@@ -281,8 +436,15 @@ fn calibrate(args: &CalibrateArgs) -> anyhow::Result<ExitCode> {
             calibrate_joint(vlm, &calibration, &successes, args.delta, joint_out)?;
         }
         eprintln!(
-            "{name}: threshold {:.4} from {} successful episodes (delta {}, {} rule) -> {} ({:.1} s)",
+            "{name}: threshold {:.4} ({} on the {}) from {} successful episodes (delta {}, {} rule) -> \
+             {} ({:.1} s)",
             calibration.threshold,
+            options.threshold,
+            if options.threshold == ThresholdRule::Constant {
+                format!("{} cumulative score", args.calibrate_on)
+            } else {
+                "margin".to_owned()
+            },
             calibration.episodes,
             args.delta,
             args.rule,
@@ -441,6 +603,153 @@ fn splits(args: &SplitsArgs) -> anyhow::Result<ExitCode> {
     }
     if args.json {
         print_json(&json!({"rollouts": args.rollouts, "results": out}))?;
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+fn sweep(args: &SweepArgs) -> anyhow::Result<ExitCode> {
+    let cutoffs = parse_cutoffs(&args.cutoffs)?;
+    let rules = threshold_rules(&args.rules)?;
+    let policy = args
+        .policy
+        .as_ref()
+        .map(|dir| {
+            Policy::load(dir).with_context(|| format!("loading the policy in {}", dir.display()))
+        })
+        .transpose()?;
+    let registry = ScoreRegistry::builtin();
+    let splits = args
+        .rollouts
+        .iter()
+        .map(|d| Ok(Split::read(d)?))
+        .collect::<anyhow::Result<Vec<_>>>()?;
+    let names: Vec<String> = splits.iter().map(|s| s.name.clone()).collect();
+    let pools = parse_pools(&args.pool, &names)?;
+    let (mut rows, mut summary) = (Vec::new(), Vec::new());
+    for file in calibration_files(&args.calibration, &registry)? {
+        let calibration = Calibration::load(&file)?;
+        let scorer = registry
+            .from_calibration(&calibration, scoring(policy.as_ref()))
+            .with_context(|| format!("{}", file.display()))?;
+        let scored = splits
+            .iter()
+            .map(|s| Ok(vigil_monitor::eval::score_split(&scorer, s)?))
+            .collect::<anyhow::Result<Vec<_>>>()?;
+        let (r, s) =
+            vigil_monitor::sweep::cutoff_sweep(&calibration, &scored, &pools, &cutoffs, &rules)
+                .with_context(|| format!("sweeping {}", file.display()))?;
+        rows.extend(r);
+        summary.extend(s);
+    }
+    let report = vigil_monitor::sweep::SweepReport {
+        cutoffs,
+        pools,
+        rows,
+        summary,
+    };
+    if let Some(dir) = &args.report {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+        let mut bytes = serde_json::to_vec_pretty(&report)?;
+        bytes.push(b'\n');
+        vigil_core::fs::write_atomic(&dir.join("sweep.json"), &bytes)
+            .with_context(|| format!("writing {}", dir.join("sweep.json").display()))?;
+        vigil_monitor::sweep::sweep_plots(dir, &report.summary)?;
+    }
+    if args.json {
+        print_json(&report)?;
+    } else {
+        println!("| score | rule | T | balanced accuracy | AUROC | TPR | TNR |");
+        println!("|---|---|---|---|---|---|---|");
+        let f = |m: &vigil_monitor::eval::MetricSummary| {
+            m.mean.map_or_else(|| "-".to_owned(), |v| format!("{v:.3}"))
+        };
+        for s in &report.summary {
+            println!(
+                "| {} | {} | {} | {} | {} | {} | {} |",
+                s.score,
+                s.rule,
+                s.cutoff,
+                f(&s.balanced_accuracy),
+                f(&s.auroc),
+                f(&s.tpr),
+                f(&s.tnr)
+            );
+        }
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+fn fpr(args: &FprArgs) -> anyhow::Result<ExitCode> {
+    let rules = threshold_rules(&args.rules)?;
+    let statistic = episode_statistic(&args.calibrate_on)?;
+    let policy = load_policy(&args.options)?;
+    let registry = ScoreRegistry::builtin();
+    let mut sets = Vec::new();
+    for dir in &args.calibration_rollouts {
+        let successes: Vec<RolloutEpisode> = read(dir)?
+            .into_iter()
+            .filter(|e| e.success)
+            .take(args.episodes)
+            .collect();
+        if successes.len() < args.episodes {
+            bail!(
+                "{} has {} successful episodes, fewer than --episodes {}",
+                dir.display(),
+                successes.len(),
+                args.episodes
+            );
+        }
+        let name = dir.file_name().map_or_else(
+            || dir.display().to_string(),
+            |n| n.to_string_lossy().into_owned(),
+        );
+        sets.push((name, successes));
+    }
+    let mut tests = Vec::new();
+    for dir in &args.test_rollouts {
+        tests.extend(read(dir)?.into_iter().filter(|e| e.success));
+    }
+    let test_refs: Vec<&RolloutEpisode> = tests.iter().collect();
+    let mut out = Vec::new();
+    for name in score_names(&registry, &args.score)? {
+        let config = score_config(&registry, &name, &args.options)?;
+        let test_series = registry
+            .scorer(config.clone(), scoring(policy.as_ref()))?
+            .cumulative_all(&test_refs)?;
+        for &rule in &rules {
+            let options = CalibrationOptions {
+                delta: args.delta,
+                threshold: rule,
+                statistic,
+                ..CalibrationOptions::default()
+            };
+            let calibrations = sets
+                .iter()
+                .map(|(set, episodes)| {
+                    let refs: Vec<&RolloutEpisode> = episodes.iter().collect();
+                    let scorer = registry.scorer(config.clone(), scoring(policy.as_ref()))?;
+                    let cal = scorer
+                        .calibrate_with(&refs, &options)
+                        .with_context(|| format!("calibrating {name} ({rule}) on {set}"))?;
+                    Ok((set.clone(), cal))
+                })
+                .collect::<anyhow::Result<Vec<_>>>()?;
+            let check = vigil_monitor::fpr::fresh_fpr(&calibrations, &test_series)?;
+            if !args.json {
+                println!("{check}");
+            }
+            out.push(check);
+        }
+    }
+    if args.json {
+        print_json(&json!({
+            "calibration_rollouts": args.calibration_rollouts,
+            "test_rollouts": args.test_rollouts,
+            "test_successes": tests.len(),
+            "episodes_per_set": args.episodes,
+            "calibrate_on": args.calibrate_on,
+            "results": out,
+        }))?;
     }
     Ok(ExitCode::SUCCESS)
 }

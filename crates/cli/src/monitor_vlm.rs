@@ -38,6 +38,11 @@ pub struct VlmArgs {
     /// Query every N inference steps (default: at half the time limit and at the end of the episode).
     #[arg(long)]
     pub vlm_every: Option<usize>,
+    /// Query every S seconds of robot time, independent of the time limit (then no fractions unless
+    /// --vlm-at is given), and on the final frame: neither the schedule nor the prompt tells the VLM
+    /// how much time is left.
+    #[arg(long, value_name = "S")]
+    pub vlm_every_secs: Option<f64>,
     /// Fractions of the time limit at which to query, comma-separated (default 0.5).
     #[arg(long, value_delimiter = ',')]
     pub vlm_at: Option<Vec<f64>>,
@@ -155,6 +160,7 @@ fn overrides(args: &VlmArgs) -> anyhow::Result<VlmOverrides> {
             .map(|t| t.iter().map(template).collect())
             .transpose()?,
         every_inference_steps: args.vlm_every,
+        every_secs: args.vlm_every_secs,
         at_fractions: args.vlm_at.clone(),
         end_query: args.vlm_no_end.then_some(false),
         frame_stride: args.vlm_frame_stride,

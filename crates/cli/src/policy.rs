@@ -212,6 +212,7 @@ pub struct PolicyRunArgs {
 
 /// `vigil rollout pusht` options.
 #[derive(Debug, clap::Args)]
+#[allow(clippy::struct_excessive_bools)] // independent command-line flags, not a state
 pub struct RolloutArgs {
     #[command(flatten)]
     pub run: PolicyRunArgs,
@@ -221,6 +222,11 @@ pub struct RolloutArgs {
     /// Also record the 96 x 96 frame of every inference step.
     #[arg(long)]
     pub frames: bool,
+    /// Run every episode to the step limit (300) instead of ending it at success; the label stays
+    /// "coverage reached 0.90 at some step" (its first step is in the episode metadata). Successes and
+    /// failures then last equally long, so a detector cannot separate them by length.
+    #[arg(long)]
+    pub fixed_length: bool,
     /// Output dataset directory (written atomically).
     #[arg(long)]
     pub out: PathBuf,
@@ -359,6 +365,7 @@ pub fn run_rollout(command: RolloutCommand) -> anyhow::Result<ExitCode> {
         frames: args.frames,
         gif_size: if args.gif_dir.is_some() { 256 } else { 0 },
         execution_horizon: args.run.execution_horizon,
+        fixed_length: args.fixed_length,
         ..Default::default()
     };
     let set = episode_set(&args.run, &opts)?;

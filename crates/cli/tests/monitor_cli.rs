@@ -740,3 +740,182 @@ fn vlm_flags_override_a_config_file_and_errors_name_them() {
         "{err}"
     );
 }
+
+fn fixture_rollouts(name: &str) -> String {
+    format!(
+        "{}/../monitor/tests/fixtures/rollouts/{name}",
+        env!("CARGO_MANIFEST_DIR")
+    )
+}
+
+#[test]
+fn time_varying_calibration_cutoff_sweep_and_fresh_fpr_on_the_fixtures() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (id, ood) = (fixture_rollouts("id"), fixture_rollouts("ood"));
+    let cal = tmp.path().join("cal");
+    let o = vigil(&[
+        "monitor",
+        "calibrate",
+        "--rollouts",
+        &id,
+        "--score",
+        "stac-mmd,elapsed-time",
+        "--episodes",
+        "3",
+        "--rule",
+        "plain",
+        "--threshold-rule",
+        "per-step",
+        "--out",
+        cal.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains("per-step on the margin"),
+        "{}",
+        stderr(&o)
+    );
+    let text = std::fs::read_to_string(cal.join("stac-mmd.json")).unwrap();
+    let file: serde_json::Value = serde_json::from_str(&text).unwrap();
+    assert_eq!(file["threshold_rule"], "per-step");
+    assert_eq!(file["series"].as_array().unwrap().len(), 3);
+
+    let report = tmp.path().join("sweep");
+    let o = vigil(&[
+        "monitor",
+        "sweep",
+        "--calibration",
+        cal.to_str().unwrap(),
+        "--rollouts",
+        &id,
+        &ood,
+        "--cutoffs",
+        "2:10:4",
+        "--rules",
+        "constant,per-step",
+        "--report",
+        report.to_str().unwrap(),
+        "--json",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let sweep: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
+    assert_eq!(sweep["cutoffs"], serde_json::json!([2, 6, 10]));
+    // 2 scores x 2 rules x 3 cut-offs, one pool.
+    assert_eq!(sweep["summary"].as_array().unwrap().len(), 12);
+    assert_eq!(sweep["rows"].as_array().unwrap().len(), 12);
+    for file in [
+        "sweep.json",
+        "sweep-auroc.png",
+        "sweep-balanced-accuracy-constant.png",
+        "sweep-balanced-accuracy-per-step.png",
+    ] {
+        assert!(report.join(file).exists(), "{file}");
+    }
+    // At T = 2 every episode's elapsed time is the same: AUROC 0.5, nothing to tell apart.
+    let at_2 = sweep["summary"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|s| s["score"] == "elapsed-time" && s["rule"] == "constant" && s["cutoff"] == 2)
+        .unwrap();
+    assert_eq!(at_2["auroc"]["mean"], 0.5);
+
+    let o = vigil(&[
+        "monitor",
+        "fpr",
+        "--calibration-rollouts",
+        &id,
+        "--test-rollouts",
+        &id,
+        &ood,
+        "--episodes",
+        "3",
+        "--delta",
+        "0.5",
+        "--rules",
+        "constant,per-step",
+        "--json",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let fpr: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
+    let results = fpr["results"].as_array().unwrap();
+    assert_eq!(results.len(), 2);
+    let tests = fpr["test_successes"].as_u64().unwrap();
+    assert_eq!(results[0]["sets"][0]["tests"].as_u64(), Some(tests));
+    assert!(
+        results[1]["theory"].is_null(),
+        "per step: no episode-level theory"
+    );
+
+    let cal_dir = cal.to_str().unwrap();
+    let out = tmp.path().join("x.json");
+    let out = out.to_str().unwrap();
+    for (args, needle) in [
+        (
+            vec![
+                "sweep",
+                "--calibration",
+                cal_dir,
+                "--rollouts",
+                &id,
+                "--cutoffs",
+                "0:5",
+            ],
+            "--cutoffs",
+        ),
+        (
+            vec![
+                "sweep",
+                "--calibration",
+                cal_dir,
+                "--rollouts",
+                &id,
+                "--rules",
+                "linear",
+            ],
+            "--rules linear",
+        ),
+        (
+            vec![
+                "calibrate",
+                "--rollouts",
+                &id,
+                "--out",
+                out,
+                "--kde-bandwidth",
+                "wide",
+            ],
+            "--kde-bandwidth",
+        ),
+        (
+            vec![
+                "calibrate",
+                "--rollouts",
+                &id,
+                "--out",
+                out,
+                "--calibrate-on",
+                "mean",
+            ],
+            "--calibrate-on",
+        ),
+        (
+            vec![
+                "calibrate",
+                "--rollouts",
+                &id,
+                "--out",
+                out,
+                "--threshold-rule",
+                "x",
+            ],
+            "--threshold-rule",
+        ),
+    ] {
+        let mut all = vec!["monitor"];
+        all.extend(args);
+        let o = vigil(&all);
+        assert!(!o.status.success(), "{all:?}");
+        assert!(stderr(&o).contains(needle), "{needle}: {}", stderr(&o));
+    }
+}

@@ -15,13 +15,73 @@
 //!   reference code's rule. It lacks the finite-sample correction, so its FPR exceeds `delta` on average
 //!   (for `M = 50`, `delta = 0.05` the expected FPR is about 0.068).
 //!
+//! Which per-episode number is thresholded is an [`EpisodeStatistic`]: by default the maximum of the
+//! cumulative score over the episode (`max_t eta_t`). An episode alarms when `eta_t` exceeds the
+//! threshold at any step, so the maximum is the statistic the guarantee is about; for a score that can
+//! be negative (the KDE-KL statistics' in-sample estimates) the final value is not the maximum and
+//! calibrating on it would break the proof. The final value stays available
+//! ([`EpisodeStatistic::FinalCumulative`], the reference code's rule).
+//!
+//! The threshold may also vary with the inference step ([`ThresholdRule`], [`crate::threshold`]):
+//! per step (a per-step guarantee only) or a split-conformal band (an episode-level guarantee).
+//! [`Calibration::from_series`] takes every calibration episode's cumulative series and a
+//! [`CalibrationOptions`]; the file keeps the series, so it can be re-derived (at a cut-off, under
+//! another rule) without rescoring.
+//!
 //! A [`Calibration`] stores the result with everything needed to reproduce it, as JSON.
 
 use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
+use crate::scores::EpisodeStatistic;
+use crate::threshold::{ThresholdRule, TimeVarying};
 use crate::{MonitorError, Result, StacConfig};
+
+/// How a calibration turns the calibration episodes' cumulative series into a threshold.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct CalibrationOptions {
+    /// The miscoverage level `delta` (default 0.05).
+    pub delta: f64,
+    /// The quantile rule (default conformal).
+    pub quantile: QuantileRule,
+    /// Constant, per-step or band threshold (default constant).
+    pub threshold: ThresholdRule,
+    /// The per-episode statistic a constant threshold is the quantile of (default the maximum of the
+    /// cumulative score).
+    pub statistic: EpisodeStatistic,
+    /// Only the first this many inference steps of each episode count (default: all).
+    pub cutoff: Option<usize>,
+}
+
+impl Default for CalibrationOptions {
+    fn default() -> Self {
+        Self {
+            delta: 0.05,
+            quantile: QuantileRule::Conformal,
+            threshold: ThresholdRule::Constant,
+            statistic: EpisodeStatistic::MaxCumulative,
+            cutoff: None,
+        }
+    }
+}
+
+impl CalibrationOptions {
+    /// The options at level `delta` with quantile rule `rule`, the rest default.
+    pub fn new(delta: f64, rule: QuantileRule) -> Self {
+        Self {
+            delta,
+            quantile: rule,
+            ..Self::default()
+        }
+    }
+}
+
+/// The first `cutoff` entries of `series` (all for `None`).
+pub fn cut(series: &[f64], cutoff: Option<usize>) -> &[f64] {
+    &series[..cutoff.map_or(series.len(), |c| c.min(series.len()))]
+}
 
 /// How the threshold is taken from the calibration scores.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
@@ -144,13 +204,137 @@ pub struct Calibration {
     pub episodes: usize,
     /// The threshold: alarm when the cumulative score exceeds it (strictly).
     pub threshold: f64,
-    /// The final cumulative score of each calibration episode, in the order given.
+    /// The scores the threshold is the quantile of, in the order given: each calibration episode's
+    /// statistic ([`Calibration::statistic`]) for a constant threshold, its largest margin for the
+    /// per-step rule, the second half's normalised maxima for the band ([`crate::threshold`]).
     pub scores: Vec<f64>,
+    /// The per-episode statistic of a constant threshold (absent in version-1 files, which calibrated
+    /// on the final cumulative score of nonnegative scores and the maximum of others).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub statistic: Option<EpisodeStatistic>,
+    /// Constant, per-step or band (absent: constant).
+    #[serde(default)]
+    pub threshold_rule: ThresholdRule,
+    /// Only the first this many inference steps counted (absent: all).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub cutoff: Option<usize>,
+    /// The fitted time-varying threshold (per step or band); `threshold` is then the threshold on its
+    /// margins.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub time_varying: Option<TimeVarying>,
+    /// Every calibration episode's cumulative series, whole (absent in version-1 files): what the
+    /// threshold is re-derived from at load, and what a cut-off sweep recalibrates from.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub series: Option<Vec<Vec<f64>>>,
 }
 
 impl Calibration {
-    /// The format version this crate writes and reads.
-    pub const FORMAT_VERSION: u32 = 1;
+    /// The format version this crate writes (it reads 1 and 2).
+    pub const FORMAT_VERSION: u32 = 2;
+
+    /// Calibrates from every successful calibration episode's cumulative series under `options`.
+    ///
+    /// # Errors
+    /// As [`threshold`] and the time-varying fits ([`crate::threshold`]); [`MonitorError::Empty`] for an
+    /// empty series.
+    pub fn from_series(
+        score_name: impl Into<String>,
+        config: serde_json::Value,
+        series: Vec<Vec<f64>>,
+        options: &CalibrationOptions,
+    ) -> Result<Self> {
+        let cuts: Vec<Vec<f64>> = series
+            .iter()
+            .map(|s| cut(s, options.cutoff).to_vec())
+            .collect();
+        let (threshold, scores, time_varying) = match options.threshold {
+            ThresholdRule::Constant => {
+                let scores: Vec<f64> = cuts.iter().map(|c| options.statistic.of(c)).collect();
+                (
+                    threshold(&scores, options.delta, options.quantile)?,
+                    scores,
+                    None,
+                )
+            }
+            rule => {
+                let f = TimeVarying::fit(rule, &cuts, options.delta, options.quantile)?;
+                (f.margin_threshold, f.scores, Some(f.time_varying))
+            }
+        };
+        Ok(Self {
+            format_version: Self::FORMAT_VERSION,
+            score_name: score_name.into(),
+            config,
+            delta: options.delta,
+            rule: options.quantile,
+            episodes: series.len(),
+            threshold,
+            scores,
+            statistic: Some(options.statistic),
+            threshold_rule: options.threshold,
+            cutoff: options.cutoff,
+            time_varying,
+            series: Some(series),
+        })
+    }
+
+    /// The options this calibration was made with (version-1 files: the stored rule and delta, the
+    /// final cumulative score).
+    pub fn options(&self) -> CalibrationOptions {
+        CalibrationOptions {
+            delta: self.delta,
+            quantile: self.rule,
+            threshold: self.threshold_rule,
+            statistic: self.statistic.unwrap_or(EpisodeStatistic::FinalCumulative),
+            cutoff: self.cutoff,
+        }
+    }
+
+    /// The same calibration re-derived from its stored series under `options` (another cut-off, rule or
+    /// statistic).
+    ///
+    /// # Errors
+    /// [`MonitorError::InvalidCalibrationFile`] (field `series`) for a version-1 file without series; as
+    /// [`Calibration::from_series`].
+    pub fn recalibrate(&self, options: &CalibrationOptions) -> Result<Self> {
+        let series = self
+            .series
+            .clone()
+            .ok_or_else(|| MonitorError::InvalidCalibrationFile {
+                path: PathBuf::from(&self.score_name),
+                field: "series",
+                reason: "a version-1 calibration keeps no series: calibrate again".to_owned(),
+            })?;
+        Self::from_series(
+            self.score_name.clone(),
+            self.config.clone(),
+            series,
+            options,
+        )
+    }
+
+    /// The threshold on the cumulative score at inference step `t`.
+    pub fn threshold_at(&self, t: usize) -> f64 {
+        self.time_varying
+            .as_ref()
+            .map_or(self.threshold, |tv| tv.threshold_at(t))
+    }
+
+    /// What [`Calibration::threshold`] is compared with at each step of a cumulative series: the series
+    /// itself for a constant threshold, the margins of a time-varying one ([`TimeVarying::margins`]).
+    /// Cut at [`Calibration::cutoff`].
+    pub fn margins(&self, cumulative: &[f64]) -> Vec<f64> {
+        let c = cut(cumulative, self.cutoff);
+        match &self.time_varying {
+            Some(tv) => tv.margins(c),
+            None => c.to_vec(),
+        }
+    }
+
+    /// The first inference step at which a cumulative series alarms under this calibration.
+    pub fn first_alarm(&self, cumulative: &[f64]) -> Option<usize> {
+        crate::first_exceedance(&self.margins(cumulative), self.threshold)
+    }
 
     /// Calibrates a threshold from `scores` for a score of any kind.
     ///
@@ -173,6 +357,11 @@ impl Calibration {
             episodes: scores.len(),
             threshold,
             scores,
+            statistic: None,
+            threshold_rule: ThresholdRule::Constant,
+            cutoff: None,
+            time_varying: None,
+            series: None,
         })
     }
 
@@ -249,14 +438,53 @@ impl Calibration {
             field,
             reason,
         };
-        if self.format_version != Self::FORMAT_VERSION {
+        if !(1..=Self::FORMAT_VERSION).contains(&self.format_version) {
             return Err(invalid(
                 "format_version",
                 format!(
-                    "version {} is not supported (this build reads {})",
+                    "version {} is not supported (this build reads 1 to {})",
                     self.format_version,
                     Self::FORMAT_VERSION
                 ),
+            ));
+        }
+        if let Some(series) = &self.series {
+            if self.episodes != series.len() {
+                return Err(invalid(
+                    "episodes",
+                    format!("{} but {} series are stored", self.episodes, series.len()),
+                ));
+            }
+            let again = self.recalibrate(&self.options()).map_err(|e| {
+                let field = match e {
+                    MonitorError::InvalidDelta { .. }
+                    | MonitorError::TooFewCalibrationEpisodes { .. } => "delta",
+                    _ => "series",
+                };
+                invalid(field, e.to_string())
+            })?;
+            if again.threshold.to_bits() != self.threshold.to_bits() {
+                return Err(invalid(
+                    "threshold",
+                    format!(
+                        "{} but the series, delta and rules give {}",
+                        self.threshold, again.threshold
+                    ),
+                ));
+            }
+            if again.time_varying != self.time_varying || again.scores != self.scores {
+                return Err(invalid(
+                    "time_varying",
+                    "the stored scores or time-varying threshold differ from what the series give"
+                        .to_owned(),
+                ));
+            }
+            return Ok(());
+        }
+        if self.time_varying.is_some() || self.threshold_rule != ThresholdRule::Constant {
+            return Err(invalid(
+                "series",
+                "a time-varying threshold needs the series it was fitted on".to_owned(),
             ));
         }
         if self.episodes != self.scores.len() {

@@ -10,7 +10,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::{Calibration, MonitorError, Result, StacConfig, StacScorer};
+use crate::{Calibration, MonitorError, Result, StacConfig, StacScorer, TimeVarying};
 
 /// What the detector concluded at one inference step.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -21,8 +21,9 @@ pub struct Verdict {
     pub score: Option<f64>,
     /// The running sum of the episode's distances so far, `eta_t` (0 at step 0).
     pub cumulative: f64,
-    /// Whether the detector is in alarm: `cumulative > threshold` at this or any earlier step of the
-    /// episode (the alarm latches until [`StacDetector::reset`]).
+    /// Whether the detector is in alarm: `cumulative > threshold` (at this step's threshold, for a
+    /// time-varying one) at this or any earlier step of the episode (the alarm latches until
+    /// [`StacDetector::reset`]).
     pub alarm: bool,
     /// The first step at which the cumulative score exceeded the threshold, if any.
     pub first_alarm_step: Option<usize>,
@@ -36,6 +37,7 @@ pub struct Verdict {
 pub struct StacDetector {
     scorer: StacScorer,
     threshold: f64,
+    time_varying: Option<TimeVarying>,
     prev: Vec<f32>,
     prev_batch: usize,
     has_prev: bool,
@@ -45,13 +47,17 @@ pub struct StacDetector {
 }
 
 impl StacDetector {
-    /// A detector with the config and threshold of a STAC calibration.
+    /// A detector with the config and threshold of a STAC calibration, constant or time-varying
+    /// ([`crate::threshold`]: the alarm is then `eta_t > tau_t`). A calibration's cut-off is an offline
+    /// evaluation device and is not applied here: the detector keeps scoring after it.
     ///
     /// # Errors
     /// [`MonitorError::ConfigMismatch`] when the calibration's config is not a [`StacConfig`], or
     /// [`MonitorError::InvalidConfig`] when it does not validate.
     pub fn new(calibration: &Calibration) -> Result<Self> {
-        Self::from_config(calibration.stac_config()?, calibration.threshold)
+        let mut detector = Self::from_config(calibration.stac_config()?, calibration.threshold)?;
+        detector.time_varying.clone_from(&calibration.time_varying);
+        Ok(detector)
     }
 
     /// A detector for `config` that alarms when the cumulative score exceeds `threshold`.
@@ -69,6 +75,7 @@ impl StacDetector {
         Ok(Self {
             scorer: StacScorer::new(config)?,
             threshold,
+            time_varying: None,
             prev: Vec::new(),
             prev_batch: 0,
             has_prev: false,
@@ -78,9 +85,17 @@ impl StacDetector {
         })
     }
 
-    /// The alarm threshold.
+    /// The alarm threshold: on the cumulative score for a constant calibration, on its margin for a
+    /// time-varying one ([`StacDetector::threshold_at`] gives the threshold on the cumulative score).
     pub fn threshold(&self) -> f64 {
         self.threshold
+    }
+
+    /// The threshold on the cumulative score at inference step `t`.
+    pub fn threshold_at(&self, t: usize) -> f64 {
+        self.time_varying
+            .as_ref()
+            .map_or(self.threshold, |tv| tv.threshold_at(t))
     }
 
     /// The config.
@@ -121,7 +136,11 @@ impl StacDetector {
         } else {
             None
         };
-        if self.first_alarm_step.is_none() && self.cumulative > self.threshold {
+        let margin = self
+            .time_varying
+            .as_ref()
+            .map_or(self.cumulative, |tv| tv.margin(self.step, self.cumulative));
+        if self.first_alarm_step.is_none() && margin > self.threshold {
             self.first_alarm_step = Some(self.step);
         }
         self.prev.clear();

@@ -82,6 +82,8 @@ pub fn score_split(scorer: &Scorer<'_>, split: &Split) -> Result<ScoredSplit> {
         .map(|(e, c)| EpisodeScores {
             failed: !e.success,
             env_steps: Some(e.env_steps[..c.len()].to_vec()),
+            steps: Some(e.steps()),
+            last_progress: e.last_progress_step(),
             cumulative: c,
         })
         .collect();
@@ -89,6 +91,32 @@ pub fn score_split(scorer: &Scorer<'_>, split: &Split) -> Result<ScoredSplit> {
         split: split.name.clone(),
         episodes,
     })
+}
+
+/// `scored` as `calibration` thresholds it: each cumulative series cut at the calibration's cut-off and,
+/// for a time-varying threshold, replaced by its margins ([`Calibration::margins`]), so that
+/// [`crate::evaluate`] at `calibration.threshold` flags exactly the episodes the calibration alarms on.
+pub fn calibrated(calibration: &Calibration, scored: ScoredSplit) -> ScoredSplit {
+    if calibration.cutoff.is_none() && calibration.time_varying.is_none() {
+        return scored;
+    }
+    let episodes = scored
+        .episodes
+        .into_iter()
+        .map(|e| {
+            let cumulative = calibration.margins(&e.cumulative);
+            let n = cumulative.len();
+            EpisodeScores {
+                env_steps: e.env_steps.map(|v| v[..n].to_vec()),
+                cumulative,
+                ..e
+            }
+        })
+        .collect();
+    ScoredSplit {
+        split: scored.split,
+        episodes,
+    }
 }
 
 /// One episode's scores per inference step, as `vigil monitor scores` prints them (fields in
@@ -190,11 +218,15 @@ pub fn alarm_scored(
                         || e.env_steps.clone(),
                         |s| s[j].env_steps.clone().unwrap_or_default(),
                     );
-                    alarm_episode(
-                        !e.success,
-                        combine_alarms(stac_alarm, vlm_alarms[i][j]),
-                        Some(env_steps),
-                    )
+                    EpisodeScores {
+                        steps: Some(e.steps()),
+                        last_progress: e.last_progress_step(),
+                        ..alarm_episode(
+                            !e.success,
+                            combine_alarms(stac_alarm, vlm_alarms[i][j]),
+                            Some(env_steps),
+                        )
+                    }
                 })
                 .collect();
             Ok(ScoredSplit {
@@ -490,7 +522,7 @@ impl<'s> Evaluator<'s> {
         let scored = self
             .splits
             .iter()
-            .map(|s| score_split(scorer, s))
+            .map(|s| Ok(calibrated(&calibration, score_split(scorer, s)?)))
             .collect::<Result<Vec<_>>>()?;
         self.table
             .add(&calibration.score_name, calibration.threshold, &scored)?;
@@ -653,16 +685,22 @@ mod tests {
                     failed: true,
                     cumulative: vec![0.0, 1.0, 5.0, 9.0],
                     env_steps: Some(vec![0, 2, 4, 6]),
+                    steps: None,
+                    last_progress: None,
                 },
                 EpisodeScores {
                     failed: false,
                     cumulative: vec![0.0, 0.5, 0.7],
                     env_steps: Some(vec![0, 2, 4]),
+                    steps: None,
+                    last_progress: None,
                 },
                 EpisodeScores {
                     failed: false,
                     cumulative: vec![0.0, 0.1, 0.2],
                     env_steps: Some(vec![0, 2, 4]),
+                    steps: None,
+                    last_progress: None,
                 },
             ],
         }];

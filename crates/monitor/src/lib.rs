@@ -7,9 +7,15 @@
 //!   bandwidth [`KdeBandwidth`]). The [`stac`] module docs define each one exactly.
 //! - [`StacScorer`] computes the distance between the overlapping parts of two consecutive `[B, h, A]`
 //!   batches of sampled chunks, reusing its buffers so that a control loop allocates nothing per step.
-//! - [`Calibration`] turns the final cumulative scores of successful calibration episodes into a
-//!   threshold ([`QuantileRule::Conformal`] by default, which bounds the false-positive rate by `delta`),
-//!   and saves/loads it as JSON.
+//! - [`Calibration`] turns the cumulative scores of successful calibration episodes into a threshold
+//!   (by default a constant one on each episode's maximum, [`QuantileRule::Conformal`], which bounds
+//!   the false-positive rate by `delta`), and saves/loads it as JSON with the series it came from.
+//!   [`CalibrationOptions`] choose the statistic, the quantile rule, a cut-off and a
+//!   [`ThresholdRule`]: constant, per step, or a split-conformal band over time ([`threshold`]).
+//! - [`fpr`] tests the false-positive guarantee on fresh episodes: disjoint calibration sets from
+//!   their own rollouts, each on a large held-out set of successes, against the theory's Beta law.
+//! - [`sweep`] re-derives calibrations at cut-offs `T` (only the first `T` inference steps count) and
+//!   evaluates them: detection metrics against `T`, with episode length taken out.
 //! - [`StacDetector`] is the push-model runtime detector: [`StacDetector::observe`] takes each step's batch
 //!   and returns a [`Verdict`] (score, running sum, latched alarm). [`cumulative_scores`] and
 //!   [`first_exceedance`] are the offline equivalents.
@@ -73,6 +79,7 @@ pub mod calibration;
 pub mod detector;
 mod error;
 pub mod eval;
+pub mod fpr;
 mod linalg;
 pub mod metrics;
 pub mod report;
@@ -80,11 +87,14 @@ pub mod rollouts;
 pub mod scores;
 pub mod sentinel;
 pub mod stac;
+pub mod sweep;
+pub mod threshold;
 pub mod vlm;
 
 pub use bench::{BenchReport, StatTiming, bench_stac, bench_statistics};
 pub use calibration::{
-    Calibration, QuantileRule, SplitCheck, conformal_rank, split_check, threshold,
+    Calibration, CalibrationOptions, QuantileRule, SplitCheck, conformal_rank, split_check,
+    threshold,
 };
 pub use detector::{StacDetector, Verdict, cumulative_scores, first_exceedance};
 pub use error::{MonitorError, Result};
@@ -100,6 +110,7 @@ pub use sentinel::{
     VlmOverrides, VlmReplay, VlmSetup, alarm_episode, alarm_series, combine_alarms,
 };
 pub use stac::{KdeBandwidth, MmdBandwidth, StacConfig, StacScorer, Statistic, stac_distance};
+pub use threshold::{ThresholdRule, TimeVarying};
 pub use vlm::{
     Assessment, Frame, Outcome, PromptAnswer, PromptTemplate, TaskSpec, VlmMonitor,
     VlmMonitorConfig, VlmSchedule, VlmVerdict, parse_assessment,

@@ -26,6 +26,15 @@ pub struct EpisodeScores {
     /// detection times in environment steps too.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub env_steps: Option<Vec<usize>>,
+    /// Optionally, the episode's whole length in inference steps (at least `cumulative.len()`, more
+    /// when a cut-off shortened the series), to report how long before the episode's end a failure
+    /// was flagged.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub steps: Option<usize>,
+    /// Optionally, the last inference step at which the task still progressed
+    /// ([`crate::RolloutEpisode::last_progress_step`]), to report a failure's detection relative to it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub last_progress: Option<usize>,
 }
 
 impl EpisodeScores {
@@ -35,6 +44,8 @@ impl EpisodeScores {
             failed,
             cumulative,
             env_steps: None,
+            steps: None,
+            last_progress: None,
         }
     }
 
@@ -87,6 +98,15 @@ pub struct Metrics {
     pub detection_time_env_mean: Option<f64>,
     /// Population standard deviation of the detection time in environment steps.
     pub detection_time_env_std: Option<f64>,
+    /// Mean over true positives of the inference steps from the detection to the episode's last step
+    /// (`steps - 1 - detection`; when every true positive has [`EpisodeScores::steps`]).
+    #[serde(default)]
+    pub detection_before_end_mean: Option<f64>,
+    /// Mean over true positives of `detection - last_progress`, in inference steps: positive when the
+    /// alarm came after the task had stopped progressing (when every true positive has
+    /// [`EpisodeScores::last_progress`]).
+    #[serde(default)]
+    pub detection_after_progress_mean: Option<f64>,
 }
 
 /// Evaluates `episodes` at `threshold`.
@@ -103,6 +123,7 @@ pub fn evaluate(episodes: &[EpisodeScores], threshold: f64) -> Result<Metrics> {
     let mut times = Vec::new();
     let mut env_times = Vec::new();
     let mut env_complete = true;
+    let (mut before_end, mut after_progress) = (Some(Vec::new()), Some(Vec::new()));
     for ep in episodes {
         if ep.cumulative.is_empty() {
             return Err(MonitorError::Empty {
@@ -130,6 +151,11 @@ pub fn evaluate(episodes: &[EpisodeScores], threshold: f64) -> Result<Metrics> {
             (true, Some(t)) => {
                 tp += 1;
                 times.push(t as f64);
+                push_or_clear(&mut before_end, ep.steps.map(|n| n as f64 - 1.0 - t as f64));
+                push_or_clear(
+                    &mut after_progress,
+                    ep.last_progress.map(|p| t as f64 - p as f64),
+                );
                 match &ep.env_steps {
                     Some(env) => env_times.push(env[t] as f64),
                     None => env_complete = false,
@@ -170,7 +196,17 @@ pub fn evaluate(episodes: &[EpisodeScores], threshold: f64) -> Result<Metrics> {
         detection_time_std: dt_std,
         detection_time_env_mean: env_mean,
         detection_time_env_std: env_std,
+        detection_before_end_mean: before_end.and_then(|v| mean_std(&v).0),
+        detection_after_progress_mean: after_progress.and_then(|v| mean_std(&v).0),
     })
+}
+
+/// Pushes `value` onto `acc`, or drops `acc` for good once a value is missing.
+fn push_or_clear(acc: &mut Option<Vec<f64>>, value: Option<f64>) {
+    match (acc.as_mut(), value) {
+        (Some(v), Some(x)) => v.push(x),
+        _ => *acc = None,
+    }
 }
 
 fn mean_std(v: &[f64]) -> (Option<f64>, Option<f64>) {

@@ -357,6 +357,8 @@ mod tests {
                     failed,
                     cumulative: (0..6).map(|t| rate * f64::from(t)).collect(),
                     env_steps: Some((0..6).map(|t| 8 * t).collect()),
+                    steps: None,
+                    last_progress: None,
                 }
             })
             .collect();

@@ -8,7 +8,7 @@
 use std::path::{Path, PathBuf};
 
 use vigil_data::columns::{
-    ACTION_CHUNK, ACTION_SAMPLES, ENV_STEP, OBSERVATION_STATE, OBSERVATION_WINDOW,
+    ACTION_CHUNK, ACTION_SAMPLES, ENV_STEP, NEXT_COVERAGE, OBSERVATION_STATE, OBSERVATION_WINDOW,
 };
 
 use crate::{MonitorError, Result};
@@ -52,7 +52,20 @@ pub struct RolloutEpisode {
     /// Environment states at each inference step, `[T, state_dim]` (empty without the column): what the
     /// CLI re-renders the VLM monitor's frames from.
     pub states: Vec<f32>,
+    /// Task progress after each inference step's executed actions, `[T]` (PushT's coverage; empty
+    /// without the `next.coverage` column). Not a detector input: it dates a failure
+    /// ([`RolloutEpisode::last_progress_step`]).
+    pub coverage: Vec<f32>,
+    /// The first environment step at which the episode met its success criterion (episode metadata
+    /// `success_env_step`; `None` for failures and older recordings).
+    pub success_env_step: Option<usize>,
+    /// Whether the episode ran to the step limit whatever happened (`vigil rollout pusht
+    /// --fixed-length`; metadata `fixed_length`).
+    pub fixed_length: bool,
 }
+
+/// Coverage must rise by more than this over its best so far to count as progress.
+pub const PROGRESS_EPSILON: f32 = 1e-3;
 
 impl RolloutEpisode {
     /// Inference steps `T`.
@@ -82,6 +95,21 @@ impl RolloutEpisode {
     pub fn samples(&self, t: usize) -> &[f32] {
         let per = self.batch * self.horizon * self.action_dim;
         &self.samples[t * per..(t + 1) * per]
+    }
+
+    /// The last inference step whose executed actions raised the episode's best coverage so far by more
+    /// than [`PROGRESS_EPSILON`] (step 0 always counts); `None` without a coverage column. For a failure
+    /// this dates when the task stopped progressing, which a detector's alarm can be measured against.
+    pub fn last_progress_step(&self) -> Option<usize> {
+        let mut best = f32::NEG_INFINITY;
+        let mut last = None;
+        for (t, &c) in self.coverage.iter().enumerate() {
+            if c > best + PROGRESS_EPSILON {
+                last = Some(t);
+            }
+            best = best.max(c);
+        }
+        last
     }
 
     /// Whether the episode holds recorded column `name` ([`vigil_data::columns`]): the observation
@@ -219,9 +247,31 @@ pub fn read_rollouts(dir: &Path) -> Result<Vec<RolloutEpisode>> {
             } else {
                 Vec::new()
             },
+            coverage: if features.contains_key(NEXT_COVERAGE) {
+                ep.f32_column(NEXT_COVERAGE).map_err(column_err)?.to_vec()
+            } else {
+                Vec::new()
+            },
+            success_env_step: meta
+                .extra
+                .get("success_env_step")
+                .and_then(serde_json::Value::as_u64)
+                .map(|v| v as usize),
+            fixed_length: meta
+                .extra
+                .get("fixed_length")
+                .and_then(serde_json::Value::as_bool)
+                .unwrap_or(false),
             env_steps,
         };
         let t = episode.steps();
+        if !episode.coverage.is_empty() && episode.coverage.len() != t {
+            return Err(invalid(
+                dir,
+                &field(NEXT_COVERAGE),
+                format!("{} values for {t} steps", episode.coverage.len()),
+            ));
+        }
         for (name, len, per) in [
             (OBSERVATION_WINDOW, episode.obs_windows.len(), window_len),
             (ACTION_CHUNK, episode.chunks.len(), horizon * action_dim),
@@ -267,5 +317,25 @@ pub(crate) fn synthetic_episode(index: usize, success: bool, steps: usize) -> Ro
         samples: vec![0.0; 4 * steps],
         state_dim: 0,
         states: Vec::new(),
+        coverage: Vec::new(),
+        success_env_step: None,
+        fixed_length: false,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_last_progress_step_is_the_last_rise_of_the_best_coverage() {
+        let mut ep = synthetic_episode(0, false, 6);
+        assert_eq!(ep.last_progress_step(), None, "no coverage column");
+        // Rises at steps 0, 1 and 3; step 4 falls, step 5 only matches the best (no progress).
+        ep.coverage = vec![0.1, 0.3, 0.3, 0.5, 0.2, 0.5];
+        assert_eq!(ep.last_progress_step(), Some(3));
+        // A rise below the epsilon does not count.
+        ep.coverage = vec![0.1, 0.3, 0.3005];
+        assert_eq!(ep.last_progress_step(), Some(1));
     }
 }

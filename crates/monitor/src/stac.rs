@@ -26,7 +26,9 @@
 //!   - `MaxEig`: `gamma = 1 / lambda_max(cov(pooled))`, the covariance with `ddof = 1` (numpy.cov).
 //!   - `Fixed(gamma)`.
 //! - **KDE-KL**: a Gaussian kernel density estimate on each batch, isotropic with bandwidth `sigma`
-//!   ([`KdeBandwidth`]: `MaxEig` gives `sigma = sqrt(lambda_max(cov(pooled)))`, or `Fixed(sigma)`):
+//!   ([`KdeBandwidth`]: `MaxEig` gives `sigma = sqrt(lambda_max(cov(pooled)))`, the reference code's;
+//!   `ThesisBeta` the thesis's kernel `exp(-||x - y||^2 / beta)`, `beta = sqrt(lambda_max)`, i.e.
+//!   `sigma = sqrt(beta / 2)`; or `Fixed(sigma)`):
 //!   `log p_S(x) = logsumexp_j(-||x - s_j||^2 / (2 sigma^2)) - ln(n_S) - (d / 2) ln(2 pi sigma^2)`,
 //!   over the `n_S` samples `s_j` of batch `S`. Densities are scored in-sample (a point's own kernel is
 //!   included). The two directions are:
@@ -65,13 +67,19 @@ pub enum MmdBandwidth {
     Fixed(f64),
 }
 
-/// The Gaussian KDE bandwidth `sigma` of the KL statistics. Serialised as `"max-eig"` or `{"fixed": sigma}`.
+/// The Gaussian KDE bandwidth `sigma` of the KL statistics. Serialised as `"max-eig"`,
+/// `"thesis-beta"` or `{"fixed": sigma}`.
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum KdeBandwidth {
-    /// `sigma = sqrt(lambda_max(cov(pooled)))` (the default).
+    /// `sigma = sqrt(lambda_max(cov(pooled)))` (the default; the reference code's).
     #[default]
     MaxEig,
+    /// The thesis's kernel read literally: `exp(-||x - y||^2 / beta)` with `beta =
+    /// sqrt(lambda_max(cov(pooled)))`, i.e. `sigma = sqrt(beta / 2)`. `beta` has the units of a length,
+    /// not of a squared length, so this kernel is narrower than [`KdeBandwidth::MaxEig`]'s where the
+    /// actions spread more than one unit, wider where they spread less.
+    ThesisBeta,
     /// A fixed `sigma > 0`.
     Fixed(f64),
 }
@@ -137,6 +145,7 @@ impl Statistic {
             },
             Self::ForwardKl { bandwidth } | Self::ReverseKl { bandwidth } => match bandwidth {
                 KdeBandwidth::MaxEig => "max-eig".to_owned(),
+                KdeBandwidth::ThesisBeta => "thesis-beta".to_owned(),
                 KdeBandwidth::Fixed(s) => format!("fixed={s}"),
             },
         };
@@ -488,12 +497,16 @@ impl StacScorer {
         self.last_bandwidth = None;
         let sigma = match bandwidth {
             KdeBandwidth::Fixed(s) => s,
-            KdeBandwidth::MaxEig => {
+            KdeBandwidth::MaxEig | KdeBandwidth::ThesisBeta => {
                 let lambda = self.max_eig(n);
                 if lambda.is_nan() || lambda <= 0.0 {
                     return 0.0;
                 }
-                lambda.sqrt()
+                if bandwidth == KdeBandwidth::ThesisBeta {
+                    (lambda.sqrt() / 2.0).sqrt()
+                } else {
+                    lambda.sqrt()
+                }
             }
         };
         self.last_bandwidth = Some(sigma);
@@ -753,6 +766,30 @@ mod tests {
         assert!((got_f - got_r).abs() > 1e-3);
         let swapped = r.distance(&prev_of(&ys), 4, &curr_of(&xs), 3).unwrap();
         assert!((swapped - got_f).abs() < 1e-12);
+    }
+
+    #[test]
+    fn thesis_beta_is_sigma_sqrt_of_half_sqrt_lambda() {
+        // Pooled {0, 1, 3, 5}: lambda_max = 14.75 / 3; beta = sqrt(lambda); sigma = sqrt(beta / 2).
+        let lambda = 14.75_f64 / 3.0;
+        let sigma = (lambda.sqrt() / 2.0).sqrt();
+        let (prev, curr) = (prev_of(&[0.0, 1.0]), curr_of(&[3.0, 5.0]));
+        let mut thesis = one_d(Statistic::ForwardKl {
+            bandwidth: KdeBandwidth::ThesisBeta,
+        });
+        let got = thesis.distance(&prev, 2, &curr, 2).unwrap();
+        assert!((thesis.last_bandwidth().unwrap() - sigma).abs() < 1e-14);
+        let want = one_d(Statistic::ForwardKl {
+            bandwidth: KdeBandwidth::Fixed(sigma),
+        })
+        .distance(&prev, 2, &curr, 2)
+        .unwrap();
+        assert!((got - want).abs() < 1e-12, "{got} vs {want}");
+        let label = Statistic::ReverseKl {
+            bandwidth: KdeBandwidth::ThesisBeta,
+        }
+        .label();
+        assert_eq!(label, "stac-rkl/thesis-beta");
     }
 
     #[test]

@@ -1,6 +1,8 @@
 //! Calibration files: round trip, atomic save, errors that name the file and the field.
 
-use vigil_monitor::{Calibration, MonitorError, QuantileRule, StacConfig};
+use vigil_monitor::{
+    Calibration, CalibrationOptions, MonitorError, QuantileRule, StacConfig, ThresholdRule,
+};
 
 fn calibration() -> Calibration {
     let scores: Vec<f64> = (0..50)
@@ -34,7 +36,104 @@ fn round_trip() -> anyhow::Result<()> {
     assert_eq!(back, cal);
     assert_eq!(back.stac_config()?, StacConfig::default());
     let text = std::fs::read_to_string(&path)?;
-    assert!(text.contains("\"format_version\": 1") && text.contains("\"rule\": \"conformal\""));
+    assert!(text.contains("\"format_version\": 2") && text.contains("\"rule\": \"conformal\""));
+    // A version-1 file (no statistic, rule or series fields) still loads.
+    let mut v: serde_json::Value = serde_json::from_str(&text)?;
+    v["format_version"] = 1.into();
+    std::fs::write(&path, serde_json::to_string(&v)?)?;
+    let old = Calibration::load(&path)?;
+    assert_eq!((old.format_version, old.threshold), (1, cal.threshold));
+    Ok(())
+}
+
+/// Successes whose cumulative score grows at rates 1.0 .. 1.49 for 8 steps.
+fn series() -> Vec<Vec<f64>> {
+    (0..50)
+        .map(|i| {
+            let rate = 1.0 + 0.01 * f64::from(i);
+            (0..8).map(|t| rate * f64::from(t)).collect()
+        })
+        .collect()
+}
+
+#[test]
+fn series_calibrations_round_trip_and_are_rederived_at_load() -> anyhow::Result<()> {
+    let dir = tempfile::tempdir()?;
+    for rule in [
+        ThresholdRule::Constant,
+        ThresholdRule::PerStep,
+        ThresholdRule::Band,
+    ] {
+        let options = CalibrationOptions {
+            threshold: rule,
+            ..CalibrationOptions::default()
+        };
+        let cal = Calibration::from_series("toy", serde_json::Value::Null, series(), &options)?;
+        let path = dir.path().join(format!("{rule}.json"));
+        cal.save(&path)?;
+        assert_eq!(Calibration::load(&path)?, cal, "{rule}");
+        assert_eq!(cal.options(), options);
+        // The threshold on the cumulative score grows with the step for the time-varying rules.
+        let (early, late) = (cal.threshold_at(1), cal.threshold_at(7));
+        match rule {
+            ThresholdRule::Constant => assert_eq!(early, late),
+            _ => assert!(early < late, "{rule}: {early} vs {late}"),
+        }
+        // A tampered series no longer gives the stored threshold: the load names the field.
+        let mut v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&path)?)?;
+        v["series"][49][7] = 100.0.into();
+        v["series"][48][7] = 100.0.into();
+        v["series"][47][7] = 100.0.into();
+        std::fs::write(&path, serde_json::to_string(&v)?)?;
+        let msg = Calibration::load(&path).unwrap_err().to_string();
+        assert!(
+            msg.contains("`threshold`") || msg.contains("`time_varying`"),
+            "{rule}: {msg}"
+        );
+    }
+    // The constant rule on the maximum: the 49th smallest of 7 * rate.
+    let cal = Calibration::from_series(
+        "toy",
+        serde_json::Value::Null,
+        series(),
+        &CalibrationOptions::default(),
+    )?;
+    assert!((cal.threshold - 7.0 * 1.48).abs() < 1e-12);
+    // At a cut-off of 4 steps: 3 * 1.48.
+    let cut = cal.recalibrate(&CalibrationOptions {
+        cutoff: Some(4),
+        ..cal.options()
+    })?;
+    assert!((cut.threshold - 3.0 * 1.48).abs() < 1e-12);
+    assert_eq!(cut.first_alarm(&[0.0, 1.0, 2.0, 4.0, 100.0]), None);
+    assert_eq!(cut.first_alarm(&[0.0, 1.0, 5.0]), Some(2));
+    Ok(())
+}
+
+#[test]
+fn the_maximum_and_the_final_value_differ_for_a_score_that_goes_down() -> anyhow::Result<()> {
+    use vigil_monitor::EpisodeStatistic;
+    // Cumulative sums that rise to 2 and fall back to 1: the final-value rule thresholds at 1 and lets
+    // an identical test episode alarm at its peak; the maximum rule does not.
+    let s: Vec<Vec<f64>> = (0..40).map(|_| vec![0.0, 2.0, 1.0]).collect();
+    let max = Calibration::from_series(
+        "kl",
+        serde_json::Value::Null,
+        s.clone(),
+        &CalibrationOptions::default(),
+    )?;
+    let fin = Calibration::from_series(
+        "kl",
+        serde_json::Value::Null,
+        s,
+        &CalibrationOptions {
+            statistic: EpisodeStatistic::FinalCumulative,
+            ..CalibrationOptions::default()
+        },
+    )?;
+    assert_eq!((max.threshold, fin.threshold), (2.0, 1.0));
+    assert_eq!(max.first_alarm(&[0.0, 2.0, 1.0]), None);
+    assert_eq!(fin.first_alarm(&[0.0, 2.0, 1.0]), Some(1));
     Ok(())
 }
 

@@ -104,6 +104,57 @@ fn steady_state_reuses_buffers_and_batch_size_may_change() {
 }
 
 #[test]
+fn a_time_varying_calibration_alarms_live_where_it_alarms_offline() -> anyhow::Result<()> {
+    use vigil_monitor::{CalibrationOptions, ThresholdRule};
+    let config = StacConfig::default();
+    let batch = 8;
+    let mut scorer = StacScorer::new(config.clone())?;
+    let mut series = |seed: u64, calm: usize| -> anyhow::Result<(Vec<Vec<f32>>, Vec<f64>)> {
+        let batches = episode(seed, 12, batch, calm);
+        let d = batches
+            .windows(2)
+            .map(|w| scorer.distance(&w[0], batch, &w[1], batch))
+            .collect::<Result<Vec<_>, _>>()?;
+        Ok((batches, cumulative_scores(&d)))
+    };
+    // 40 calm calibration episodes; the STAC config is stored as the calibration's config.
+    let cal_series = (0..40)
+        .map(|i| Ok(series(100 + i, 12)?.1))
+        .collect::<anyhow::Result<Vec<_>>>()?;
+    for rule in [ThresholdRule::Band, ThresholdRule::PerStep] {
+        let cal = Calibration::from_series(
+            "stac-mmd",
+            serde_json::to_value(&config)?,
+            cal_series.clone(),
+            &CalibrationOptions {
+                threshold: rule,
+                ..CalibrationOptions::default()
+            },
+        )?;
+        for (seed, calm) in [(7, 12), (8, 4), (9, 2)] {
+            let (batches, cumulative) = series(seed, calm)?;
+            let want = cal.first_alarm(&cumulative);
+            let mut det = StacDetector::new(&cal)?;
+            let mut got = None;
+            for b in &batches {
+                got = det.observe(b, batch)?.first_alarm_step;
+            }
+            assert_eq!(got, want, "{rule} seed {seed}");
+            if calm < 12 {
+                assert!(want.is_some(), "{rule}: the erratic episode {seed} alarms");
+            }
+        }
+        assert!(det_threshold_grows(&cal), "{rule}");
+    }
+    Ok(())
+}
+
+fn det_threshold_grows(cal: &Calibration) -> bool {
+    let det = StacDetector::new(cal).unwrap();
+    det.threshold_at(1) < det.threshold_at(10)
+}
+
+#[test]
 fn detector_from_a_saved_calibration() -> anyhow::Result<()> {
     let dir = tempfile::tempdir()?;
     let path = dir.path().join("cal.json");

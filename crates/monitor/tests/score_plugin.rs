@@ -142,6 +142,8 @@ fn the_example_calibrates_saves_reloads_and_evaluates_it() {
             failed: !e.success,
             cumulative: scorer.cumulative(e).unwrap(),
             env_steps: Some(e.env_steps.clone()),
+            steps: Some(e.steps()),
+            last_progress: e.last_progress_step(),
         })
         .collect();
     let want = vigil_monitor::evaluate(&episodes, calibration.threshold).unwrap();

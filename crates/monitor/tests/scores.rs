@@ -56,6 +56,9 @@ fn episode(
         samples,
         state_dim: 0,
         states: Vec::new(),
+        coverage: Vec::new(),
+        success_env_step: None,
+        fixed_length: false,
     }
 }
 

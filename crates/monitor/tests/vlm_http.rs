@@ -70,6 +70,7 @@ fn every_fault_is_reported_and_the_loop_never_stalls() {
     let config = VlmMonitorConfig {
         schedule: VlmSchedule {
             every_inference_steps: Some(1),
+            every_secs: None,
             at_fractions: vec![],
             at_end: false,
         },

@@ -146,6 +146,7 @@ fn frames_follow_the_stride_and_image_qa_sees_the_last_frame_only() {
         frame_stride: 2,
         schedule: VlmSchedule {
             every_inference_steps: Some(5),
+            every_secs: None,
             at_fractions: vec![],
             at_end: false,
         },
@@ -189,6 +190,7 @@ where
         ],
         schedule: VlmSchedule {
             every_inference_steps: None,
+            every_secs: None,
             at_fractions: vec![],
             at_end: true,
         },
@@ -321,6 +323,7 @@ fn queries_beyond_the_in_flight_limit_are_skipped_not_queued() {
     let config = VlmMonitorConfig {
         schedule: VlmSchedule {
             every_inference_steps: Some(1),
+            every_secs: None,
             at_fractions: vec![],
             at_end: false,
         },
@@ -363,6 +366,7 @@ fn stac_alarms_on_time_while_the_vlm_hangs() {
     let config = VlmMonitorConfig {
         schedule: VlmSchedule {
             every_inference_steps: Some(1),
+            every_secs: None,
             at_fractions: vec![],
             at_end: false,
         },
@@ -392,4 +396,39 @@ fn stac_alarms_on_time_while_the_vlm_hangs() {
     let alarm = alarm.expect("STAC alarms");
     assert_eq!((alarm.detector, alarm.inference_step), (Detector::Stac, 4));
     assert!(sentinel.vlm().is_some_and(|v| v.in_flight() > 0));
+}
+
+#[test]
+fn a_schedule_in_robot_seconds_ignores_the_time_limit_and_queries_the_final_frame() {
+    // Frames 0.8 s apart; every 2 s of robot time: queries when the elapsed time first reaches 2, 4
+    // and 6 s (frames 3, 5 and 8), then the final frame (9), whatever the time limit.
+    let model = Fake::new(Duration::ZERO, |_: &VlmRequest| Ok(OK.to_owned()));
+    for limit in [30.0, 300.0] {
+        let mut config = VlmMonitorConfig {
+            schedule: VlmSchedule::every_secs(2.0),
+            max_in_flight: 8,
+            ..VlmMonitorConfig::default()
+        };
+        config.task.time_limit_secs = limit;
+        let mut monitor = VlmMonitor::new(model.clone(), config).unwrap();
+        let mut verdicts = Vec::new();
+        for j in 0..10 {
+            verdicts.extend(monitor.observe(frame(j)));
+        }
+        verdicts.extend(monitor.finish());
+        verdicts.extend(monitor.wait(Duration::from_secs(10)));
+        let mut steps: Vec<usize> = verdicts.iter().map(|v| v.inference_step).collect();
+        steps.sort_unstable();
+        assert_eq!(steps, [3, 5, 8, 9], "time limit {limit}");
+    }
+    let bad = VlmMonitorConfig {
+        schedule: VlmSchedule::every_secs(0.0),
+        ..VlmMonitorConfig::default()
+    };
+    assert!(
+        bad.validate()
+            .unwrap_err()
+            .to_string()
+            .contains("every_secs")
+    );
 }

@@ -73,6 +73,12 @@ pub struct RolloutOptions {
     /// seeded reset (the reset seed still seeds the variation).
     #[serde(default)]
     pub initial_state: Option<[f64; 5]>,
+    /// Run every episode to [`RolloutOptions::max_steps`] (default false: an episode ends when coverage
+    /// first reaches [`RolloutOptions::success_coverage`]). The label stays "coverage reached the
+    /// threshold at some step"; the first such step is recorded. A failure detector then scores
+    /// successes and failures over the same time, so episode length cannot tell them apart.
+    #[serde(default)]
+    pub fixed_length: bool,
 }
 
 impl Default for RolloutOptions {
@@ -86,6 +92,7 @@ impl Default for RolloutOptions {
             max_steps: PushTConfig::default().max_episode_steps,
             execution_horizon: None,
             initial_state: None,
+            fixed_length: false,
         }
     }
 }
@@ -103,8 +110,13 @@ impl RolloutOptions {
     /// The success criterion in words, from the options: "coverage >= 0.9 within 300 steps" for the
     /// defaults.
     pub fn success_criterion(&self) -> String {
+        let run = if self.fixed_length {
+            " (every episode runs all of them)"
+        } else {
+            ""
+        };
         format!(
-            "coverage >= {} within {} steps",
+            "coverage >= {} within {} steps{run}",
             self.success_coverage, self.max_steps
         )
     }
@@ -150,6 +162,9 @@ pub struct PushTRollout {
     pub execution_horizon: usize,
     /// Coverage reached [`RolloutOptions::success_coverage`].
     pub success: bool,
+    /// The first environment step after which coverage reached
+    /// [`RolloutOptions::success_coverage`] (0 when the reset already covers it; `None` for a failure).
+    pub success_env_step: Option<usize>,
     /// Highest coverage.
     pub max_coverage: f64,
     /// Coverage at the end.
@@ -302,12 +317,14 @@ impl EnvAdapter<PushTEnv> for PushTAdapter {
 
 /// The observer that records a PushT rollout into a [`PushTRollout`] (inference steps, executed
 /// actions, block poses, GIF frames) and ends the episode once coverage reaches
-/// [`RolloutOptions::success_coverage`] (also before the first query, when the reset already covers it).
+/// [`RolloutOptions::success_coverage`] (also before the first query, when the reset already covers it),
+/// unless [`RolloutOptions::fixed_length`] asks for every step.
 #[derive(Debug, Clone)]
 pub struct PushTRecorder {
     rollout: PushTRollout,
     success_coverage: f64,
     gif_size: u32,
+    fixed_length: bool,
 }
 
 impl PushTRecorder {
@@ -328,6 +345,7 @@ impl PushTRecorder {
                 env_steps: 0,
                 execution_horizon,
                 success: false,
+                success_env_step: None,
                 max_coverage: 0.0,
                 final_coverage: 0.0,
                 steps: Vec::new(),
@@ -338,6 +356,7 @@ impl PushTRecorder {
             },
             success_coverage: opts.success_coverage,
             gif_size: opts.gif_size,
+            fixed_length: opts.fixed_length,
         }
     }
 
@@ -363,7 +382,10 @@ impl RolloutObserver<PushTEnv> for PushTRecorder {
             r.gif_frames.push(env.render(self.gif_size, false));
         }
         r.success = r.max_coverage >= self.success_coverage;
-        Flow::continue_if(!r.success)
+        if r.success {
+            r.success_env_step = Some(0);
+        }
+        Flow::continue_if(!r.success || self.fixed_length)
     }
 
     fn before_execute(&mut self, q: &Query<'_, PushTEnv>) -> Flow {
@@ -398,6 +420,9 @@ impl RolloutObserver<PushTEnv> for PushTRecorder {
             r.gif_frames.push(x.env.render(self.gif_size, true));
         }
         let reached = coverage >= self.success_coverage;
+        if reached && !r.success {
+            r.success_env_step = Some(x.env_steps);
+        }
         r.success |= reached;
         if let Some(step) = r.steps.last_mut() {
             step.executed += 1;
@@ -405,7 +430,7 @@ impl RolloutObserver<PushTEnv> for PushTRecorder {
             step.coverage = coverage;
             step.success = reached;
         }
-        Flow::continue_if(!reached)
+        Flow::continue_if(!reached || self.fixed_length)
     }
 }
 
@@ -501,6 +526,11 @@ pub fn rollout_buffer(
         .insert("execution_horizon".into(), r.execution_horizon.into());
     b.extra
         .insert("success_coverage".into(), json!(opts.success_coverage));
+    b.extra
+        .insert("fixed_length".into(), opts.fixed_length.into());
+    if let Some(step) = r.success_env_step {
+        b.extra.insert("success_env_step".into(), step.into());
+    }
     Ok(b)
 }
 

@@ -234,6 +234,44 @@ fn an_observer_in_a_pusht_rollout_changes_nothing_it_does_not_stop() {
 }
 
 #[test]
+fn fixed_length_rollouts_run_to_the_limit_and_keep_the_first_success() {
+    let policy = shipped_policy();
+    let config = PushTConfig::default();
+    let base = RolloutOptions {
+        max_steps: 24,
+        ..RolloutOptions::default()
+    };
+    let fixed = RolloutOptions {
+        fixed_length: true,
+        ..base.clone()
+    };
+    // Coverage 0.0 counts as success at the reset: a normal episode stops there, a fixed-length one
+    // runs every step and remembers that success came at step 0.
+    let at_reset = |o: &RolloutOptions| RolloutOptions {
+        success_coverage: 0.0,
+        ..o.clone()
+    };
+    let stopped = rollout_pusht(&policy, &config, 5, 9, &at_reset(&base)).unwrap();
+    assert!(stopped.success && stopped.env_steps == 0);
+    let full = rollout_pusht(&policy, &config, 5, 9, &at_reset(&fixed)).unwrap();
+    assert!(full.success);
+    assert_eq!((full.env_steps, full.steps.len()), (24, 3));
+    assert_eq!(full.success_env_step, Some(0));
+    let buffer = vigil_policy::rollout::rollout_buffer(&full, &at_reset(&fixed)).unwrap();
+    assert_eq!(buffer.extra["fixed_length"], true);
+    assert_eq!(buffer.extra["success_env_step"], 0);
+    // Without a success, fixed length changes nothing: the same actions, no success step.
+    let a = rollout_pusht(&policy, &config, 5, 9, &base).unwrap();
+    let b = rollout_pusht(&policy, &config, 5, 9, &fixed).unwrap();
+    assert!(!a.success);
+    assert_eq!(
+        (a.actions, a.success_env_step),
+        (b.actions, b.success_env_step)
+    );
+    assert!(fixed.success_criterion().contains("every episode runs"));
+}
+
+#[test]
 fn the_modes_analysis_counts_every_chunk_and_rollout_and_writes_its_plots() {
     let policy = shipped_policy();
     let config = ModesConfig {

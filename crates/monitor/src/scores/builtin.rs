@@ -43,6 +43,11 @@ impl StepScore for Stac {
         ScoreGroup::Stac
     }
 
+    /// MMD is nonnegative; the KDE-KL estimates are in-sample and can be slightly negative.
+    fn nonnegative(&self) -> bool {
+        self.0 == ScoreKind::StacMmd
+    }
+
     fn step_scores(&self, ep: &RolloutEpisode, ctx: &ScoreContext<'_>) -> Result<Vec<Option<f64>>> {
         let nb = ctx.batch(ep);
         let mut out = vec![None; ep.steps()];

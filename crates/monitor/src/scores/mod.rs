@@ -44,7 +44,9 @@ use vigil_core::DiffusionScoring;
 pub use registry::{EpisodeStatistic, ScoreContext, ScoreGroup, ScoreRegistry, StepScore};
 
 use crate::rollouts::RolloutEpisode;
-use crate::{Calibration, MonitorError, QuantileRule, Result, StacConfig, Statistic};
+use crate::{
+    Calibration, CalibrationOptions, MonitorError, QuantileRule, Result, StacConfig, Statistic,
+};
 
 /// A built-in score function (its CLI name in kebab case), or [`ScoreKind::Custom`] for one registered
 /// from outside the crate.
@@ -567,27 +569,43 @@ impl<'a> Scorer<'a> {
         episodes.par_iter().map(|ep| self.cumulative(ep)).collect()
     }
 
-    /// Calibrates on successful episodes: the threshold from their cumulative scores' statistic
-    /// ([`StepScore::calibration_statistic`], the final cumulative score for nonnegative scores). A
-    /// score fitted on the calibration episodes (the embedding baseline) is fitted on all of them and
-    /// scores each calibration episode with a fit on the others (leave-one-episode-out), so that
-    /// calibration scores are not optimistic.
+    /// Calibrates on successful episodes at level `delta` with quantile rule `rule`: a constant
+    /// threshold on the score's [`StepScore::calibration_statistic`] (the maximum of the cumulative
+    /// score unless the score says otherwise). [`Scorer::calibrate_with`] takes every option.
     ///
     /// # Errors
-    /// [`MonitorError::Empty`] without episodes; the scores' and the quantile's errors.
+    /// As [`Scorer::calibrate_with`].
     pub fn calibrate(
-        mut self,
+        self,
         episodes: &[&RolloutEpisode],
         delta: f64,
         rule: QuantileRule,
+    ) -> Result<Calibration> {
+        let options = CalibrationOptions {
+            statistic: self.score.calibration_statistic(),
+            ..CalibrationOptions::new(delta, rule)
+        };
+        self.calibrate_with(episodes, &options)
+    }
+
+    /// Calibrates on successful episodes under `options` ([`Calibration::from_series`] over their
+    /// cumulative series). A score fitted on the calibration episodes (the embedding baseline) is
+    /// fitted on all of them and scores each calibration episode with a fit on the others
+    /// (leave-one-episode-out), so that calibration scores are not optimistic.
+    ///
+    /// # Errors
+    /// [`MonitorError::Empty`] without episodes; the scores' and the quantile's errors.
+    pub fn calibrate_with(
+        mut self,
+        episodes: &[&RolloutEpisode],
+        options: &CalibrationOptions,
     ) -> Result<Calibration> {
         let first = episodes.first().ok_or(MonitorError::Empty {
             what: "calibration episodes",
         })?;
         self.fitted.batch = Some(self.fitted.score.batch(first));
-        let statistic = self.score.calibration_statistic();
-        let finals: Vec<f64> = if self.score.fits_on_calibration() {
-            let finals = (0..episodes.len())
+        let series: Vec<Vec<f64>> = if self.score.fits_on_calibration() {
+            let series = (0..episodes.len())
                 .into_par_iter()
                 .map(|i| {
                     let others: Vec<&RolloutEpisode> = episodes
@@ -602,24 +620,21 @@ impl<'a> Scorer<'a> {
                         self.policy,
                     )?;
                     held_out.fit(&others)?;
-                    Ok(statistic.of(&held_out.cumulative(episodes[i])?))
+                    held_out.cumulative(episodes[i])
                 })
                 .collect::<Result<_>>()?;
             self.fit(episodes)?;
-            finals
+            series
         } else {
             self.fit(episodes)?;
             self.cumulative_all(episodes)?
-                .iter()
-                .map(|c| statistic.of(c))
-                .collect()
         };
         let config =
             serde_json::to_value(&self.fitted).map_err(|source| MonitorError::ConfigMismatch {
                 expected: "FittedScore",
                 source,
             })?;
-        Calibration::from_scores(self.name(), config, finals, delta, rule)
+        Calibration::from_series(self.name(), config, series, options)
     }
 }
 

@@ -56,7 +56,9 @@ impl ScoreGroup {
 
 /// The number a calibration takes from each episode's cumulative scores `eta_0..eta_T`. An episode is
 /// flagged when `eta_t` exceeds the threshold at any step, so the calibration must threshold the
-/// maximum; for a nonnegative score that is the final value.
+/// maximum (the default); for a nonnegative score that is the final value. The final value is kept as
+/// an option: the reference code's rule, which for a score that can be negative (KDE-KL) breaks the
+/// guarantee.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum EpisodeStatistic {
@@ -185,14 +187,11 @@ pub trait StepScore: Send + Sync {
         true
     }
 
-    /// The statistic a calibration thresholds (default: the final cumulative score for a nonnegative
-    /// score, the maximum otherwise).
+    /// The statistic a calibration thresholds (default: the maximum of the cumulative score, which
+    /// for a nonnegative score is its final value). An episode alarms when its cumulative score
+    /// exceeds the threshold at any step, so the maximum is what the conformal guarantee is about.
     fn calibration_statistic(&self) -> EpisodeStatistic {
-        if self.nonnegative() {
-            EpisodeStatistic::FinalCumulative
-        } else {
-            EpisodeStatistic::MaxCumulative
-        }
+        EpisodeStatistic::MaxCumulative
     }
 
     /// Its group in reports (default [`ScoreGroup::Baseline`]).
@@ -494,9 +493,10 @@ mod tests {
             Constant("down", -1.0).calibration_statistic(),
             EpisodeStatistic::MaxCumulative
         );
+        // For a nonnegative score the maximum is the final value: the default is the maximum for all.
         assert_eq!(
             Constant("up", 1.0).calibration_statistic(),
-            EpisodeStatistic::FinalCumulative
+            EpisodeStatistic::MaxCumulative
         );
     }
 }

@@ -96,9 +96,12 @@ pub struct VlmOverrides {
     pub timeout_secs: Option<f64>,
     /// The prompt ensemble.
     pub templates: Option<Vec<PromptTemplate>>,
-    /// Query every this many inference steps. Any of the three schedule fields replaces the file's
-    /// schedule: fractions default to none with this, `[0.5]` without; the end query defaults to on.
+    /// Query every this many inference steps. Any of the schedule fields replaces the file's
+    /// schedule: fractions default to none with this or `every_secs`, `[0.5]` without; the end query
+    /// defaults to on.
     pub every_inference_steps: Option<usize>,
+    /// Query every this many seconds of robot time (independent of the time limit).
+    pub every_secs: Option<f64>,
     /// Query at these fractions of the time limit.
     pub at_fractions: Option<Vec<f64>>,
     /// Query at the end of the episode.
@@ -139,10 +142,12 @@ impl VlmOverrides {
             monitor.templates.clone_from(templates);
         }
         let every = self.every_inference_steps;
-        if every.is_some() || self.at_fractions.is_some() || self.end_query.is_some() {
-            let default_at = if every.is_some() { vec![] } else { vec![0.5] };
+        let periodic = every.is_some() || self.every_secs.is_some();
+        if periodic || self.at_fractions.is_some() || self.end_query.is_some() {
+            let default_at = if periodic { vec![] } else { vec![0.5] };
             monitor.schedule = VlmSchedule {
                 every_inference_steps: every,
+                every_secs: self.every_secs,
                 at_fractions: self.at_fractions.clone().unwrap_or(default_at),
                 at_end: self.end_query.unwrap_or(true),
             };
@@ -389,7 +394,12 @@ impl LiveSentinel {
     /// # Errors
     /// The calibration's STAC config errors ([`StacDetector::from_config`]); the VLM monitor's.
     pub fn episode(&self, seed: u64) -> Result<EpisodeMonitor> {
-        let stac = StacDetector::from_config(self.calibration.stac_config()?, self.threshold)?;
+        // A joint calibration's threshold differs from the STAC calibration's (always constant).
+        let stac = if self.threshold.to_bits() == self.calibration.threshold.to_bits() {
+            StacDetector::new(&self.calibration)?
+        } else {
+            StacDetector::from_config(self.calibration.stac_config()?, self.threshold)?
+        };
         let vlm = self.vlm.as_ref().map(VlmSetup::new_monitor).transpose()?;
         Ok(EpisodeMonitor {
             sentinel: Sentinel::new(stac, vlm),
@@ -865,6 +875,7 @@ mod tests {
         );
         let every_3 = VlmSchedule {
             every_inference_steps: Some(3),
+            every_secs: None,
             at_fractions: vec![],
             at_end: true,
         };

@@ -237,6 +237,8 @@ pub fn alarm_episode(
         failed,
         cumulative: alarm_series(steps, alarm),
         env_steps,
+        steps: None,
+        last_progress: None,
     }
 }
 
@@ -268,14 +270,22 @@ impl JointCalibration {
     ///
     /// # Errors
     /// [`MonitorError::LengthMismatch`] when the lists differ in length, the errors of
-    /// [`Calibration::from_scores`] (too few episodes, NaN scores, delta), and
-    /// [`MonitorError::VlmExceedsBudget`] when the VLM alone uses up `delta`.
+    /// [`Calibration::from_scores`] (too few episodes, NaN scores, delta),
+    /// [`MonitorError::VlmExceedsBudget`] when the VLM alone uses up `delta`, and
+    /// [`MonitorError::InvalidConfig`] for a time-varying STAC calibration.
     pub fn new(
         stac: Calibration,
         vlm_flagged: Vec<bool>,
         delta: f64,
         vlm: serde_json::Value,
     ) -> Result<Self> {
+        if stac.time_varying.is_some() {
+            return Err(MonitorError::InvalidConfig {
+                field: "threshold_rule",
+                value: stac.threshold_rule.to_string(),
+                reason: "a joint STAC + VLM calibration takes a constant STAC threshold".to_owned(),
+            });
+        }
         if vlm_flagged.len() != stac.scores.len() {
             return Err(MonitorError::LengthMismatch {
                 what: "VLM verdicts vs STAC calibration scores",

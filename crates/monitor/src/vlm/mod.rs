@@ -57,6 +57,12 @@ use crate::{MonitorError, Result};
 pub struct VlmSchedule {
     /// Query every this many inference steps (at steps `n, 2n, ...`). Default none.
     pub every_inference_steps: Option<usize>,
+    /// Query each time the robot's elapsed time first reaches a multiple of this many seconds
+    /// (`s, 2s, ...`), whatever the time limit. With `at_fractions` empty and `at_end` on, neither the
+    /// schedule nor the prompt tells the VLM how much time is left (the last query is on the final
+    /// frame after the episode ends, success or limit). Default none.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub every_secs: Option<f64>,
     /// Query once when the elapsed time first reaches each of these fractions of the time limit.
     /// Default `[0.5]`.
     pub at_fractions: Vec<f64>,
@@ -69,7 +75,21 @@ impl Default for VlmSchedule {
     fn default() -> Self {
         Self {
             every_inference_steps: None,
+            every_secs: None,
             at_fractions: vec![0.5],
+            at_end: true,
+        }
+    }
+}
+
+impl VlmSchedule {
+    /// Every `secs` seconds of robot time and once more on the final frame: a schedule independent of
+    /// the time limit.
+    pub fn every_secs(secs: f64) -> Self {
+        Self {
+            every_inference_steps: None,
+            every_secs: Some(secs),
+            at_fractions: Vec::new(),
             at_end: true,
         }
     }
@@ -145,6 +165,11 @@ impl VlmMonitorConfig {
         }
         if self.schedule.every_inference_steps == Some(0) {
             return Err(invalid("schedule.every_inference_steps", &0, "at least 1"));
+        }
+        if let Some(secs) = self.schedule.every_secs
+            && !(secs.is_finite() && secs > 0.0)
+        {
+            return Err(invalid("schedule.every_secs", &secs, "positive and finite"));
         }
         if let Some(f) = self
             .schedule
@@ -290,6 +315,8 @@ pub struct VlmMonitor {
     frames: Vec<Frame>,
     next_query: usize,
     fired_fractions: Vec<bool>,
+    /// The elapsed time of the next `every_secs` query (0 before the first frame).
+    next_time_query_secs: f64,
     last_query_step: Option<usize>,
     skipped: usize,
     faults: usize,
@@ -375,6 +402,7 @@ impl VlmMonitor {
             frames: Vec::new(),
             next_query: 0,
             fired_fractions: vec![false; fractions],
+            next_time_query_secs: 0.0,
             last_query_step: None,
             skipped: 0,
             faults: 0,
@@ -424,6 +452,7 @@ impl VlmMonitor {
         self.frames.clear();
         self.next_query = 0;
         self.fired_fractions.fill(false);
+        self.next_time_query_secs = 0.0;
         self.last_query_step = None;
     }
 
@@ -439,6 +468,16 @@ impl VlmMonitor {
             && step.is_multiple_of(n)
         {
             trigger = Some("every");
+        }
+        if let Some(secs) = self.config.schedule.every_secs {
+            if self.next_time_query_secs == 0.0 {
+                self.next_time_query_secs = secs;
+            }
+            if elapsed >= self.next_time_query_secs {
+                // The next multiple of `secs` after `elapsed` (a long step may skip several).
+                self.next_time_query_secs = ((elapsed / secs).floor() + 1.0) * secs;
+                trigger.get_or_insert("every-secs");
+            }
         }
         let limit = self.config.task.time_limit_secs;
         for (fired, fraction) in self
