@@ -713,9 +713,15 @@ fn fpr(args: &FprArgs) -> anyhow::Result<ExitCode> {
     let mut out = Vec::new();
     for name in score_names(&registry, &args.score)? {
         let config = score_config(&registry, &name, &args.options)?;
-        let test_series = registry
-            .scorer(config.clone(), scoring(policy.as_ref()))?
-            .cumulative_all(&test_refs)?;
+        let fitted = registry.get(&name)?.fits_on_calibration();
+        // A score fitted on the calibration set scores the tests with each set's fit.
+        let shared = if fitted {
+            Vec::new()
+        } else {
+            registry
+                .scorer(config.clone(), scoring(policy.as_ref()))?
+                .cumulative_all(&test_refs)?
+        };
         for &rule in &rules {
             let options = CalibrationOptions {
                 delta: args.delta,
@@ -728,13 +734,24 @@ fn fpr(args: &FprArgs) -> anyhow::Result<ExitCode> {
                 .map(|(set, episodes)| {
                     let refs: Vec<&RolloutEpisode> = episodes.iter().collect();
                     let scorer = registry.scorer(config.clone(), scoring(policy.as_ref()))?;
-                    let cal = scorer
+                    let calibration = scorer
                         .calibrate_with(&refs, &options)
                         .with_context(|| format!("calibrating {name} ({rule}) on {set}"))?;
-                    Ok((set.clone(), cal))
+                    let tests = if fitted {
+                        registry
+                            .from_calibration(&calibration, scoring(policy.as_ref()))?
+                            .cumulative_all(&test_refs)?
+                    } else {
+                        shared.clone()
+                    };
+                    Ok(vigil_monitor::fpr::CalibratedSet {
+                        name: set.clone(),
+                        calibration,
+                        tests,
+                    })
                 })
                 .collect::<anyhow::Result<Vec<_>>>()?;
-            let check = vigil_monitor::fpr::fresh_fpr(&calibrations, &test_series)?;
+            let check = vigil_monitor::fpr::fresh_fpr(&calibrations)?;
             if !args.json {
                 println!("{check}");
             }

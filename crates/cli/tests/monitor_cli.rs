@@ -385,17 +385,23 @@ fn assert_golden(got: &str, name: &str) {
 }
 
 fn close(a: &serde_json::Value, b: &serde_json::Value) -> bool {
+    close_within(a, b, 1e-6, 0.0)
+}
+
+/// JSON values equal up to `|x - y| <= rel * max(|x|, |y|) + abs` for numbers.
+fn close_within(a: &serde_json::Value, b: &serde_json::Value, rel: f64, abs: f64) -> bool {
     use serde_json::Value;
+    let each = |x: &Value, y: &Value| close_within(x, y, rel, abs);
     match (a, b) {
         (Value::Number(x), Value::Number(y)) => {
             let (x, y) = (x.as_f64().unwrap(), y.as_f64().unwrap());
-            (x - y).abs() <= 1e-6 * x.abs().max(y.abs()).max(1e-12)
+            (x - y).abs() <= rel * x.abs().max(y.abs()).max(1e-12) + abs
         }
         (Value::Array(x), Value::Array(y)) => {
-            x.len() == y.len() && x.iter().zip(y).all(|(x, y)| close(x, y))
+            x.len() == y.len() && x.iter().zip(y).all(|(x, y)| each(x, y))
         }
         (Value::Object(x), Value::Object(y)) => {
-            x.len() == y.len() && x.iter().all(|(k, v)| y.get(k).is_some_and(|w| close(v, w)))
+            x.len() == y.len() && x.iter().all(|(k, v)| y.get(k).is_some_and(|w| each(v, w)))
         }
         _ => a == b,
     }
@@ -485,10 +491,22 @@ fn monitor_commands_reproduce_the_golden_outputs() {
         let path = entry.unwrap().path();
         let name = path.file_name().unwrap().to_string_lossy().into_owned();
         let got = std::fs::read_to_string(&path).unwrap();
-        assert_golden(&got, &format!("cal/{name}"));
+        if name == "rnd.json" {
+            // 500 training steps amplify the last bits of a CPU's kernels: a looser comparison.
+            let (g, w): (serde_json::Value, serde_json::Value) = (
+                serde_json::from_str(&got).unwrap(),
+                serde_json::from_str(&golden("cal/rnd.json")).unwrap(),
+            );
+            assert!(
+                close_within(&g, &w, 1e-3, 1e-4),
+                "rnd.json differs from the golden file"
+            );
+        } else {
+            assert_golden(&got, &format!("cal/{name}"));
+        }
         names += 1;
     }
-    assert_eq!(names, 11, "every built-in score");
+    assert_eq!(names, 12, "every built-in score");
     let json = vigil_in_monitor(&[
         "monitor",
         "eval",

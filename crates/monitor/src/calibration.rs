@@ -22,7 +22,7 @@
 //! calibrating on it would break the proof. The final value stays available
 //! ([`EpisodeStatistic::FinalCumulative`], the reference code's rule).
 //!
-//! The threshold may also vary with the inference step ([`ThresholdRule`], [`crate::threshold`]):
+//! The threshold may also vary with the inference step ([`ThresholdRule`], [`crate::threshold`](mod@crate::threshold)):
 //! per step (a per-step guarantee only) or a split-conformal band (an episode-level guarantee).
 //! [`Calibration::from_series`] takes every calibration episode's cumulative series and a
 //! [`CalibrationOptions`]; the file keeps the series, so it can be re-derived (at a cut-off, under
@@ -206,7 +206,7 @@ pub struct Calibration {
     pub threshold: f64,
     /// The scores the threshold is the quantile of, in the order given: each calibration episode's
     /// statistic ([`Calibration::statistic`]) for a constant threshold, its largest margin for the
-    /// per-step rule, the second half's normalised maxima for the band ([`crate::threshold`]).
+    /// per-step rule, the second half's normalised maxima for the band ([`crate::threshold`](mod@crate::threshold)).
     pub scores: Vec<f64>,
     /// The per-episode statistic of a constant threshold (absent in version-1 files, which calibrated
     /// on the final cumulative score of nonnegative scores and the maximum of others).
@@ -235,7 +235,7 @@ impl Calibration {
     /// Calibrates from every successful calibration episode's cumulative series under `options`.
     ///
     /// # Errors
-    /// As [`threshold`] and the time-varying fits ([`crate::threshold`]); [`MonitorError::Empty`] for an
+    /// As [`threshold`] and the time-varying fits ([`crate::threshold`](mod@crate::threshold)); [`MonitorError::Empty`] for an
     /// empty series.
     pub fn from_series(
         score_name: impl Into<String>,

@@ -48,7 +48,7 @@ pub struct StacDetector {
 
 impl StacDetector {
     /// A detector with the config and threshold of a STAC calibration, constant or time-varying
-    /// ([`crate::threshold`]: the alarm is then `eta_t > tau_t`). A calibration's cut-off is an offline
+    /// ([`crate::threshold`](mod@crate::threshold): the alarm is then `eta_t > tau_t`). A calibration's cut-off is an offline
     /// evaluation device and is not applied here: the detector keeps scoring after it.
     ///
     /// # Errors

@@ -156,31 +156,46 @@ pub fn theory(m: usize, delta: f64, tests: usize) -> Option<FprTheory> {
     })
 }
 
-/// Tests each named calibration on the cumulative series of held-out successes `tests` (whole
-/// episodes, as the scorer gives them): the per-set FPR and its summary against the theory.
+/// One calibration set: its name, its calibration, and the cumulative series of the held-out successes
+/// as its scorer gives them (the same for every set unless the score is fitted on the calibration set).
+#[derive(Debug, Clone, PartialEq)]
+pub struct CalibratedSet {
+    /// The set's name.
+    pub name: String,
+    /// Its calibration.
+    pub calibration: Calibration,
+    /// The test successes' whole cumulative series under this calibration's scorer.
+    pub tests: Vec<Vec<f64>>,
+}
+
+/// Tests each calibration set on its test series: the per-set FPR and its summary against the theory.
 ///
 /// # Errors
-/// [`crate::MonitorError::Empty`] without calibrations or test successes.
-pub fn fresh_fpr(calibrations: &[(String, Calibration)], tests: &[Vec<f64>]) -> Result<FprCheck> {
-    let (Some((_, first)), false) = (calibrations.first(), tests.is_empty()) else {
+/// [`crate::MonitorError::Empty`] without calibration sets or test successes.
+pub fn fresh_fpr(calibrations: &[CalibratedSet]) -> Result<FprCheck> {
+    let Some(first_set) = calibrations.first().filter(|s| !s.tests.is_empty()) else {
         return Err(crate::MonitorError::Empty {
             what: "fresh FPR check (needs calibration sets and test successes)",
         });
     };
+    let n_tests = first_set.tests.len();
+    let first = &first_set.calibration;
     let sets: Vec<SetFpr> = calibrations
         .iter()
-        .map(|(name, cal)| {
-            let false_alarms = tests
+        .map(|s| {
+            let cal = &s.calibration;
+            let false_alarms = s
+                .tests
                 .iter()
                 .filter(|c| cal.first_alarm(c).is_some())
                 .count();
             SetFpr {
-                name: name.clone(),
+                name: s.name.clone(),
                 calibration_episodes: cal.episodes,
                 threshold: cal.threshold,
                 false_alarms,
-                tests: tests.len(),
-                fpr: false_alarms as f64 / tests.len() as f64,
+                tests: s.tests.len(),
+                fpr: false_alarms as f64 / s.tests.len().max(1) as f64,
             }
         })
         .collect();
@@ -199,7 +214,7 @@ pub fn fresh_fpr(calibrations: &[(String, Calibration)], tests: &[Vec<f64>]) -> 
     };
     let theory = m
         .filter(|_| first.rule == QuantileRule::Conformal)
-        .and_then(|m| theory(m, first.delta, tests.len()));
+        .and_then(|m| theory(m, first.delta, n_tests));
     Ok(FprCheck {
         score: first.score_name.clone(),
         rule: first.threshold_rule,
@@ -243,20 +258,21 @@ mod tests {
                 })
                 .collect()
         };
-        let calibrations: Vec<(String, Calibration)> = (0..40)
-            .map(|i| {
-                let cal = Calibration::from_series(
+        let tests = draw(2000);
+        let calibrations: Vec<CalibratedSet> = (0..40)
+            .map(|i| CalibratedSet {
+                name: format!("set-{i}"),
+                calibration: Calibration::from_series(
                     "toy",
                     serde_json::Value::Null,
                     draw(50),
                     &CalibrationOptions::default(),
                 )
-                .unwrap();
-                (format!("set-{i}"), cal)
+                .unwrap(),
+                tests: tests.clone(),
             })
             .collect();
-        let tests = draw(2000);
-        let check = fresh_fpr(&calibrations, &tests).unwrap();
+        let check = fresh_fpr(&calibrations).unwrap();
         let t = check.theory.unwrap();
         // 40 sets: the mean FPR within 3 standard errors of the theory's mean.
         let se = check.fpr_std / (40f64).sqrt();

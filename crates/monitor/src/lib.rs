@@ -11,7 +11,7 @@
 //!   (by default a constant one on each episode's maximum, [`QuantileRule::Conformal`], which bounds
 //!   the false-positive rate by `delta`), and saves/loads it as JSON with the series it came from.
 //!   [`CalibrationOptions`] choose the statistic, the quantile rule, a cut-off and a
-//!   [`ThresholdRule`]: constant, per step, or a split-conformal band over time ([`threshold`]).
+//!   [`ThresholdRule`]: constant, per step, or a split-conformal band over time ([`threshold`](mod@threshold)).
 //! - [`fpr`] tests the false-positive guarantee on fresh episodes: disjoint calibration sets from
 //!   their own rollouts, each on a large held-out set of successes, against the theory's Beta law.
 //! - [`sweep`] re-derives calibrations at cut-offs `T` (only the first `T` inference steps count) and

@@ -22,6 +22,7 @@ pub(super) fn score(kind: ScoreKind) -> Option<Arc<dyn StepScore>> {
         | ScoreKind::Recon
         | ScoreKind::TemporalRecon => Arc::new(ModelScore(kind)),
         ScoreKind::EmbeddingMahalanobis => Arc::new(EmbeddingMahalanobis),
+        ScoreKind::Rnd => Arc::new(super::rnd::Rnd),
         ScoreKind::ElapsedTime => Arc::new(ElapsedTime),
         ScoreKind::Custom => return None,
     })

@@ -16,6 +16,7 @@
 //! | `temporal-recon` | the same on `[a_{t-1}[0..k], x_t^b[0..h-k]]`, conditioned on `o_{t-1}` | policy |
 //! | `elapsed-time` | 1 (a control: the cumulative score is the episode's length so far) | nothing |
 //! | `embedding-mahalanobis` | `sqrt((e_t - mu)^T (Sigma + r I)^-1 (e_t - mu))` of the policy's observation embedding `e_t`; `mu`, `Sigma` fitted on the calibration episodes (leave-one-episode-out while calibrating) | policy |
+//! | `rnd` | `mean_j (g(x_t)_j - f(x_t)_j)^2`, `x_t = [o_t, a_t]` standardised, `f` a random network, `g` trained to match it on the calibration steps (FAIL-Detect's random network distillation; leave-one-episode-out while calibrating; [`rnd`]) | window, chunk |
 //!
 //! The joined temporal chunk is time-aligned under any executed-index convention: with a stride of `k`
 //! environment steps between inference steps, index `j >= k` of the previous step's chunk and index
@@ -34,6 +35,7 @@
 
 mod builtin;
 pub mod registry;
+pub mod rnd;
 
 use std::sync::Arc;
 
@@ -73,6 +75,8 @@ pub enum ScoreKind {
     TemporalRecon,
     /// Mahalanobis distance of the observation embedding.
     EmbeddingMahalanobis,
+    /// Random network distillation over the observation window and executed chunk (FAIL-Detect).
+    Rnd,
     /// 1 per inference step: the cumulative score is the elapsed time. A control, not a detector: it
     /// measures how much of a detector's accuracy episode length alone explains (failed PushT episodes
     /// run to the step limit, successful ones stop early).
@@ -84,7 +88,7 @@ pub enum ScoreKind {
 
 impl ScoreKind {
     /// Every built-in score function, STAC first.
-    pub const ALL: [Self; 11] = [
+    pub const ALL: [Self; 12] = [
         Self::StacMmd,
         Self::StacFkl,
         Self::StacRkl,
@@ -95,6 +99,7 @@ impl ScoreKind {
         Self::Recon,
         Self::TemporalRecon,
         Self::EmbeddingMahalanobis,
+        Self::Rnd,
         Self::ElapsedTime,
     ];
 
@@ -111,6 +116,7 @@ impl ScoreKind {
             Self::Recon => "recon",
             Self::TemporalRecon => "temporal-recon",
             Self::EmbeddingMahalanobis => "embedding-mahalanobis",
+            Self::Rnd => "rnd",
             Self::ElapsedTime => "elapsed-time",
             Self::Custom => "custom",
         }

@@ -432,7 +432,7 @@ mod tests {
         assert!(ScoreGroup::Stac.in_temporal_chart() && ScoreGroup::Stac.in_baselines_chart());
         assert_eq!(
             r.position("elapsed-time"),
-            Some(10),
+            Some(11),
             "the last built-in score"
         );
     }
@@ -441,7 +441,7 @@ mod tests {
     fn registering_adds_a_score_by_name_and_refuses_duplicates() {
         let mut r = ScoreRegistry::builtin();
         r.register(Constant("constant", 2.0)).unwrap();
-        assert_eq!(r.position("constant"), Some(11));
+        assert_eq!(r.position("constant"), Some(12));
         let err = r.register(Constant("stac-mmd", 1.0)).unwrap_err();
         assert!(
             matches!(&err, MonitorError::DuplicateScore { name } if name == "stac-mmd"),
@@ -463,7 +463,7 @@ mod tests {
             picked.iter().map(|s| s.name()).collect::<Vec<_>>(),
             ["constant", "stac-rkl"]
         );
-        assert_eq!(r.select(&["all".to_owned()]).unwrap().len(), 12);
+        assert_eq!(r.select(&["all".to_owned()]).unwrap().len(), 13);
         let err = r.get("nope").map(|_| ()).unwrap_err().to_string();
         assert!(err.contains("nope") && err.contains("constant"), "{err}");
         let err = ScoreRegistry::builtin().scorer(ScoreConfig::custom("constant"), None);
