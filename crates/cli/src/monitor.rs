@@ -260,13 +260,14 @@ pub fn run(command: Command) -> anyhow::Result<ExitCode> {
 type Policy = vigil_policy::diffusion::DiffusionPolicy;
 
 fn load_policy(options: &ScoreOptions) -> anyhow::Result<Option<Policy>> {
-    options
-        .policy
-        .as_ref()
-        .map(|dir| {
-            Policy::load(dir).with_context(|| format!("loading the policy in {}", dir.display()))
-        })
-        .transpose()
+    load_policy_dir(options.policy.as_deref())
+}
+
+fn load_policy_dir(dir: Option<&Path>) -> anyhow::Result<Option<Policy>> {
+    dir.map(|dir| {
+        Policy::load(dir).with_context(|| format!("loading the policy in {}", dir.display()))
+    })
+    .transpose()
 }
 
 fn scoring(policy: Option<&Policy>) -> Option<&dyn vigil_core::DiffusionScoring> {
@@ -610,13 +611,7 @@ fn splits(args: &SplitsArgs) -> anyhow::Result<ExitCode> {
 fn sweep(args: &SweepArgs) -> anyhow::Result<ExitCode> {
     let cutoffs = parse_cutoffs(&args.cutoffs)?;
     let rules = threshold_rules(&args.rules)?;
-    let policy = args
-        .policy
-        .as_ref()
-        .map(|dir| {
-            Policy::load(dir).with_context(|| format!("loading the policy in {}", dir.display()))
-        })
-        .transpose()?;
+    let policy = load_policy_dir(args.policy.as_deref())?;
     let registry = ScoreRegistry::builtin();
     let splits = args
         .rollouts

@@ -150,7 +150,6 @@ pub fn cutoff_sweep(
 /// [`crate::MonitorError::Report`] naming the file.
 pub fn sweep_plots(dir: &Path, summary: &[SweepSummary]) -> Result<()> {
     let mut rules: Vec<ThresholdRule> = summary.iter().map(|s| s.rule).collect();
-    rules.dedup();
     rules.sort_by_key(|r| r.name());
     rules.dedup();
     let mut scores: Vec<&str> = Vec::new();

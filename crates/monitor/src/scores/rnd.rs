@@ -15,8 +15,8 @@
 //! networks are larger (our input is 72-D on PushT); and its time-varying conformal band thresholds the
 //! per-step score, where this framework sums scores over the episode like every other score and offers
 //! the band on the sum ([`crate::threshold`](mod@crate::threshold)). Calibration fits it leave-one-episode-out, as the
-//! embedding baseline ([`super::StepScore::fits_on_calibration`]): about 0.5 s of training per fit at
-//! `M = 50`.
+//! embedding baseline ([`super::StepScore::fits_on_calibration`]): 51 fits at `M = 50` took 6.4 s on
+//! 2 cores (`vigil monitor calibrate --score rnd` on `runs/sentinel-fixed/cal-0`, 2026-12-23).
 
 use rand::Rng as _;
 use serde::{Deserialize, Serialize};
