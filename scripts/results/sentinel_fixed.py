@@ -21,8 +21,8 @@ RULES = ["constant", "band", "per-step"]
 CUTOFFS = [3, 5, 10, 15, 20, 25, 30, 38]
 
 
-def load(path):
-    with open(os.path.join(OUT, path)) as f:
+def load(path, out=OUT):
+    with open(os.path.join(out, path)) as f:
         return json.load(f)
 
 
@@ -34,27 +34,29 @@ def mean_std(values):
     return m, (sum((x - m) ** 2 for x in v) / len(v)) ** 0.5, len(v)
 
 
-def cell(ms, digits=3):
+def cell(ms, digits=3, seeds=len(SEEDS)):
     if ms is None:
         return "-"
     m, s, n = ms
-    suffix = "" if n == len(SEEDS) else f" (n={n})"
+    suffix = "" if n == seeds else f" (n={n})"
     return f"{m:.{digits}f} ± {s:.{digits}f}{suffix}"
 
 
-def pool_rows(prefix):
-    """Per score: the pool row's metrics of each seed's evaluation file, and the OOD split's."""
+def pool_rows(prefix, out=OUT, seeds=SEEDS, pool="seed", ood="ood"):
+    """Per score: the pool row's metrics of each seed's evaluation file, and the OOD split's.
+
+    `pool` and `ood` name the pool and the out-of-distribution split (`<name>-<seed>`)."""
     by_score = {}
-    for seed in SEEDS:
+    for seed in seeds:
         path = f"eval/{prefix}-seed-{seed}.json"
-        if not os.path.exists(os.path.join(OUT, path)):
+        if not os.path.exists(os.path.join(out, path)):
             continue
-        report = load(path)
+        report = load(path, out)
         for row in report["results"]:
             entry = by_score.setdefault(row["score"], {"pool": [], "ood": []})
-            if row["split"] == f"seed-{seed}":
+            if row["split"] == f"{pool}-{seed}":
                 entry["pool"].append(row["metrics"])
-            elif row["split"] == f"ood-{seed}":
+            elif row["split"] == f"{ood}-{seed}":
                 entry["ood"].append(row["metrics"])
     return by_score
 

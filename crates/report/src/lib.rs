@@ -49,14 +49,22 @@ fn register_font() {
     });
 }
 
-/// Series colours, in order.
-const PALETTE: [RGBColor; 6] = [
+/// Series colours, in order: matplotlib's ten `tab10` colours (first six in the order plots with few
+/// series always used), then black and dark gold, so that a plot of every built-in score (12) repeats
+/// no colour.
+const PALETTE: [RGBColor; 12] = [
     RGBColor(31, 119, 180),
     RGBColor(214, 39, 40),
     RGBColor(44, 160, 44),
     RGBColor(255, 127, 14),
     RGBColor(148, 103, 189),
     RGBColor(140, 86, 75),
+    RGBColor(227, 119, 194),
+    RGBColor(127, 127, 127),
+    RGBColor(188, 189, 34),
+    RGBColor(23, 190, 207),
+    RGBColor(0, 0, 0),
+    RGBColor(184, 134, 11),
 ];
 
 /// One line of a [`LinePlot`].
@@ -390,6 +398,16 @@ impl BarChart {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn every_builtin_score_gets_its_own_colour() {
+        // A plot of all 12 built-in monitor scores (the cut-off sweep) must not repeat a colour.
+        for (i, a) in PALETTE.iter().enumerate() {
+            for b in &PALETTE[i + 1..] {
+                assert_ne!((a.0, a.1, a.2), (b.0, b.1, b.2));
+            }
+        }
+    }
 
     #[test]
     fn line_plots_and_histograms_are_written_as_png() {

@@ -1,0 +1,200 @@
+#!/usr/bin/env python3
+"""Renders results/sentinel-pusht-thesis.md: Sentinel on PushT on the thesis's setup (issue 18, section 2).
+
+Run from the repository root, after recording and evaluating (both resumable scripts):
+    bash scripts/sentinel/record_thesis.sh              # runs/sentinel-thesis (B = 256, scale-id policy)
+    PART=sampler bash scripts/sentinel/record_thesis.sh # optional: DDPM-100 vs DDIM-10 at B = 64
+    bash scripts/sentinel/evaluate_thesis.sh            # results/sentinel-pusht-thesis/{cal,eval,sweep}
+    python3 scripts/results/sentinel_thesis.py
+Needs pyarrow for the datasets' episode tables (scripts/test.sh installs it).
+"""
+import datetime
+import json
+import math
+import os
+import sys
+
+from sentinel_fixed import cell, load, mean_std, pool_rows  # scripts/results/sentinel_fixed.py
+from vigil_datasets import read_episodes  # scripts/results/vigil_datasets.py
+
+OUT = "results/sentinel-pusht-thesis"
+RUNS = "runs/sentinel-thesis"
+POLICY = "models/pusht-dp-scale-id"
+SEEDS = [100000, 200000, 300000]
+RULES = ["constant", "band"]
+CUTOFFS = [3, 5, 10, 15, 20, 25, 30, 38]
+
+
+def wilson(k, n, z=1.96):
+    """The 95 % Wilson score interval of k successes in n trials, in percent."""
+    if n == 0:
+        return (0.0, 0.0)
+    p = k / n
+    d = 1 + z * z / n
+    c = (p + z * z / (2 * n)) / d
+    h = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / d
+    return (100 * (c - h), 100 * (c + h))
+
+
+def recordings():
+    """The recordings' table, and per variation the pooled successes of the B = 256 sets."""
+    timings = {}
+    path = os.path.join(RUNS, "timings.txt")
+    if os.path.exists(path):
+        with open(path) as f:
+            for line in f:
+                name, _, secs = line.partition(":")
+                timings[name.strip()] = secs.strip()
+    lines = ["| dataset | variation | B | sampler | episodes | successes | success rate [95 %] | wall time |",
+             "|---|---|---|---|---|---|---|---|"]
+    pooled = {}
+    names = [f"{k}-{s}" for s in SEEDS for k in ("cal", "id", "ood", "ood-more")] + ["goal-shift-100000"]
+    names += [f"{p}-{k}-100000" for p in ("ddim64", "ddpm") for k in ("cal", "id", "ood")]
+    for name in names:
+        d = os.path.join(RUNS, name)
+        if not os.path.isdir(d):
+            continue
+        eps = read_episodes(d)
+        n, ok = len(eps), sum(1 for e in eps if e.get("success"))
+        kind = name.split("-")[0] if name.startswith(("ddim64", "ddpm")) else ""
+        base = name[len(kind) + 1:] if kind else name
+        variation = {"cal": "scale-id", "id": "scale-id", "ood": "scale-ood", "goal": "goal-shift"}[base.split("-")[0]]
+        batch, sampler = (64, "DDPM-100" if kind == "ddpm" else "DDIM-10") if kind else (256, "DDIM-10")
+        lo, hi = wilson(ok, n)
+        lines.append(f"| {name} | {variation} | {batch} | {sampler} | {n} | {ok} | {100 * ok / n:.1f} % "
+                     f"[{lo:.1f}, {hi:.1f}] | {timings.get(name, '-')} |")
+        if not kind:
+            tot = pooled.setdefault(variation, [0, 0])
+            tot[0] += ok
+            tot[1] += n
+    return lines, pooled
+
+
+def detection_table(prefixes, seeds, pool="seed", ood="ood"):
+    lines = ["| score | rule | balanced accuracy | TPR | TNR | AUROC | detection step | before end | TNR (OOD) |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    best = {}
+    for label, prefix in prefixes:
+        rows = pool_rows(prefix, OUT, seeds, pool, ood)
+        more = pool_rows(prefix, OUT, seeds, pool, "ood-more") if ood == "ood" else {}
+        for score, e in rows.items():
+            p = e["pool"]
+            f = lambda k: mean_std([m.get(k) for m in p])
+            splits = e["ood"] + more.get(score, {}).get("ood", [])
+            ood_ok = sum(m["tn"] + m["fp"] for m in splits)
+            ood_tn = sum(m["tn"] for m in splits)
+            tnr_ood = f"{ood_tn / ood_ok:.2f} ({ood_ok} successes)" if ood_ok else "-"
+            ba = f("balanced_accuracy")
+            if ba is not None:
+                best.setdefault(label, []).append((ba[0], score))
+            n = len(seeds)
+            lines.append(
+                f"| {score} | {label} | {cell(ba, 3, n)} | {cell(f('tpr'), 2, n)} | {cell(f('tnr'), 2, n)} | "
+                f"{cell(f('auroc'), 3, n)} | {cell(f('detection_time_mean'), 1, n)} | "
+                f"{cell(f('detection_before_end_mean'), 1, n)} | {tnr_ood} |"
+            )
+    return lines, best
+
+
+def main() -> int:
+    date = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d")
+    rec, pooled = recordings()
+    rates = ", ".join(f"`{v}` {k} / {n} = {100 * k / n:.1f} % [{wilson(k, n)[0]:.1f}, {wilson(k, n)[1]:.1f}]"
+                      for v, (k, n) in pooled.items())
+    lines = [
+        "# Sentinel on PushT, the thesis's setup: a policy trained on T scale U(1.0, 1.3), B = 256, fixed length",
+        "",
+        "Regenerate: `bash scripts/sentinel/record_thesis.sh && PART=sampler bash scripts/sentinel/record_thesis.sh "
+        "&& bash scripts/sentinel/evaluate_thesis.sh && python3 scripts/results/sentinel_thesis.py` "
+        f"(date {date}; policy `{POLICY}`; seeds in the scripts; delta = 0.05; h = 16, k = 8).",
+        "",
+        "Setup (thesis ch. 2 / app. A): in distribution = `scale-id` (the T scaled by U(1.0, 1.3), the policy's "
+        "training distribution), erratic failures out of distribution = `scale-ood` (per-axis scale U(1.0, 2.0)), "
+        "task-progression failures = `goal-shift` (the goal moves; the keypoint policy cannot see it). "
+        "B = 256 sampled chunks per inference step, DDIM-10 (the DDPM-100 split is below). Fixed length: every "
+        "episode runs 300 steps and is labelled by \"coverage reached 0.90 at some step\", so length cannot "
+        "separate successes from failures (the `elapsed-time` control is in every table). Each rollout seed "
+        "has its own calibration set (the first 50 successes of 70 fresh `scale-id` episodes); tables give "
+        "mean ± std over the three seeds. Positive = failed episode; flagged when the cumulative score exceeds "
+        "the threshold at any inference step.",
+        "",
+        f"The policy's success on these recordings (B = 256 sets pooled): {rates}.",
+        "",
+    ] + rec
+    det, best = detection_table([(r, r) for r in RULES] + [("constant", "model-based")], SEEDS)
+    lines += ["", "## Erratic failures: in distribution + `scale-ood` (mean ± std over 3 rollout seeds)", "",
+              "`before end` = inference steps from the alarm to the episode's last (38 in all). TNR (OOD) is the "
+              "TNR on out-of-distribution successes alone.", ""] + det
+    for rule, v in best.items():
+        v.sort(reverse=True)
+        top = ", ".join(f"`{s}` {b:.3f}" for b, s in v[:4])
+        above = [s for b, s in v if b > 0.90]
+        lines += ["", f"Under the {rule} threshold the best are {top}; above 0.90: "
+                  + (", ".join(f"`{s}`" for s in above) if above else "none") + "."]
+    lines += ["", "The thesis's claim: STAC is the only detector above 0.90 balanced accuracy on PushT (its Table "
+              "2.1, variable-length episodes, B = 256, DDPM)."]
+
+    goal, _ = detection_table([("constant", "constant"), ("constant", "model-based")], [100000], pool="goal",
+                              ood="goal-shift")
+    if len(goal) > 2:
+        lines += ["", "## Task-progression failures: in distribution + `goal-shift` (seed 100000, constant threshold)",
+                  "", "STAC alone: no VLM is reachable from this machine, so the VLM and STAC + VLM rows of the "
+                  "thesis's table are not measured here (`vigil rollout pusht --vlm ...` runs them where one is).",
+                  ""] + goal
+
+    batch_rows = []
+    for b in [32, 64, 128, 256]:
+        prefix = "constant" if b == 256 else f"batch-{b}"
+        rows = pool_rows(prefix, OUT, SEEDS)
+        for name in ["stac-mmd", "stac-fkl", "stac-rkl"]:
+            if name in rows:
+                p = rows[name]["pool"]
+                f = lambda k: mean_std([m.get(k) for m in p])
+                batch_rows.append(f"| {name} | {b} | {cell(f('balanced_accuracy'))} | {cell(f('tpr'), 2)} | "
+                                  f"{cell(f('tnr'), 2)} | {cell(f('auroc'))} |")
+    if batch_rows:
+        lines += ["", "## Batch size: STAC with the first B of the 256 recorded chunks (constant threshold)", "",
+                  "| score | B | balanced accuracy | TPR | TNR | AUROC |", "|---|---|---|---|---|---|"] + sorted(
+                      batch_rows, key=lambda r: (r.split("|")[1], int(r.split("|")[2])))
+
+    full, compact = os.path.join(OUT, "sweep", "sweep.json"), os.path.join(OUT, "sweep", "summary.json")
+    if os.path.exists(full):
+        sweep = load("sweep/sweep.json", OUT)
+        with open(compact, "w") as f:
+            json.dump({"cutoffs": sweep["cutoffs"], "pools": sweep["pools"], "summary": sweep["summary"]}, f)
+    if os.path.exists(compact):
+        summary = load("sweep/summary.json", OUT)["summary"]
+        lines += ["", "## Cut-off sweep: only the first T inference steps count", "",
+                  "Calibrated on cal-100000 at every T, evaluated on the three seeds' erratic pools; balanced "
+                  "accuracy, mean over the pools.", ""]
+        for rule in RULES:
+            rows = [s for s in summary if s["rule"] == rule]
+            names = list(dict.fromkeys(s["score"] for s in rows))
+            if not names:
+                continue
+            lines += [f"**{rule}**", "", "| score | " + " | ".join(f"T = {t}" for t in CUTOFFS) + " |",
+                      "|---|" + "---|" * len(CUTOFFS)]
+            for name in names:
+                cells = []
+                for t in CUTOFFS:
+                    hit = [s for s in rows if s["score"] == name and s["cutoff"] == t]
+                    v = hit[0]["balanced_accuracy"]["mean"] if hit else None
+                    cells.append("-" if v is None else f"{v:.3f}")
+                lines.append(f"| {name} | " + " | ".join(cells) + " |")
+            lines.append("")
+        lines += ["![balanced accuracy vs T](sentinel-pusht-thesis/sweep/sweep-balanced-accuracy-constant.png)"]
+
+    sampler = [(label, prefix) for label, prefix in [("DDIM-10, B = 64", "ddim64"), ("DDPM-100, B = 64", "ddpm")]
+               if os.path.exists(os.path.join(OUT, f"eval/{prefix}-seed-100000.json"))]
+    if sampler:
+        det, _ = detection_table(sampler, [100000])
+        lines += ["", "## The sampler: DDPM-100 beside DDIM-10 (seed 100000, B = 64, constant threshold)", "",
+                  "Same reset and sampling seeds, the same policy; only the sampler differs.", ""] + det
+    with open(OUT + ".md", "w") as f:
+        f.write("\n".join(lines) + "\n")
+    print(f"wrote {OUT}.md")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
