@@ -38,6 +38,8 @@ def cell(ms, digits=3, seeds=len(SEEDS)):
     if ms is None:
         return "-"
     m, s, n = ms
+    if n == 1:
+        return f"{m:.{digits}f}" + ("" if seeds == 1 else " (n=1)")
     suffix = "" if n == seeds else f" (n={n})"
     return f"{m:.{digits}f} ± {s:.{digits}f}{suffix}"
 
@@ -59,6 +61,27 @@ def pool_rows(prefix, out=OUT, seeds=SEEDS, pool="seed", ood="ood"):
             elif row["split"] == f"{ood}-{seed}":
                 entry["ood"].append(row["metrics"])
     return by_score
+
+
+def sweep_tables(summary, rules, cutoffs):
+    """Per threshold rule, a table of the sweep's mean balanced accuracy per score at each cut-off T."""
+    lines = []
+    for rule in rules:
+        rows = [s for s in summary if s["rule"] == rule]
+        names = list(dict.fromkeys(s["score"] for s in rows))
+        if not names:
+            continue
+        lines += [f"**{rule}**", "", "| score | " + " | ".join(f"T = {t}" for t in cutoffs) + " |",
+                  "|---|" + "---|" * len(cutoffs)]
+        for name in names:
+            cells = []
+            for t in cutoffs:
+                hit = [s for s in rows if s["score"] == name and s["cutoff"] == t]
+                v = hit[0]["balanced_accuracy"]["mean"] if hit else None
+                cells.append("-" if v is None else f"{v:.3f}")
+            lines.append(f"| {name} | " + " | ".join(cells) + " |")
+        lines.append("")
+    return lines
 
 
 def recordings():
@@ -163,25 +186,7 @@ def main() -> int:
             "T = 38 is the whole episode (one calibration set here, three in the table above).",
             "",
         ]
-        summary = sweep["summary"]
-        for rule in RULES:
-            rows = [s for s in summary if s["rule"] == rule]
-            if not rows:
-                continue
-            names = []
-            for s in rows:
-                if s["score"] not in names:
-                    names.append(s["score"])
-            lines += [f"**{rule}**", "", "| score | " + " | ".join(f"T = {t}" for t in CUTOFFS) + " |",
-                      "|---|" + "---|" * len(CUTOFFS)]
-            for name in names:
-                cells = []
-                for t in CUTOFFS:
-                    hit = [s for s in rows if s["score"] == name and s["cutoff"] == t]
-                    v = hit[0]["balanced_accuracy"]["mean"] if hit else None
-                    cells.append("-" if v is None else f"{v:.3f}")
-                lines.append(f"| {name} | " + " | ".join(cells) + " |")
-            lines.append("")
+        lines += sweep_tables(sweep["summary"], RULES, CUTOFFS)
         lines += [
             "![balanced accuracy vs T, constant](sentinel-pusht-fixed/sweep/sweep-balanced-accuracy-constant.png)",
             "",

@@ -10,11 +10,11 @@ Needs pyarrow for the datasets' episode tables (scripts/test.sh installs it).
 """
 import datetime
 import json
-import math
 import os
 import sys
 
-from sentinel_fixed import cell, load, mean_std, pool_rows  # scripts/results/sentinel_fixed.py
+import intervals  # scripts/results/intervals.py
+from sentinel_fixed import cell, load, mean_std, pool_rows, sweep_tables  # scripts/results/sentinel_fixed.py
 from vigil_datasets import read_episodes  # scripts/results/vigil_datasets.py
 
 OUT = "results/sentinel-pusht-thesis"
@@ -25,15 +25,10 @@ RULES = ["constant", "band"]
 CUTOFFS = [3, 5, 10, 15, 20, 25, 30, 38]
 
 
-def wilson(k, n, z=1.96):
-    """The 95 % Wilson score interval of k successes in n trials, in percent."""
-    if n == 0:
-        return (0.0, 0.0)
-    p = k / n
-    d = 1 + z * z / n
-    c = (p + z * z / (2 * n)) / d
-    h = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / d
-    return (100 * (c - h), 100 * (c + h))
+def wilson(k, n):
+    """The 95 % Wilson interval of k successes in n trials, in percent."""
+    lo, hi = intervals.wilson(k, n)
+    return (100 * lo, 100 * hi)
 
 
 def recordings():
@@ -79,6 +74,8 @@ def detection_table(prefixes, seeds, pool="seed", ood="ood"):
         more = pool_rows(prefix, OUT, seeds, pool, "ood-more") if ood == "ood" else {}
         for score, e in rows.items():
             p = e["pool"]
+            if not p:
+                continue
             f = lambda k: mean_std([m.get(k) for m in p])
             splits = e["ood"] + more.get(score, {}).get("ood", [])
             ood_ok = sum(m["tn"] + m["fp"] for m in splits)
@@ -98,6 +95,11 @@ def detection_table(prefixes, seeds, pool="seed", ood="ood"):
 
 def main() -> int:
     date = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d")
+    seeds = [s for s in SEEDS if os.path.exists(os.path.join(OUT, f"eval/constant-seed-{s}.json"))]
+    if not seeds:
+        print(f"no evaluation in {OUT}/eval: run scripts/sentinel/evaluate_thesis.sh first", file=sys.stderr)
+        return 1
+    n_seeds = f"{len(seeds)} rollout seed{'s' if len(seeds) > 1 else ''} ({', '.join(map(str, seeds))})"
     rec, pooled = recordings()
     rates = ", ".join(f"`{v}` {k} / {n} = {100 * k / n:.1f} % [{wilson(k, n)[0]:.1f}, {wilson(k, n)[1]:.1f}]"
                       for v, (k, n) in pooled.items())
@@ -114,15 +116,15 @@ def main() -> int:
         "B = 256 sampled chunks per inference step, DDIM-10 (the DDPM-100 split is below). Fixed length: every "
         "episode runs 300 steps and is labelled by \"coverage reached 0.90 at some step\", so length cannot "
         "separate successes from failures (the `elapsed-time` control is in every table). Each rollout seed "
-        "has its own calibration set (the first 50 successes of 70 fresh `scale-id` episodes); tables give "
-        "mean ± std over the three seeds. Positive = failed episode; flagged when the cumulative score exceeds "
+        "has its own calibration set (the first 50 successes of 80 fresh `scale-id` episodes); tables give "
+        f"mean ± std over {n_seeds}. Positive = failed episode; flagged when the cumulative score exceeds "
         "the threshold at any inference step.",
         "",
         f"The policy's success on these recordings (B = 256 sets pooled): {rates}.",
         "",
     ] + rec
-    det, best = detection_table([(r, r) for r in RULES] + [("constant", "model-based")], SEEDS)
-    lines += ["", "## Erratic failures: in distribution + `scale-ood` (mean ± std over 3 rollout seeds)", "",
+    det, best = detection_table([(r, r) for r in RULES] + [("constant", "model-based")], seeds)
+    lines += ["", f"## Erratic failures: in distribution + `scale-ood` (mean ± std over {n_seeds})", "",
               "`before end` = inference steps from the alarm to the episode's last (38 in all). TNR (OOD) is the "
               "TNR on out-of-distribution successes alone.", ""] + det
     for rule, v in best.items():
@@ -131,8 +133,9 @@ def main() -> int:
         above = [s for b, s in v if b > 0.90]
         lines += ["", f"Under the {rule} threshold the best are {top}; above 0.90: "
                   + (", ".join(f"`{s}`" for s in above) if above else "none") + "."]
-    lines += ["", "The thesis's claim: STAC is the only detector above 0.90 balanced accuracy on PushT (its Table "
-              "2.1, variable-length episodes, B = 256, DDPM)."]
+    lines += ["", "The thesis's claim (its PushT detection figure, `fig:sentinel-pusht-result`): STAC is the only "
+              "detector above 0.90 balanced accuracy on PushT. The thesis's episodes end at success (as in the "
+              "reference code), so there length may help every cumulative score; it samples with DDPM-100."]
 
     goal, _ = detection_table([("constant", "constant"), ("constant", "model-based")], [100000], pool="goal",
                               ood="goal-shift")
@@ -145,13 +148,14 @@ def main() -> int:
     batch_rows = []
     for b in [32, 64, 128, 256]:
         prefix = "constant" if b == 256 else f"batch-{b}"
-        rows = pool_rows(prefix, OUT, SEEDS)
+        rows = pool_rows(prefix, OUT, seeds)
+        n = len(seeds)
         for name in ["stac-mmd", "stac-fkl", "stac-rkl"]:
             if name in rows:
                 p = rows[name]["pool"]
                 f = lambda k: mean_std([m.get(k) for m in p])
-                batch_rows.append(f"| {name} | {b} | {cell(f('balanced_accuracy'))} | {cell(f('tpr'), 2)} | "
-                                  f"{cell(f('tnr'), 2)} | {cell(f('auroc'))} |")
+                batch_rows.append(f"| {name} | {b} | {cell(f('balanced_accuracy'), 3, n)} | "
+                                  f"{cell(f('tpr'), 2, n)} | {cell(f('tnr'), 2, n)} | {cell(f('auroc'), 3, n)} |")
     if batch_rows:
         lines += ["", "## Batch size: STAC with the first B of the 256 recorded chunks (constant threshold)", "",
                   "| score | B | balanced accuracy | TPR | TNR | AUROC |", "|---|---|---|---|---|---|"] + sorted(
@@ -165,23 +169,9 @@ def main() -> int:
     if os.path.exists(compact):
         summary = load("sweep/summary.json", OUT)["summary"]
         lines += ["", "## Cut-off sweep: only the first T inference steps count", "",
-                  "Calibrated on cal-100000 at every T, evaluated on the three seeds' erratic pools; balanced "
+                  f"Calibrated on cal-100000 at every T, evaluated on the erratic pools of {n_seeds}; balanced "
                   "accuracy, mean over the pools.", ""]
-        for rule in RULES:
-            rows = [s for s in summary if s["rule"] == rule]
-            names = list(dict.fromkeys(s["score"] for s in rows))
-            if not names:
-                continue
-            lines += [f"**{rule}**", "", "| score | " + " | ".join(f"T = {t}" for t in CUTOFFS) + " |",
-                      "|---|" + "---|" * len(CUTOFFS)]
-            for name in names:
-                cells = []
-                for t in CUTOFFS:
-                    hit = [s for s in rows if s["score"] == name and s["cutoff"] == t]
-                    v = hit[0]["balanced_accuracy"]["mean"] if hit else None
-                    cells.append("-" if v is None else f"{v:.3f}")
-                lines.append(f"| {name} | " + " | ".join(cells) + " |")
-            lines.append("")
+        lines += sweep_tables(summary, RULES, CUTOFFS)
         lines += ["![balanced accuracy vs T](sentinel-pusht-thesis/sweep/sweep-balanced-accuracy-constant.png)"]
 
     sampler = [(label, prefix) for label, prefix in [("DDIM-10, B = 64", "ddim64"), ("DDPM-100, B = 64", "ddpm")]

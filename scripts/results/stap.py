@@ -11,17 +11,8 @@ completed, planning seconds); the full episode files stay outside the repository
 import argparse
 import datetime
 import json
-import math
 
-
-def wilson(k, n, z=1.96):
-    if n == 0:
-        return (0.0, 0.0)
-    p = k / n
-    d = 1 + z * z / n
-    c = (p + z * z / (2 * n)) / d
-    h = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / d
-    return (max(0.0, c - h), min(1.0, c + h))
+from intervals import wilson  # scripts/results/intervals.py
 
 
 def load(paths):

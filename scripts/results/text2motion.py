@@ -12,7 +12,8 @@ repository.
 import argparse
 import datetime
 import json
-import math
+
+from intervals import wilson  # scripts/results/intervals.py
 
 THESIS = [
     ("Text2Motion overall vs prior language planners", "82 % vs 13 %"),
@@ -23,16 +24,6 @@ THESIS = [
 ]
 
 ORDER = ["lh_0", "lh_1", "lh_lg_0", "lg_po_0", "lh_lg_po_0", "lh_lg_po_1", "lh_lg_po_2"]
-
-
-def wilson(k, n, z=1.96):
-    if n == 0:
-        return (0.0, 0.0)
-    p = k / n
-    d = 1 + z * z / n
-    c = (p + z * z / (2 * n)) / d
-    h = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / d
-    return (max(0.0, c - h), min(1.0, c + h))
 
 
 def pct(k, n):

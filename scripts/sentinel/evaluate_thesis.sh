@@ -23,7 +23,17 @@ policy="${VIGIL_POLICY:-models/pusht-dp-scale-id}"
 vigil="${VIGIL_BIN:-target/release/vigil}"
 [ -x "$vigil" ] || cargo build --release -p vigil
 scores="stac-mmd,stac-fkl,stac-rkl,output-variance,temporal-min,embedding-mahalanobis,rnd,elapsed-time"
-seeds=(100000 200000 300000)
+# The rollout seeds whose three sets are recorded (record_thesis.sh records them seed by seed).
+seeds=()
+for seed in 100000 200000 300000; do
+    if [ -d "$runs/cal-$seed" ] && [ -d "$runs/id-$seed" ] && [ -d "$runs/ood-$seed" ]; then
+        seeds+=("$seed")
+    fi
+done
+if [ "${#seeds[@]}" = 0 ]; then
+    echo "no rollout seed is fully recorded in $runs (run scripts/sentinel/record_thesis.sh)" >&2
+    exit 1
+fi
 mkdir -p "$out/cal" "$out/eval"
 evaluate() { # calibration-dir json seed [extra eval args]
     local dir="$1" json="$2" seed="$3"
