@@ -9,7 +9,8 @@
 #     episodes from reset seeds 1100000, 1200000, 1300000; the first 50 successes are used), `id-<seed>`
 #     (50 `scale-id`) and `ood-<seed>` (60 `scale-ood`).
 #
-# About 7.5 s of wall time per episode on 2 quiet cores at B = 256 (570 episodes: about 75 minutes).
+# About 8.7 s of wall time (17 s of CPU) per episode on 2 cores at B = 256 (570 episodes: about 83 minutes;
+# seeds 100000 and 200000 took 59 min on 2026-12-24).
 #
 # With PART=extra it records, at B = 256, `goal-shift-100000` (50 episodes: the task-progression split;
 # the goal moves, the keypoint policy cannot see it) and `ood-more-<seed>` (40 more `scale-ood` per seed,
