@@ -16,7 +16,8 @@
 # the goal moves, the keypoint policy cannot see it) and `ood-more-<seed>` (40 more `scale-ood` per seed,
 # so that the out-of-distribution successes number enough to report the TNR on them).
 # With PART=sampler it records the sampler comparison at B = 64 (the largest B the budget allows for
-# DDPM-100, about 10 times DDIM-10's cost): for seed 100000, calibration, in- and out-of-distribution
+# DDPM-100: 100 denoising steps against DDIM-10's 10, so roughly 10 times the sampling cost; not yet
+# measured): for seed 100000, calibration, in- and out-of-distribution
 # sets under DDPM-100 (`ddpm-*`) and the same seeds under DDIM-10 at the same B (`ddim64-*`).
 #
 # Resumable: a dataset that exists is kept (each is written atomically). Wall and CPU seconds per
