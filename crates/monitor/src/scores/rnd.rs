@@ -81,14 +81,25 @@ fn nn_error(what: &str, e: &vigil_nn::NnError) -> MonitorError {
     }
 }
 
-/// `[T, window_len + h * A]`: each step's window and executed chunk.
-fn inputs(ep: &RolloutEpisode) -> Vec<f32> {
+/// `[T, window_len + h * A]`: each step's window and executed chunk, checked to have `d` features
+/// per step (`source` says where `d` came from: "<source> <d>" ends the error).
+fn inputs(ep: &RolloutEpisode, d: usize, source: &str) -> Result<Vec<f32>> {
     let mut x = Vec::with_capacity(ep.steps() * (ep.window_len + ep.horizon * ep.action_dim));
     for t in 0..ep.steps() {
         x.extend_from_slice(ep.window(t));
         x.extend_from_slice(ep.chunk(t));
     }
-    x
+    if x.len() != ep.steps() * d {
+        return Err(MonitorError::InvalidRollouts {
+            path: ep.dataset.clone(),
+            field: format!("episode {}: observation window + action chunk", ep.index),
+            reason: format!(
+                "{} features per step, {source} {d}",
+                x.len() / ep.steps().max(1)
+            ),
+        });
+    }
+    Ok(x)
 }
 
 fn standardise(x: &mut [f32], mean: &[f32], std: &[f32]) {
@@ -126,18 +137,8 @@ impl StepScore for Rnd {
 
     fn step_scores(&self, ep: &RolloutEpisode, ctx: &ScoreContext<'_>) -> Result<Vec<Option<f64>>> {
         let state = Self::state(ctx.fitted())?;
-        let mut x = inputs(ep);
         let d = state.input_dim;
-        if x.len() != ep.steps() * d {
-            return Err(MonitorError::InvalidRollouts {
-                path: ep.dataset.clone(),
-                field: format!("episode {}: observation window + action chunk", ep.index),
-                reason: format!(
-                    "{} features per step, the rnd calibration was fitted on {d}",
-                    x.len() / ep.steps().max(1)
-                ),
-            });
-        }
+        let mut x = inputs(ep, d, "the rnd calibration was fitted on")?;
         standardise(&mut x, &state.mean, &state.std);
         let target = Mlp::new(config(d), state.target_seed).map_err(|e| nn_error("target", &e))?;
         let mut predictor = Mlp::new(config(d), 0).map_err(|e| nn_error("predictor", &e))?;
@@ -179,15 +180,7 @@ impl StepScore for Rnd {
         let d = first.window_len + first.horizon * first.action_dim;
         let mut x = Vec::new();
         for ep in episodes {
-            let xi = inputs(ep);
-            if xi.len() != ep.steps() * d {
-                return Err(MonitorError::InvalidRollouts {
-                    path: ep.dataset.clone(),
-                    field: format!("episode {}: observation window + action chunk", ep.index),
-                    reason: format!("the episodes' shapes differ ({d} features expected)"),
-                });
-            }
-            x.extend(xi);
+            x.extend(inputs(ep, d, "the first calibration episode has")?);
         }
         let n = x.len() / d;
         if n == 0 {
