@@ -4,39 +4,62 @@
 # Each point: filter-k (or select-k) -> train (STEPS, DOWN_DIMS, seed s) -> 200 evaluation episodes.
 # Every output is skipped when it exists, and training resumes inside a point, so the script can be
 # stopped and restarted at any time (or run point by point on several machines with POINTS=i/n).
+# Each recipe (STEPS, DOWN_DIMS, BATCH) has its own directory $OUT/curves-<recipe>/ (curated/, policies/,
+# evals/, curves.json), so trials of cheaper recipes never mix with the full one. SCORES names the
+# directory of the scores-<method>.json files (default $OUT; results/cupid-mq-30k holds the committed
+# ones, so that a fresh machine curates exactly the same subsets). FULL=1 also trains and evaluates the
+# uncurated policy (all the training demonstrations) under the recipe, as the curves' reference line.
 # Usage: OUT=target/cupid-mq-30k bash scripts/curate/curves.sh   (env: METHODS, FILTER_KS, SELECT_KS,
-#        SEEDS, STEPS, DOWN_DIMS, POINTS; writes $OUT/curves.json with every finished point)
+#        SEEDS, STEPS, DOWN_DIMS, BATCH, POINTS, SCORES, FULL; writes curves.json with every finished point)
 set -euo pipefail
+log() { printf '[%s] %s\n' "$(date +%T)" "$*" >&2; }
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/../.." && pwd)"
 vigil="${VIGIL:-$root/target/release/vigil}"
 out="${OUT:?set OUT to a mixed_quality.sh directory}"
 methods="${METHODS:-cupid cupid-quality quality random oracle}"
-filter_ks="${FILTER_KS:-10 20 30}"
-select_ks="${SELECT_KS:-5 10 20}"
+filter_ks="${FILTER_KS-10 20 30}"
+select_ks="${SELECT_KS-5 10 20}"  # (set empty to skip a mode)
 seeds="${SEEDS:-0 1 2}"
 steps="${STEPS:-30000}"
 dims="${DOWN_DIMS:-32,64,128}"
+batch="${BATCH:-64}"
 points="${POINTS:-0/1}"
+full="${FULL:-0}"
 shard="${points%/*}"; nshard="${points#*/}"
+scores="$(cd "${SCORES:-$out}" && pwd)"
 cd "$out"
+out="$(pwd)"
+recipe="curves-${steps}-${dims//,/-}-b${batch}"
+mkdir -p "$recipe"
+cd "$recipe"
 mkdir -p curated policies evals
-log() { printf '[%s] %s\n' "$(date +%T)" "$*" >&2; }
+train_eval() { # name data seed
+    local name="$1" data="$2" s="$3"
+    log "$name: training ($steps steps, $dims, batch $batch)"
+    "$vigil" train pusht-dp --data "$data" --out "policies/$name" --steps "$steps" \
+        --down-dims "$dims" --batch-size "$batch" --lr 3e-4 --seed "$s" >/dev/null
+    "$vigil" eval pusht --policy "policies/$name" --episodes 200 --seed 300000 --json \
+        > "evals/$name.json.tmp"
+    mv "evals/$name.json.tmp" "evals/$name.json"
+}
 i=0
+if [ "$full" = 1 ]; then
+    for s in $seeds; do
+        [ -f "evals/full-all-k0-s$s.json" ] || train_eval "full-all-k0-s$s" "$out/demos-train" "$s"
+    done
+fi
 for mode in filter select; do
     ks="$filter_ks"; [ "$mode" = select ] && ks="$select_ks"
     for method in $methods; do
         for k in $ks; do
             data="curated/$mode-$method-k$k"
-            [ -d "$data" ] || "$vigil" curate "$mode" --scores "scores-$method.json" --k "$k" --out "$data" >/dev/null
+            # (the scores name their datasets relative to the directory they were featurised in: $out)
+            [ -d "$data" ] || (cd "$out" && "$vigil" curate "$mode" --scores "$scores/scores-$method.json" \
+                --k "$k" --out "$out/$recipe/$data" >/dev/null)
             for s in $seeds; do
                 name="$mode-$method-k$k-s$s"
                 if [ $((i % nshard)) -eq "$shard" ] && [ ! -f "evals/$name.json" ]; then
-                    log "$name: training ($steps steps)"
-                    "$vigil" train pusht-dp --data "$data" --out "policies/$name" --steps "$steps" \
-                        --down-dims "$dims" --lr 3e-4 --seed "$s" >/dev/null
-                    "$vigil" eval pusht --policy "policies/$name" --episodes 200 --seed 300000 --json \
-                        > "evals/$name.json.tmp"
-                    mv "evals/$name.json.tmp" "evals/$name.json"
+                    train_eval "$name" "$data" "$s"
                 fi
                 i=$((i + 1))
             done
@@ -57,6 +80,6 @@ for f in sorted(pathlib.Path("evals").glob("*.json")):
     h = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
     rows.append({"mode": mode, "method": method, "k": int(k[1:]), "seed": int(seed[1:]),
                  "success": p, "wilson95": [c - h, c + h], "episodes": n})
-json.dump({"points": rows}, open("curves.json", "w"), indent=1)
+json.dump({"recipe": pathlib.Path.cwd().name, "points": rows}, open("curves.json", "w"), indent=1)
 print(f"{len(rows)} points in curves.json")
 PY

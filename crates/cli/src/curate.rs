@@ -89,7 +89,7 @@ pub struct ScoreArgs {
     /// The features directory.
     #[arg(long)]
     features: PathBuf,
-    /// cupid, cupid-quality, quality, random or oracle.
+    /// cupid, cupid-quality, quality, random, oracle, success-similarity or demo-score.
     #[arg(long, default_value = "cupid")]
     method: Method,
     /// Ridge of the kernel X^T X + lambda I.

@@ -6,7 +6,6 @@ use std::path::PathBuf;
 use std::time::Instant;
 
 use rand::Rng as _;
-use rayon::prelude::*;
 use serde::Serialize;
 use vigil_core::OutputGradient;
 use vigil_core::stats::Summary;
@@ -14,6 +13,9 @@ use vigil_core::stats::Summary;
 use crate::error::{CurateError, Result};
 use crate::features::{self, SetKind};
 use crate::projector::{Projector, ProjectorConfig};
+
+/// Passes of the featurising measurement (its median is reported).
+pub const FEATURIZE_REPEATS: usize = 5;
 
 /// What to measure.
 #[derive(Debug, Clone)]
@@ -23,7 +25,7 @@ pub struct BenchOptions {
     /// Draws per sample (64, the thesis's).
     pub draws: usize,
     /// Samples timed one by one (gradient and projection apart), and again featurised as
-    /// `featurize` does (rows in parallel).
+    /// `featurize` does (rows dealt out to the threads).
     pub samples: usize,
     /// Seed of the synthetic samples and draws.
     pub seed: u64,
@@ -49,8 +51,12 @@ pub struct BenchReport {
     pub gradient_ms: Summary,
     /// Per-sample projection (ms), one sample at a time.
     pub projection_ms: Summary,
-    /// Samples per second as `featurize` runs them (rows in parallel, gradient + projection).
+    /// Samples per second as `featurize` runs them (the median of [`FEATURIZE_REPEATS`] passes):
+    /// rows dealt out to the threads, each row's gradient and projection serial inside.
     pub samples_per_sec: f64,
+    /// Samples per second one at a time, each gradient spread over all the threads (the U-Net's
+    /// own batch split of the draws): the other way to use the cores, measured for comparison.
+    pub one_by_one_samples_per_sec: f64,
     /// traker's report (`trak_torch.py bench`), when run.
     pub traker: Option<serde_json::Value>,
     /// `samples_per_sec` over traker's samples per second.
@@ -93,6 +99,7 @@ pub fn bench_featurize(model: &dyn OutputGradient, options: &BenchOptions) -> Re
     let (mut grad_ms, mut proj_ms) = (Vec::new(), Vec::new());
     let mut grad = vec![0f32; p];
     let mut out = vec![0f32; d];
+    let t_loop = Instant::now();
     for i in 0..n {
         let t0 = Instant::now();
         gradient(i, &mut grad)?;
@@ -102,20 +109,24 @@ pub fn bench_featurize(model: &dyn OutputGradient, options: &BenchOptions) -> Re
         grad_ms.push((t1 - t0).as_secs_f64() * 1e3);
         proj_ms.push((t2 - t1).as_secs_f64() * 1e3);
     }
-    // As featurize runs them: rows in parallel, each a gradient and its projection.
-    let t0 = Instant::now();
+    #[allow(clippy::cast_precision_loss)]
+    let one_by_one_samples_per_sec = n as f64 / t_loop.elapsed().as_secs_f64();
+    // As featurize runs them: rows dealt out to the threads, each row serial inside; the median of
+    // FEATURIZE_REPEATS passes (one pass over 16 samples lasts about half a second).
+    let mut rates = Vec::with_capacity(FEATURIZE_REPEATS);
     let mut block = vec![0f32; n * d];
-    block
-        .par_chunks_mut(d)
-        .enumerate()
-        .try_for_each(|(i, o)| -> Result<()> {
+    for _ in 0..FEATURIZE_REPEATS {
+        let t0 = Instant::now();
+        features::rows_in_parallel(&mut block, d, |i, o| {
             let mut g = vec![0f32; p];
             gradient(i, &mut g)?;
             projector.project(&g, 1, o);
             Ok(())
         })?;
-    #[allow(clippy::cast_precision_loss)]
-    let samples_per_sec = n as f64 / t0.elapsed().as_secs_f64();
+        #[allow(clippy::cast_precision_loss)]
+        rates.push(n as f64 / t0.elapsed().as_secs_f64());
+    }
+    let samples_per_sec = Summary::of(&rates).median;
     let traker = match &options.traker {
         None => None,
         Some((python, script, policy)) => {
@@ -159,6 +170,7 @@ pub fn bench_featurize(model: &dyn OutputGradient, options: &BenchOptions) -> Re
         gradient_ms: Summary::of(&grad_ms),
         projection_ms: Summary::of(&proj_ms),
         samples_per_sec,
+        one_by_one_samples_per_sec,
         traker,
         ratio_vs_traker,
     })
@@ -173,12 +185,13 @@ impl std::fmt::Display for BenchReport {
         )?;
         writeln!(
             f,
-            "  vigil : gradient {:.1} ms (min {:.1}), projection {:.1} ms (min {:.1}) per sample; {:.2} samples/s featurising",
+            "  vigil : gradient {:.1} ms (min {:.1}), projection {:.1} ms (min {:.1}) per sample; {:.2} samples/s featurising ({:.2} one by one)",
             self.gradient_ms.median,
             self.gradient_ms.min,
             self.projection_ms.median,
             self.projection_ms.min,
-            self.samples_per_sec
+            self.samples_per_sec,
+            self.one_by_one_samples_per_sec
         )?;
         if let Some(t) = &self.traker {
             let g = t

@@ -5,6 +5,7 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
+use crate::baselines::{self, EpisodeStates};
 use crate::error::{CurateError, Result};
 use crate::features::{self, FeaturesMeta, SetKind};
 use crate::influence::{self, DemoRef, InfluenceTable, Kernel};
@@ -110,6 +111,9 @@ pub struct ScoresFile {
     pub successes: usize,
     /// One score per demonstration (training, then holdout).
     pub demos: Vec<DemoScore>,
+    /// What training Demo-SCORE's classifier did (method `demo-score` only).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub demo_score: Option<baselines::DemoScoreReport>,
 }
 
 /// A featurised dataset.
@@ -133,7 +137,48 @@ pub struct SetRef {
 pub fn score_features(dir: &Path, lambda: f64, config: &ScoreConfig) -> Result<ScoresFile> {
     let meta = features::read_meta(dir)?;
     let table = influence_for(dir, &meta, lambda)?;
-    let demos = scores::score(&table, config)?;
+    let mut demo_score = None;
+    let demos = if config.method.from_states() {
+        // The influence parts as CUPID has them, the score from the states.
+        let parts = ScoreConfig {
+            method: scores::Method::Cupid,
+            ..config.clone()
+        };
+        let mut demos = scores::score(&table, &parts)?;
+        let (demo_states, rollout_states) = set_states(&meta)?;
+        let dim = meta.layout.obs_dim;
+        let values = if config.method == scores::Method::DemoScore {
+            let settings = baselines::DemoScoreConfig {
+                seed: config.seed,
+                ..baselines::DemoScoreConfig::default()
+            };
+            let (values, report) =
+                baselines::demo_score(&demo_states, &rollout_states, dim, &settings)?;
+            demo_score = Some(report);
+            values
+        } else {
+            baselines::success_similarity(&demo_states, &rollout_states, dim)?
+        };
+        let order: Vec<_> = demo_states
+            .iter()
+            .map(|e| (e.set, e.episode_index))
+            .collect();
+        let want: Vec<_> = demos.iter().map(|d| (d.set, d.episode_index)).collect();
+        if order != want {
+            return Err(CurateError::Mismatch {
+                path: dir.to_path_buf(),
+                field: "demonstrations".into(),
+                found: format!("{} read back from the datasets", order.len()),
+                expected: format!("the {} of the influence table, in its order", want.len()),
+            });
+        }
+        for (d, v) in demos.iter_mut().zip(values) {
+            d.score = v;
+        }
+        demos
+    } else {
+        scores::score(&table, config)?
+    };
     let set_ref = |kind| {
         meta.set(kind).map(|s| SetRef {
             dataset: s.dataset.clone(),
@@ -156,7 +201,47 @@ pub fn score_features(dir: &Path, lambda: f64, config: &ScoreConfig) -> Result<S
             .filter(|r| r.success == Some(true))
             .count(),
         demos,
+        demo_score,
     })
+}
+
+/// The states of the featurised sets, read back from their datasets (checked against the features'
+/// sample fingerprints): the demonstrations (training, then holdout, in the table's order) and the
+/// rollouts.
+fn set_states(meta: &FeaturesMeta) -> Result<(Vec<EpisodeStates>, Vec<EpisodeStates>)> {
+    let load = |kind: SetKind| -> Result<Option<Vec<EpisodeStates>>> {
+        let Some(set) = meta.set(kind) else {
+            return Ok(None);
+        };
+        if set.external {
+            return Err(CurateError::Argument {
+                name: format!("{} set", kind.name()),
+                value: set.dataset.display().to_string(),
+                reason: "imported features carry no states: the state-based baselines need vigil's own featurisation".into(),
+            });
+        }
+        let samples = if kind == SetKind::Rollouts {
+            features::rollout_samples(&set.dataset, &meta.layout)?
+        } else {
+            features::demo_samples(&set.dataset, kind, &meta.layout)?
+        };
+        if samples.meta.content_id != set.content_id {
+            return Err(CurateError::Mismatch {
+                path: set.dataset.clone(),
+                field: "sample fingerprint".into(),
+                found: samples.meta.content_id,
+                expected: format!("{} (the featurised {} set)", set.content_id, kind.name()),
+            });
+        }
+        Ok(Some(EpisodeStates::from_samples(
+            &samples,
+            meta.layout.obs_dim,
+        )))
+    };
+    let mut demos = load(SetKind::Train)?.unwrap_or_default();
+    demos.extend(load(SetKind::Holdout)?.unwrap_or_default());
+    let rollouts = load(SetKind::Rollouts)?.unwrap_or_default();
+    Ok((demos, rollouts))
 }
 
 /// Reads a scores file.

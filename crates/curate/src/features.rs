@@ -21,7 +21,6 @@ use std::path::{Path, PathBuf};
 
 use rand::Rng as _;
 use rand_distr::StandardNormal;
-use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use sha2::Digest as _;
 use vigil_core::{OutputGradient, SampleLayout};
@@ -521,46 +520,41 @@ pub fn featurize(
         let n = r1 - r0;
         let d = projector.output_dim();
         let mut block = Matrix::zeros(n, d);
-        // Rows in parallel; a gradient and its projection per row, so memory stays ~ threads * p.
-        block
-            .data
-            .par_chunks_mut(d)
-            .enumerate()
-            .try_for_each(|(i, o)| -> Result<()> {
-                let row = r0 + i;
-                let (wl, cl) = (meta.layout.window_len(), meta.layout.chunk_len());
-                let (ts, noise) = draws(config.seed, s.meta.kind, row, config.draws, steps, cl);
-                let mut grad = vec![0f32; p];
-                let at = locate(&s.meta, row);
-                model
-                    .output_gradient(
-                        &s.windows[row * wl..(row + 1) * wl],
-                        &s.chunks[row * cl..(row + 1) * cl],
-                        &ts,
-                        &noise,
-                        &mut grad,
-                    )
-                    .map_err(|source| CurateError::Model {
-                        set: s.meta.kind.name().into(),
-                        episode: at.0,
-                        sample: at.1,
-                        source,
-                    })?;
-                if let Some(v) = grad.iter().find(|v| !v.is_finite()) {
-                    return Err(CurateError::NonFinite {
-                        set: s.meta.kind.name().into(),
-                        episode: at.0,
-                        sample: at.1,
-                        what: "the output gradient".into(),
-                        value: *v,
-                    });
-                }
-                projector.project(&grad, 1, o);
-                for v in o.iter_mut() {
-                    *v *= scale;
-                }
-                Ok(())
-            })?;
+        rows_in_parallel(&mut block.data, d, |i, o| -> Result<()> {
+            let row = r0 + i;
+            let (wl, cl) = (meta.layout.window_len(), meta.layout.chunk_len());
+            let (ts, noise) = draws(config.seed, s.meta.kind, row, config.draws, steps, cl);
+            let mut grad = vec![0f32; p];
+            let at = locate(&s.meta, row);
+            model
+                .output_gradient(
+                    &s.windows[row * wl..(row + 1) * wl],
+                    &s.chunks[row * cl..(row + 1) * cl],
+                    &ts,
+                    &noise,
+                    &mut grad,
+                )
+                .map_err(|source| CurateError::Model {
+                    set: s.meta.kind.name().into(),
+                    episode: at.0,
+                    sample: at.1,
+                    source,
+                })?;
+            if let Some(v) = grad.iter().find(|v| !v.is_finite()) {
+                return Err(CurateError::NonFinite {
+                    set: s.meta.kind.name().into(),
+                    episode: at.0,
+                    sample: at.1,
+                    what: "the output gradient".into(),
+                    value: *v,
+                });
+            }
+            projector.project(&grad, 1, o);
+            for v in o.iter_mut() {
+                *v *= scale;
+            }
+            Ok(())
+        })?;
         npy::write(&chunk_path(out, s.meta.kind, c), &block)?;
         progress(Progress {
             done: resumed + done + 1,
@@ -569,6 +563,64 @@ pub fn featurize(
         });
     }
     Ok(meta)
+}
+
+/// Runs `row(i, out_i)` for every row `out_i` (`d` values) of `out`: the rows are dealt out in turn
+/// to one worker per thread of the rayon pool, and each worker runs its rows inside its own
+/// one-thread pool, so that the model's own parallel loops (the U-Net's batch split, the GEMMs) run
+/// serially inside a row instead of nesting one parallel region in another.
+///
+/// A row's values therefore do not depend on how many threads the machine has. Errors: the one of
+/// the lowest row that failed.
+pub(crate) fn rows_in_parallel<F>(out: &mut [f32], d: usize, row: F) -> Result<()>
+where
+    F: Fn(usize, &mut [f32]) -> Result<()> + Sync,
+{
+    let workers = rayon::current_num_threads().max(1);
+    let mut dealt: Vec<Vec<(usize, &mut [f32])>> = (0..workers).map(|_| Vec::new()).collect();
+    for (i, o) in out.chunks_mut(d.max(1)).enumerate() {
+        dealt[i % workers].push((i, o));
+    }
+    let row = &row;
+    let failures: Vec<(usize, CurateError)> = std::thread::scope(|scope| {
+        let handles: Vec<_> = dealt
+            .into_iter()
+            .map(|rows| {
+                scope.spawn(move || -> Option<(usize, CurateError)> {
+                    let pool = match rayon::ThreadPoolBuilder::new().num_threads(1).build() {
+                        Ok(pool) => pool,
+                        Err(e) => {
+                            let first = rows.first().map_or(0, |r| r.0);
+                            return Some((
+                                first,
+                                CurateError::Argument {
+                                    name: "featurising thread pool".into(),
+                                    value: "1 thread".into(),
+                                    reason: e.to_string(),
+                                },
+                            ));
+                        }
+                    };
+                    pool.install(|| {
+                        for (i, o) in rows {
+                            if let Err(e) = row(i, o) {
+                                return Some((i, e));
+                            }
+                        }
+                        None
+                    })
+                })
+            })
+            .collect();
+        handles
+            .into_iter()
+            .filter_map(|h| h.join().unwrap_or_else(|p| std::panic::resume_unwind(p)))
+            .collect()
+    });
+    match failures.into_iter().min_by_key(|f| f.0) {
+        Some((_, e)) => Err(e),
+        None => Ok(()),
+    }
 }
 
 /// `(episode index, sample within the episode)` of a row.
@@ -859,4 +911,49 @@ pub fn import(sets: &[ImportSet], out: &Path) -> Result<FeaturesMeta> {
     let text = serde_json::to_vec_pretty(&meta).expect("metadata serialises");
     vigil_core::fs::write_atomic(&path, &text).map_err(|e| CurateError::io(&path, e))?;
     Ok(meta)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn fail(row: usize) -> CurateError {
+        CurateError::Argument {
+            name: "row".into(),
+            value: row.to_string(),
+            reason: "fails".into(),
+        }
+    }
+
+    #[test]
+    fn rows_in_parallel_fills_every_row_and_reports_the_lowest_failure() {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(3)
+            .build()
+            .unwrap();
+        pool.install(|| {
+            // Every row gets its own index, whatever thread ran it, and sees a one-thread pool.
+            let mut out = vec![0f32; 7 * 2];
+            rows_in_parallel(&mut out, 2, |i, o| {
+                assert_eq!(rayon::current_num_threads(), 1);
+                #[allow(clippy::cast_precision_loss)]
+                o.fill(i as f32);
+                Ok(())
+            })
+            .unwrap();
+            let want: Vec<f32> = (0..7u8).flat_map(|i| [f32::from(i); 2]).collect();
+            assert_eq!(out, want);
+            // Rows 5 and 2 fail (on different workers): the error is row 2's.
+            let mut out = vec![0f32; 7];
+            let err = rows_in_parallel(&mut out, 1, |i, _| {
+                if i == 5 || i == 2 {
+                    Err(fail(i))
+                } else {
+                    Ok(())
+                }
+            })
+            .unwrap_err();
+            assert!(err.to_string().contains("row = 2"), "{err}");
+        });
+    }
 }

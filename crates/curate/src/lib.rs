@@ -14,7 +14,8 @@
 //!    sums, max-of-min and min-of-max.
 //! 3. [`scores::score`] turns the table into one score per demonstration: CUPID (performance
 //!    influence, `R = +1 / -1` per rollout), CUPID-Quality, the quality score, and the random and
-//!    oracle baselines; [`scores::filter_k`] and [`scores::select_k`] curate, and
+//!    oracle baselines ([`baselines`]: the state-based Success Similarity and Demo-SCORE);
+//!    [`scores::filter_k`] and [`scores::select_k`] curate, and
 //!    [`vigil_data::subset`] writes the curated dataset.
 //! 4. [`curate`] ties the steps to files: [`curate::score_features`] (cached influence tables per
 //!    `lambda`), [`curate::ScoresFile`] (what `vigil curate score --out` writes), and
@@ -23,6 +24,7 @@
 //! [`mod@bench`] times featurisation against traker (`vigil bench curate`); [`npy`] reads and writes the float32 `.npy` matrices (what numpy users bring and take).
 #![warn(missing_docs)]
 
+pub mod baselines;
 pub mod bench;
 pub mod curate;
 mod error;

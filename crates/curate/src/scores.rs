@@ -39,16 +39,24 @@ pub enum Method {
     Random,
     /// The recorded quality tier.
     Oracle,
+    /// Mean state distance to the successful rollouts (the thesis's Success Similarity baseline;
+    /// [`crate::baselines::success_similarity`]).
+    SuccessSimilarity,
+    /// A classifier of successful vs failed rollout states (Demo-SCORE;
+    /// [`crate::baselines::demo_score`]).
+    DemoScore,
 }
 
 impl Method {
     /// Every method.
-    pub const ALL: [Self; 5] = [
+    pub const ALL: [Self; 7] = [
         Self::Cupid,
         Self::CupidQuality,
         Self::Quality,
         Self::Random,
         Self::Oracle,
+        Self::SuccessSimilarity,
+        Self::DemoScore,
     ];
 
     /// The command-line name.
@@ -59,7 +67,15 @@ impl Method {
             Self::Quality => "quality",
             Self::Random => "random",
             Self::Oracle => "oracle",
+            Self::SuccessSimilarity => "success-similarity",
+            Self::DemoScore => "demo-score",
         }
+    }
+
+    /// Whether the method scores from the samples' states rather than from the influence table
+    /// (then [`crate::curate::score_features`] computes it; [`score`] refuses it).
+    pub fn from_states(self) -> bool {
+        matches!(self, Self::SuccessSimilarity | Self::DemoScore)
     }
 }
 
@@ -136,8 +152,16 @@ pub struct DemoScore {
 /// reads its own set's).
 ///
 /// # Errors
-/// [`CurateError::Argument`] for an empty table or the oracle without quality labels.
+/// [`CurateError::Argument`] for an empty table, the oracle without quality labels, or a method
+/// that scores from states ([`Method::from_states`]).
 pub fn score(table: &InfluenceTable, config: &ScoreConfig) -> Result<Vec<DemoScore>> {
+    if config.method.from_states() {
+        return Err(CurateError::Argument {
+            name: "method".into(),
+            value: config.method.name().into(),
+            reason: "scores from the samples' states, not from the influence table (use curate::score_features)".into(),
+        });
+    }
     let (m, n) = (table.rollouts.len(), table.demos.len());
     if m == 0 || n == 0 {
         return Err(CurateError::Argument {
@@ -234,6 +258,7 @@ pub fn score(table: &InfluenceTable, config: &ScoreConfig) -> Result<Vec<DemoSco
                 d.score = tier + 0.5 * rng.random::<f64>();
             }
         }
+        Method::SuccessSimilarity | Method::DemoScore => unreachable!("refused above"),
     }
     Ok(out)
 }

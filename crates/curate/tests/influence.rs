@@ -353,6 +353,27 @@ fn featurisation_resumes_shards_and_is_deterministic() -> Result<()> {
             );
         }
     }
+    // Featurised on a pool of one thread and of three: the same bytes (rows are dealt out to the
+    // threads, each row's work serial inside).
+    for threads in [1, 3] {
+        let dir = fx.root.join(format!("threads-{threads}"));
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()?;
+        pool.install(|| {
+            vigil_curate::featurize(&m, &sources, &config, &dir, Shard::default(), |_| {})
+        })?;
+        for kind in [SetKind::Train, SetKind::Rollouts] {
+            for c in 0..meta.set(kind).unwrap().chunks(config.chunk_rows) {
+                assert_eq!(
+                    std::fs::read(features::chunk_path(&dir, kind, c))?,
+                    std::fs::read(features::chunk_path(&b, kind, c))?,
+                    "{threads} threads, {} chunk {c}",
+                    kind.name()
+                );
+            }
+        }
+    }
     // A lost chunk is reported, then recomputed by a rerun, which touches nothing else.
     let lost = features::chunk_path(&a, SetKind::Train, 1);
     std::fs::remove_file(&lost)?;
