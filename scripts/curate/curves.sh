@@ -16,7 +16,7 @@ log() { printf '[%s] %s\n' "$(date +%T)" "$*" >&2; }
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/../.." && pwd)"
 vigil="${VIGIL:-$root/target/release/vigil}"
 out="${OUT:?set OUT to a mixed_quality.sh directory}"
-methods="${METHODS:-cupid cupid-quality quality random oracle}"
+methods="${METHODS:-cupid cupid-quality quality random oracle success-similarity demo-score}"
 filter_ks="${FILTER_KS-10 20 30}"
 select_ks="${SELECT_KS-5 10 20}"  # (set empty to skip a mode)
 seeds="${SEEDS:-0 1 2}"

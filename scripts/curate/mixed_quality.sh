@@ -5,7 +5,8 @@
 #      successful ones merged, split at random (seed SPLIT_SEED) into 2/3 training and 1/3 holdout;
 #   2. a base policy trained on the training split (STEPS steps, DOWN_DIMS), evaluated on 200 episodes;
 #   3. ROLLOUTS recorded rollouts of it, every sample featurised (SRHT, d = PROJ_DIM, DRAWS draws);
-#   4. every method's scores (and CUPID with the baseline-subtracted return);
+#   4. every method's scores (the state-based success-similarity and demo-score too, and CUPID with the
+#      baseline-subtracted return);
 #   5. tier_separation.py: how each method's scores order the tiers (no retraining yet).
 # Usage: bash scripts/curate/mixed_quality.sh   (env: OUT, N_PER_TIER, STEPS, DOWN_DIMS, ROLLOUTS, DRAWS,
 #        PROJ_DIM, LAMBDA, SPLIT_SEED; target/release/vigil)
@@ -22,6 +23,7 @@ dim="${PROJ_DIM:-4000}"
 lambda="${LAMBDA:-0}"
 split_seed="${SPLIT_SEED:-0}"
 mkdir -p "$out"
+out="$(cd "$out" && pwd)"
 cd "$out"
 log() { printf '[%s] %s\n' "$(date +%T)" "$*" >&2; }
 
@@ -67,7 +69,7 @@ fi
 log "featurising (d = $dim, $draws draws; resumes)"
 "$vigil" curate featurize --policy base --demos demos-train --holdout demos-holdout --rollouts rollouts \
     --out features --proj-dim "$dim" --draws "$draws"
-for method in cupid cupid-quality quality random oracle; do
+for method in cupid cupid-quality quality random oracle success-similarity demo-score; do
     "$vigil" curate score --features features --method "$method" --lambda "$lambda" --out "scores-$method.json" --json > /dev/null
 done
 "$vigil" curate score --features features --method cupid --baseline --lambda "$lambda" --out scores-cupid-baseline.json --json > /dev/null
