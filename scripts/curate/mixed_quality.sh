@@ -9,7 +9,8 @@
 #      baseline-subtracted return);
 #   5. tier_separation.py: how each method's scores order the tiers (no retraining yet).
 # Usage: bash scripts/curate/mixed_quality.sh   (env: OUT, N_PER_TIER, STEPS, DOWN_DIMS, ROLLOUTS, DRAWS,
-#        PROJ_DIM, LAMBDA, SPLIT_SEED; target/release/vigil)
+#        PROJ_DIM, LAMBDA, SPLIT_SEED; DEMOS_ONLY=1 stops after step 1, which is all that
+#        scripts/curate/curves.sh needs beside committed scores; target/release/vigil)
 set -euo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/../.." && pwd)"
 vigil="$root/target/release/vigil"
@@ -51,6 +52,10 @@ PY
 )
     "$vigil" dataset merge "demos-all:$train_list" --out demos-train
     "$vigil" dataset merge "demos-all:$holdout_list" --out demos-holdout
+fi
+if [ "${DEMOS_ONLY:-0}" = 1 ]; then
+    log "demonstrations ready (DEMOS_ONLY=1: stopping before the base policy)"
+    exit 0
 fi
 if [ ! -f base/model.safetensors ] || [ ! -f base/.done ]; then
     log "training the base policy ($steps steps, $dims)"

@@ -16,6 +16,7 @@ use rand::Rng as _;
 use rand::seq::SliceRandom as _;
 use serde::{Deserialize, Serialize};
 use vigil_nn::mlp::{Mlp, MlpCache, MlpConfig};
+use vigil_nn::normalizer::StandardNormalizer;
 use vigil_nn::optim::{AdamW, AdamWConfig};
 
 use crate::error::{CurateError, Result};
@@ -248,9 +249,9 @@ pub fn demo_score(
     let (mut x_tr, y_tr) = join(gather(&wins[vw..], 1.0), gather(&losses[vl..], 0.0));
     let (mut x_va, y_va) = join(gather(&wins[..vw], 1.0), gather(&losses[..vl], 0.0));
     // Standardised by the training states.
-    let (mean, std) = moments(&x_tr, state_dim);
-    standardise(&mut x_tr, &mean, &std);
-    standardise(&mut x_va, &mean, &std);
+    let norm = StandardNormalizer::fit(&x_tr, state_dim);
+    norm.normalize(&mut x_tr);
+    norm.normalize(&mut x_va);
     let n_tr = y_tr.len();
     #[allow(clippy::cast_precision_loss)]
     let pos = y_tr.iter().filter(|y| **y > 0.5).count() as f32;
@@ -336,7 +337,7 @@ pub fn demo_score(
     for d in demos {
         let rows = d.states.len() / state_dim;
         let mut x = d.states.clone();
-        standardise(&mut x, &mean, &std);
+        norm.normalize(&mut x);
         let z = net.forward(&x, rows).map_err(|e| nn(&e))?;
         #[allow(clippy::cast_precision_loss)]
         let mean_p = z.iter().map(|z| f64::from(sigmoid(*z))).sum::<f64>() / rows.max(1) as f64;
@@ -375,43 +376,6 @@ fn sigmoid(z: f32) -> f32 {
 /// Binary cross-entropy of logit `z` against label `y`, in the stable form.
 fn bce(z: f32, y: f32) -> f32 {
     z.max(0.0) - z * y + (-z.abs()).exp().ln_1p()
-}
-
-/// Per-column mean and standard deviation (floored at 1e-6) of `[n, d]` rows.
-fn moments(x: &[f32], d: usize) -> (Vec<f32>, Vec<f32>) {
-    let n = (x.len() / d).max(1);
-    let mut mean = vec![0f64; d];
-    for row in x.chunks_exact(d) {
-        for (m, v) in mean.iter_mut().zip(row) {
-            *m += f64::from(*v);
-        }
-    }
-    #[allow(clippy::cast_precision_loss)]
-    for m in &mut mean {
-        *m /= n as f64;
-    }
-    let mut var = vec![0f64; d];
-    for row in x.chunks_exact(d) {
-        for ((s, v), m) in var.iter_mut().zip(row).zip(&mean) {
-            let e = f64::from(*v) - m;
-            *s += e * e;
-        }
-    }
-    #[allow(clippy::cast_possible_truncation, clippy::cast_precision_loss)]
-    (
-        mean.iter().map(|m| *m as f32).collect(),
-        var.iter()
-            .map(|s| ((s / n as f64).sqrt() as f32).max(1e-6))
-            .collect(),
-    )
-}
-
-fn standardise(x: &mut [f32], mean: &[f32], std: &[f32]) {
-    for row in x.chunks_exact_mut(mean.len()) {
-        for ((v, m), s) in row.iter_mut().zip(mean).zip(std) {
-            *v = (*v - m) / s;
-        }
-    }
 }
 
 #[cfg(test)]

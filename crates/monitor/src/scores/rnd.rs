@@ -23,6 +23,7 @@ use serde::{Deserialize, Serialize};
 use vigil_core::DiffusionScoring;
 use vigil_data::columns::{ACTION_CHUNK, OBSERVATION_WINDOW};
 use vigil_nn::mlp::{Mlp, MlpCache, MlpConfig};
+use vigil_nn::normalizer::StandardNormalizer;
 use vigil_nn::optim::{AdamW, AdamWConfig};
 
 use super::registry::{ScoreContext, StepScore};
@@ -102,14 +103,6 @@ fn inputs(ep: &RolloutEpisode, d: usize, source: &str) -> Result<Vec<f32>> {
     Ok(x)
 }
 
-fn standardise(x: &mut [f32], mean: &[f32], std: &[f32]) {
-    for row in x.chunks_exact_mut(mean.len()) {
-        for ((v, m), s) in row.iter_mut().zip(mean).zip(std) {
-            *v = (*v - m) / s;
-        }
-    }
-}
-
 impl Rnd {
     fn state(fitted: &FittedScore) -> Result<RndState> {
         let value = fitted.state.clone().ok_or(MonitorError::Empty {
@@ -139,7 +132,11 @@ impl StepScore for Rnd {
         let state = Self::state(ctx.fitted())?;
         let d = state.input_dim;
         let mut x = inputs(ep, d, "the rnd calibration was fitted on")?;
-        standardise(&mut x, &state.mean, &state.std);
+        StandardNormalizer {
+            mean: state.mean.clone(),
+            std: state.std.clone(),
+        }
+        .normalize(&mut x);
         let target = Mlp::new(config(d), state.target_seed).map_err(|e| nn_error("target", &e))?;
         let mut predictor = Mlp::new(config(d), 0).map_err(|e| nn_error("predictor", &e))?;
         predictor
@@ -188,28 +185,9 @@ impl StepScore for Rnd {
                 what: "rnd calibration steps",
             });
         }
-        let mut mean = vec![0.0f64; d];
-        for row in x.chunks_exact(d) {
-            for (m, v) in mean.iter_mut().zip(row) {
-                *m += f64::from(*v);
-            }
-        }
-        for m in &mut mean {
-            *m /= n as f64;
-        }
-        let mut var = vec![0.0f64; d];
-        for row in x.chunks_exact(d) {
-            for ((s, v), m) in var.iter_mut().zip(row).zip(&mean) {
-                let e = f64::from(*v) - m;
-                *s += e * e;
-            }
-        }
-        let mean: Vec<f32> = mean.iter().map(|m| *m as f32).collect();
-        let std: Vec<f32> = var
-            .iter()
-            .map(|s| ((s / n as f64).sqrt() as f32).max(1e-6))
-            .collect();
-        standardise(&mut x, &mean, &std);
+        let norm = StandardNormalizer::fit(&x, d);
+        norm.normalize(&mut x);
+        let StandardNormalizer { mean, std } = norm;
         let seed = fitted.score.seed;
         let target_seed = vigil_core::rng::derive_seed(seed, 0x52_4e_44_00);
         let target = Mlp::new(config(d), target_seed).map_err(|e| nn_error("target", &e))?;
