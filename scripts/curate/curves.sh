@@ -66,20 +66,18 @@ for mode in filter select; do
         done
     done
 done
-python3 - <<'PY'
-import json, math, pathlib
+python3 - "$root/scripts/results" <<'PY'
+import json, pathlib, sys
+sys.path.insert(0, sys.argv[1])
+from intervals import wilson
 rows = []
 for f in sorted(pathlib.Path("evals").glob("*.json")):
     e = json.loads(f.read_text())
     mode, rest = f.stem.split("-", 1)
     method, k, seed = rest.rsplit("-", 2)
     n, s = e["episodes"], e["successes"]
-    p = s / n
-    z = 1.96
-    c = (p + z * z / (2 * n)) / (1 + z * z / n)
-    h = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
     rows.append({"mode": mode, "method": method, "k": int(k[1:]), "seed": int(seed[1:]),
-                 "success": p, "wilson95": [c - h, c + h], "episodes": n})
+                 "success": s / n, "wilson95": list(wilson(s, n)), "episodes": n})
 json.dump({"recipe": pathlib.Path.cwd().name, "points": rows}, open("curves.json", "w"), indent=1)
 print(f"{len(rows)} points in curves.json")
 PY

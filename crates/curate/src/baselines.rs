@@ -15,6 +15,7 @@
 use rand::Rng as _;
 use rand::seq::SliceRandom as _;
 use serde::{Deserialize, Serialize};
+use vigil_core::SampleLayout;
 use vigil_nn::mlp::{Mlp, MlpCache, MlpConfig};
 use vigil_nn::normalizer::StandardNormalizer;
 use vigil_nn::optim::{AdamW, AdamWConfig};
@@ -36,14 +37,10 @@ pub struct EpisodeStates {
 }
 
 impl EpisodeStates {
-    /// One entry per episode of `samples`, each sample's state the last `obs_dim` values of its
-    /// observation window.
-    pub fn from_samples(samples: &Samples, obs_dim: usize) -> Vec<Self> {
-        let window_len = samples
-            .windows
-            .len()
-            .checked_div(samples.meta.rows)
-            .unwrap_or(obs_dim);
+    /// One entry per episode of `samples` (cut with `layout`), each sample's state the last
+    /// `obs_dim` values of its observation window.
+    pub fn from_samples(samples: &Samples, layout: &SampleLayout) -> Vec<Self> {
+        let (window_len, obs_dim) = (layout.window_len(), layout.obs_dim);
         samples
             .meta
             .episodes

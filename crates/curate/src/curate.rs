@@ -139,12 +139,8 @@ pub fn score_features(dir: &Path, lambda: f64, config: &ScoreConfig) -> Result<S
     let table = influence_for(dir, &meta, lambda)?;
     let mut demo_score = None;
     let demos = if config.method.from_states() {
-        // The influence parts as CUPID has them, the score from the states.
-        let parts = ScoreConfig {
-            method: scores::Method::Cupid,
-            ..config.clone()
-        };
-        let mut demos = scores::score(&table, &parts)?;
+        // The influence parts as every method has them, the score from the states.
+        let mut demos = scores::parts(&table, config)?;
         let (demo_states, rollout_states) = set_states(&meta)?;
         let dim = meta.layout.obs_dim;
         let values = if config.method == scores::Method::DemoScore {
@@ -220,23 +216,8 @@ fn set_states(meta: &FeaturesMeta) -> Result<(Vec<EpisodeStates>, Vec<EpisodeSta
                 reason: "imported features carry no states: the state-based baselines need vigil's own featurisation".into(),
             });
         }
-        let samples = if kind == SetKind::Rollouts {
-            features::rollout_samples(&set.dataset, &meta.layout)?
-        } else {
-            features::demo_samples(&set.dataset, kind, &meta.layout)?
-        };
-        if samples.meta.content_id != set.content_id {
-            return Err(CurateError::Mismatch {
-                path: set.dataset.clone(),
-                field: "sample fingerprint".into(),
-                found: samples.meta.content_id,
-                expected: format!("{} (the featurised {} set)", set.content_id, kind.name()),
-            });
-        }
-        Ok(Some(EpisodeStates::from_samples(
-            &samples,
-            meta.layout.obs_dim,
-        )))
+        let samples = features::checked_samples(&set.dataset, kind, &meta.layout, &set.content_id)?;
+        Ok(Some(EpisodeStates::from_samples(&samples, &meta.layout)))
     };
     let mut demos = load(SetKind::Train)?.unwrap_or_default();
     demos.extend(load(SetKind::Holdout)?.unwrap_or_default());
@@ -311,16 +292,7 @@ pub fn write_curated(
             }
             return Ok(());
         }
-        let s = features::demo_samples(&r.dataset, kind, layout)?;
-        if s.meta.content_id != r.content_id {
-            return Err(CurateError::Mismatch {
-                path: r.dataset.clone(),
-                field: "sample fingerprint".into(),
-                found: s.meta.content_id,
-                expected: format!("{} (the featurised {} set)", r.content_id, kind.name()),
-            });
-        }
-        Ok(())
+        features::checked_samples(&r.dataset, kind, layout, &r.content_id).map(|_| ())
     };
     check(&scores_file.train, SetKind::Train)?;
     let (kept, removed, added) = match curation {

@@ -274,6 +274,34 @@ pub fn rollout_samples(dir: &Path, layout: &SampleLayout) -> Result<Samples> {
     })
 }
 
+/// The samples of `dataset` as the featurised set `kind` (rollouts or demonstrations), checked
+/// against `content_id`, the sample fingerprint recorded when the set was featurised.
+///
+/// # Errors
+/// The readers' errors, or [`CurateError::Mismatch`] when the dataset's samples are not the
+/// featurised ones (it was changed, or another was given).
+pub fn checked_samples(
+    dataset: &Path,
+    kind: SetKind,
+    layout: &SampleLayout,
+    content_id: &str,
+) -> Result<Samples> {
+    let samples = if kind == SetKind::Rollouts {
+        rollout_samples(dataset, layout)?
+    } else {
+        demo_samples(dataset, kind, layout)?
+    };
+    if samples.meta.content_id != content_id {
+        return Err(CurateError::Mismatch {
+            path: dataset.to_path_buf(),
+            field: "sample fingerprint".into(),
+            found: samples.meta.content_id,
+            expected: format!("{content_id} (the featurised {} set)", kind.name()),
+        });
+    }
+    Ok(samples)
+}
+
 /// The fingerprint a rollout run recorded for its policy (`meta/vigil_run.json`, field `policy_id`,
 /// written by `vigil rollout`), if any.
 ///

@@ -148,20 +148,13 @@ pub struct DemoScore {
     pub quality: Option<String>,
 }
 
-/// Scores every demonstration of the table (training and holdout ones alike; each curation step
-/// reads its own set's).
+/// Every demonstration's influence parts (performance influence under `config`'s aggregation and
+/// baseline, mean max-of-min and min-of-max), its `score` left at 0: what every method starts
+/// from, the state-based ones included.
 ///
 /// # Errors
-/// [`CurateError::Argument`] for an empty table, the oracle without quality labels, or a method
-/// that scores from states ([`Method::from_states`]).
-pub fn score(table: &InfluenceTable, config: &ScoreConfig) -> Result<Vec<DemoScore>> {
-    if config.method.from_states() {
-        return Err(CurateError::Argument {
-            name: "method".into(),
-            value: config.method.name().into(),
-            reason: "scores from the samples' states, not from the influence table (use curate::score_features)".into(),
-        });
-    }
+/// [`CurateError::Argument`] for an empty table.
+pub fn parts(table: &InfluenceTable, config: &ScoreConfig) -> Result<Vec<DemoScore>> {
     let (m, n) = (table.rollouts.len(), table.demos.len());
     if m == 0 || n == 0 {
         return Err(CurateError::Argument {
@@ -210,6 +203,18 @@ pub fn score(table: &InfluenceTable, config: &ScoreConfig) -> Result<Vec<DemoSco
             quality: demo.rows.quality.clone(),
         });
     }
+    Ok(out)
+}
+
+/// Scores every demonstration of the table (training and holdout ones alike; each curation step
+/// reads its own set's) with one of the influence-table methods.
+///
+/// # Errors
+/// Those of [`parts`]; [`CurateError::Argument`] for the oracle without quality labels, or for a
+/// method that scores from states ([`Method::from_states`]: [`crate::curate::score_features`]
+/// computes those).
+pub fn score(table: &InfluenceTable, config: &ScoreConfig) -> Result<Vec<DemoScore>> {
+    let mut out = parts(table, config)?;
     let mut rng = vigil_core::rng::seeded(vigil_core::rng::derive_seed(config.seed, 7));
     match config.method {
         Method::Cupid => out.iter_mut().for_each(|d| d.score = d.performance),
@@ -258,7 +263,13 @@ pub fn score(table: &InfluenceTable, config: &ScoreConfig) -> Result<Vec<DemoSco
                 d.score = tier + 0.5 * rng.random::<f64>();
             }
         }
-        Method::SuccessSimilarity | Method::DemoScore => unreachable!("refused above"),
+        Method::SuccessSimilarity | Method::DemoScore => {
+            return Err(CurateError::Argument {
+                name: "method".into(),
+                value: config.method.name().into(),
+                reason: "scores from the samples' states, not from the influence table (use curate::score_features)".into(),
+            });
+        }
     }
     Ok(out)
 }
