@@ -33,6 +33,13 @@ pub enum Command {
     /// Import features computed elsewhere (`.npy` rows + a JSON list of episodes per set) into a
     /// features directory that `score`, `filter` and `select` take like vigil's own.
     Import(ImportArgs),
+    /// Evaluate a policy retrained on a subset of the featurised demonstrations on the featurised
+    /// rollout samples (output function and training loss, with the featurisation's draws): one
+    /// input of `vigil curate lds`.
+    Outputs(OutputsArgs),
+    /// The linear datamodeling score: how well the influences predict the outputs of models
+    /// retrained on subsets (`vigil curate outputs` files, at least 3; TRAK uses 50 or more).
+    Lds(LdsArgs),
     /// Write a check bundle (network inputs, projection, vigil's influences) for
     /// `scripts/curate/trak_torch.py check`.
     Bundle(BundleArgs),
@@ -163,6 +170,45 @@ pub struct ImportArgs {
 }
 
 #[derive(Debug, Args)]
+pub struct OutputsArgs {
+    /// The features directory (of the policy trained on all the demonstrations).
+    #[arg(long)]
+    features: PathBuf,
+    /// The retrained policy.
+    #[arg(long)]
+    policy: PathBuf,
+    /// The dataset it was trained on: a subset of the featurised training demonstrations (each
+    /// episode is found by its samples' fingerprint).
+    #[arg(long)]
+    trained_on: PathBuf,
+    /// The outputs file to write (atomically).
+    #[arg(long)]
+    out: PathBuf,
+}
+
+#[derive(Debug, Args)]
+pub struct LdsArgs {
+    /// The features directory.
+    #[arg(long)]
+    features: PathBuf,
+    /// Ridge of the kernel X^T X + lambda I.
+    #[arg(long, default_value_t = 0.0)]
+    lambda: f64,
+    /// Seed of the control's permutation of the demonstrations.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Write the report here as JSON.
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Print the report as JSON.
+    #[arg(long)]
+    json: bool,
+    /// The outputs files (`vigil curate outputs`), one per retrained model.
+    #[arg(required = true)]
+    outputs: Vec<PathBuf>,
+}
+
+#[derive(Debug, Args)]
 pub struct BundleArgs {
     /// A features directory featurised with `--projector identity` or `gaussian` / `matrix` on a
     /// small policy (the projection is written as a dense matrix).
@@ -200,8 +246,80 @@ pub fn run(command: Command) -> anyhow::Result<ExitCode> {
         Command::Filter(a) => curate(&a, false),
         Command::Select(a) => curate(&a, true),
         Command::Import(a) => import(&a),
+        Command::Outputs(a) => outputs(&a),
+        Command::Lds(a) => lds(&a),
         Command::Bundle(a) => bundle(&a),
     }
+}
+
+fn outputs(a: &OutputsArgs) -> anyhow::Result<ExitCode> {
+    let policy = load(&a.policy)?;
+    let start = std::time::Instant::now();
+    let o = vigil_curate::lds::evaluate_outputs(&policy, &a.features, &a.trained_on).with_context(
+        || {
+            format!(
+                "evaluating {} on the rollout samples of {}",
+                a.policy.display(),
+                a.features.display()
+            )
+        },
+    )?;
+    vigil_curate::lds::write_outputs(&a.out, &o)?;
+    let mean = |v: &[f32]| v.iter().map(|&x| f64::from(x)).sum::<f64>() / v.len().max(1) as f64;
+    println!(
+        "{}: {} rollout samples, trained on {} of the featurised demonstrations; mean output {:.5}, mean loss {:.5} ({:.1} s)",
+        a.out.display(),
+        o.loss.len(),
+        o.subset.len(),
+        mean(&o.output),
+        mean(&o.loss),
+        start.elapsed().as_secs_f64()
+    );
+    Ok(ExitCode::SUCCESS)
+}
+
+fn lds(a: &LdsArgs) -> anyhow::Result<ExitCode> {
+    let outputs = a
+        .outputs
+        .iter()
+        .map(|p| Ok((p.clone(), vigil_curate::lds::read_outputs(p)?)))
+        .collect::<anyhow::Result<Vec<_>>>()?;
+    let report = vigil_curate::lds::lds(&a.features, a.lambda, a.seed, &outputs)
+        .with_context(|| format!("the LDS of {}", a.features.display()))?;
+    if let Some(out) = &a.out {
+        crate::util::write_atomic(out, &serde_json::to_vec_pretty(&report)?)?;
+    }
+    if a.json {
+        print_json(&report)?;
+        return Ok(ExitCode::SUCCESS);
+    }
+    println!(
+        "LDS of {} over {} subsets (mean {:.1} of {} demonstrations), lambda {}",
+        report.features.display(),
+        report.subsets,
+        report.mean_subset_size,
+        report.demonstrations,
+        report.lambda
+    );
+    println!(
+        "{:<12} {:>22} {:>22} {:>22}",
+        "unit", "LDS (-loss)", "vs output function", "control (shuffled)"
+    );
+    for (unit, f) in [
+        ("per sample", &report.per_sample),
+        ("per rollout", &report.per_rollout),
+    ] {
+        let c = |c: &vigil_curate::lds::Correlation| {
+            format!("{:+.3} ± {:.3} (n {})", c.mean, c.ci95, c.units)
+        };
+        println!(
+            "{unit:<12} {:>22} {:>22} {:>22}",
+            c(&f.neg_loss),
+            c(&f.output),
+            c(&f.shuffled_neg_loss)
+        );
+    }
+    Ok(ExitCode::SUCCESS)
 }
 
 fn load(dir: &std::path::Path) -> anyhow::Result<DiffusionPolicy> {

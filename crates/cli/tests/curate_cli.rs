@@ -162,4 +162,110 @@ fn featurize_score_filter_and_select_end_to_end() {
     assert_eq!(o.status.code(), Some(1));
     assert!(stderr(&o).contains("k = 3"), "{}", stderr(&o));
     assert!(!tmp.path().join("none").exists());
+
+    // The LDS: three tiny policies retrained on pairs of the three demonstrations (any architecture
+    // with the same sample layout), their outputs on the rollout samples, and the score.
+    let mut outputs = Vec::new();
+    for (s, episodes) in ["0,1", "1,2", "0,2"].iter().enumerate() {
+        let (sub, model, file) = (
+            p(&format!("sub{s}")),
+            p(&format!("m{s}")),
+            p(&format!("o{s}.json")),
+        );
+        let o = vigil(&[
+            "dataset",
+            "merge",
+            &format!("{}:{episodes}", p("demos")),
+            "--out",
+            &sub,
+        ]);
+        assert!(o.status.success(), "{}", stderr(&o));
+        let o = vigil(&[
+            "train",
+            "pusht-dp",
+            "--data",
+            &sub,
+            "--out",
+            &model,
+            "--steps",
+            "2",
+            "--batch-size",
+            "4",
+            "--down-dims",
+            "8,16",
+        ]);
+        assert!(o.status.success(), "{}", stderr(&o));
+        let o = vigil(&[
+            "curate",
+            "outputs",
+            "--features",
+            &p("features"),
+            "--policy",
+            &model,
+            "--trained-on",
+            &sub,
+            "--out",
+            &file,
+        ]);
+        assert!(o.status.success(), "{}", stderr(&o));
+        let v: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(&file).unwrap()).unwrap();
+        let subset: Vec<u64> = v["subset"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|j| j.as_u64().unwrap())
+            .collect();
+        let want: Vec<u64> = episodes.split(',').map(|j| j.parse().unwrap()).collect();
+        assert_eq!(
+            subset, want,
+            "the subset's episodes are found in the featurised set"
+        );
+        outputs.push(file);
+    }
+    let features = p("features");
+    let mut args = vec![
+        "curate",
+        "lds",
+        "--features",
+        &features,
+        "--lambda",
+        "1e-3",
+        "--json",
+    ];
+    args.extend(outputs.iter().map(String::as_str));
+    let o = vigil(&args);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let r: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
+    assert_eq!(r["subsets"], 3);
+    assert_eq!(r["demonstrations"], 3);
+    let rollout = &r["per_rollout"]["neg_loss"];
+    assert!(rollout["units"].as_u64().unwrap() <= 3);
+    if rollout["units"].as_u64().unwrap() > 0 {
+        let mean = rollout["mean"].as_f64().unwrap();
+        assert!((-1.0..=1.0).contains(&mean), "{mean}");
+    }
+    // Holdout demonstrations were not featurised as training data, and one subset is not enough.
+    let o = vigil(&[
+        "curate",
+        "outputs",
+        "--features",
+        &p("features"),
+        "--policy",
+        &p("m0"),
+        "--trained-on",
+        &p("holdout"),
+        "--out",
+        &p("bad.json"),
+    ]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(
+        stderr(&o).contains("featurised training demonstrations"),
+        "{}",
+        stderr(&o)
+    );
+    assert!(!tmp.path().join("bad.json").exists());
+    let o = vigil(&["curate", "lds", "--features", &p("features"), &outputs[0]]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(stderr(&o).contains("at least 3"), "{}", stderr(&o));
 }

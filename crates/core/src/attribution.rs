@@ -122,6 +122,32 @@ pub trait OutputGradient: Sync {
         noise: &[f32],
         grad: &mut [f32],
     ) -> Result<f32, BoxError>;
+
+    /// The output function's value and the training loss of one sample under the same draws,
+    /// forward only (no gradient): what a model retrained on a subset of the demonstrations is
+    /// measured by in the linear datamodeling score (`vigil_curate::lds`). Arguments as in
+    /// [`Self::output_gradient`].
+    ///
+    /// # Errors
+    /// As [`Self::output_gradient`].
+    fn output_values(
+        &self,
+        obs_window: &[f32],
+        chunk: &[f32],
+        timesteps: &[usize],
+        noise: &[f32],
+    ) -> Result<OutputValues, BoxError>;
+}
+
+/// One sample's values under a model ([`OutputGradient::output_values`]).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct OutputValues {
+    /// The attribution's output function (for the diffusion policy `l_square`).
+    pub output: f32,
+    /// The training loss under the same draws (for the diffusion policy the mean over the draws of
+    /// the mean squared error of the noise prediction against the draw's noise): lower means the
+    /// model gives the sample's actions a higher likelihood.
+    pub loss: f32,
 }
 
 #[cfg(test)]

@@ -51,7 +51,7 @@ pub mod rng;
 pub mod scoring;
 pub mod stats;
 
-pub use attribution::{OutputGradient, SampleLayout};
+pub use attribution::{OutputGradient, OutputValues, SampleLayout};
 pub use chunk::{ActionChunk, ChunkBatch};
 pub use env::{Env, Step};
 pub use episode::{Episode, EpisodeOutcome};

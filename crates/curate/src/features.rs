@@ -652,7 +652,7 @@ where
 }
 
 /// `(episode index, sample within the episode)` of a row.
-fn locate(meta: &SetMeta, row: usize) -> (usize, usize) {
+pub(crate) fn locate(meta: &SetMeta, row: usize) -> (usize, usize) {
     let i = meta
         .episodes
         .partition_point(|e| e.first_row + e.rows <= row);

@@ -170,16 +170,61 @@ pub fn influence_table(
     rollouts: (&Matrix, &SetMeta),
     demos: &[(&Matrix, &SetMeta)],
 ) -> Result<InfluenceTable> {
+    check_shapes(kernel, rollouts, demos)?;
     let (test, test_meta) = rollouts;
-    for (m, meta) in std::iter::once(&rollouts).chain(demos) {
-        if m.rows != meta.rows || m.cols != kernel.dim {
-            return Err(CurateError::Argument {
-                name: format!("features of set {}", meta.kind.name()),
-                value: format!("{} x {}", m.rows, m.cols),
-                reason: format!("expected {} x {}", meta.rows, kernel.dim),
-            });
+    let PerSample {
+        demos: demo_refs,
+        sum: row_sum,
+        min: row_min,
+        max: row_max,
+    } = per_sample(kernel, test, demos);
+    let n = demo_refs.len();
+    let m = test_meta.episodes.len();
+    let mut table = InfluenceTable {
+        rollouts: test_meta.episodes.clone(),
+        demos: demo_refs,
+        sum: Matrix::zeros(m, n),
+        max_of_min: Matrix {
+            rows: m,
+            cols: n,
+            data: vec![f32::NEG_INFINITY; m * n],
+        },
+        min_of_max: Matrix {
+            rows: m,
+            cols: n,
+            data: vec![f32::INFINITY; m * n],
+        },
+    };
+    let mut sum = vec![0f64; m * n];
+    for (t, ep) in test_meta.episodes.iter().enumerate() {
+        for r in ep.first_row..ep.first_row + ep.rows {
+            for j in 0..n {
+                let k = r * n + j;
+                sum[t * n + j] += row_sum[k];
+                let a = &mut table.max_of_min.data[t * n + j];
+                *a = a.max(row_min[k]);
+                let b = &mut table.min_of_max.data[t * n + j];
+                *b = b.min(row_max[k]);
+            }
         }
     }
+    #[allow(clippy::cast_possible_truncation)]
+    for (o, v) in table.sum.data.iter_mut().zip(&sum) {
+        *o = *v as f32;
+    }
+    Ok(table)
+}
+
+/// Per rollout sample and demonstration, the sum, min and max of the action influences over the
+/// demonstration's samples (`[M, n]` each, row-major).
+struct PerSample {
+    demos: Vec<DemoRef>,
+    sum: Vec<f64>,
+    min: Vec<f32>,
+    max: Vec<f32>,
+}
+
+fn per_sample(kernel: &Kernel, test: &Matrix, demos: &[(&Matrix, &SetMeta)]) -> PerSample {
     let u = kernel.apply(test);
     let big_m = test.rows;
     let demo_refs: Vec<DemoRef> = demos
@@ -244,38 +289,44 @@ pub fn influence_table(
         }
         demo_offset += meta.episodes.len();
     }
-    let m = test_meta.episodes.len();
-    let mut table = InfluenceTable {
-        rollouts: test_meta.episodes.clone(),
+    PerSample {
         demos: demo_refs,
-        sum: Matrix::zeros(m, n),
-        max_of_min: Matrix {
-            rows: m,
-            cols: n,
-            data: vec![f32::NEG_INFINITY; m * n],
-        },
-        min_of_max: Matrix {
-            rows: m,
-            cols: n,
-            data: vec![f32::INFINITY; m * n],
-        },
-    };
-    let mut sum = vec![0f64; m * n];
-    for (t, ep) in test_meta.episodes.iter().enumerate() {
-        for r in ep.first_row..ep.first_row + ep.rows {
-            for j in 0..n {
-                let k = r * n + j;
-                sum[t * n + j] += row_sum[k];
-                let a = &mut table.max_of_min.data[t * n + j];
-                *a = a.max(row_min[k]);
-                let b = &mut table.min_of_max.data[t * n + j];
-                *b = b.min(row_max[k]);
-            }
+        sum: row_sum,
+        min: row_min,
+        max: row_max,
+    }
+}
+
+/// The action influences of every rollout sample on every demonstration, summed over the
+/// demonstration's samples: `[M, n]` row-major (`M` rollout samples, `n` demonstrations in the order
+/// of [`InfluenceTable::demos`]), in f64. The linear datamodeling score ([`crate::lds`]) predicts a
+/// sample's output under a model trained on a subset of the demonstrations from these.
+///
+/// # Errors
+/// As [`influence_table`].
+pub fn sample_influences(
+    kernel: &Kernel,
+    rollouts: (&Matrix, &SetMeta),
+    demos: &[(&Matrix, &SetMeta)],
+) -> Result<(Vec<DemoRef>, Vec<f64>)> {
+    check_shapes(kernel, rollouts, demos)?;
+    let p = per_sample(kernel, rollouts.0, demos);
+    Ok((p.demos, p.sum))
+}
+
+fn check_shapes(
+    kernel: &Kernel,
+    rollouts: (&Matrix, &SetMeta),
+    demos: &[(&Matrix, &SetMeta)],
+) -> Result<()> {
+    for (m, meta) in std::iter::once(&rollouts).chain(demos) {
+        if m.rows != meta.rows || m.cols != kernel.dim {
+            return Err(CurateError::Argument {
+                name: format!("features of set {}", meta.kind.name()),
+                value: format!("{} x {}", m.rows, m.cols),
+                reason: format!("expected {} x {}", meta.rows, kernel.dim),
+            });
         }
     }
-    #[allow(clippy::cast_possible_truncation)]
-    for (o, v) in table.sum.data.iter_mut().zip(&sum) {
-        *o = *v as f32;
-    }
-    Ok(table)
+    Ok(())
 }

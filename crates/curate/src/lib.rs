@@ -21,6 +21,9 @@
 //!    `lambda`), [`curate::ScoresFile`] (what `vigil curate score --out` writes), and
 //!    [`curate::write_curated`] (checks the dataset is the one featurised).
 //!
+//! 5. [`lds`] checks the attribution the way TRAK does: the linear datamodeling score of models
+//!    retrained on subsets of the demonstrations ([`lds::evaluate_outputs`], [`lds::lds`]).
+//!
 //! [`mod@bench`] times featurisation against traker (`vigil bench curate`); [`npy`] reads and writes the float32 `.npy` matrices (what numpy users bring and take).
 #![warn(missing_docs)]
 
@@ -30,6 +33,7 @@ pub mod curate;
 mod error;
 pub mod features;
 pub mod influence;
+pub mod lds;
 pub mod npy;
 pub mod projector;
 pub mod scores;

@@ -87,6 +87,21 @@ impl OutputGradient for Quadratic {
         }
         Ok(value)
     }
+    fn output_values(
+        &self,
+        window: &[f32],
+        chunk: &[f32],
+        timesteps: &[usize],
+        noise: &[f32],
+    ) -> Result<vigil_core::OutputValues, BoxError> {
+        let mut grad = vec![0.0; self.theta.len()];
+        let output = self.output_gradient(window, chunk, timesteps, noise, &mut grad)?;
+        // A loss that falls as the output grows, so that the two differ.
+        Ok(vigil_core::OutputValues {
+            output,
+            loss: 1.0 / (1.0 + output),
+        })
+    }
 }
 
 fn write_demos(dir: &Path, episodes: usize, seed: f32) -> Result<()> {
@@ -586,5 +601,158 @@ fn imported_features_score_like_vigils_own() -> Result<()> {
         .unwrap_err()
         .to_string();
     assert!(err.contains("train.json") && err.contains("rows"), "{err}");
+    Ok(())
+}
+
+#[test]
+fn lds_matches_subsets_by_their_samples_and_scores_exact_predictions_as_one() -> Result<()> {
+    use vigil_curate::lds::{self, OutputsFile};
+    let fx = fixture()?;
+    let m = model();
+    let out = fx.root.join("features");
+    let sources = Sources {
+        train: fx.train.clone(),
+        holdout: Some(fx.holdout.clone()),
+        rollouts: Some(fx.rollouts.clone()),
+    };
+    let config = identity_config();
+    let meta = vigil_curate::featurize(&m, &sources, &config, &out, Shard::default(), |_| {})?;
+    let lambda = 0.1;
+
+    // A model "retrained" on training episodes 4, 1, 3 (in that order in its dataset).
+    let sub = fx.root.join("subset");
+    vigil_data::subset(
+        &[(fx.train.as_path(), &[4, 1, 3][..])],
+        &sub,
+        vigil_data::ConvertOptions::default(),
+    )?;
+    let retrained = Quadratic {
+        theta: m.theta.iter().map(|v| v * 0.9 + 0.01).collect(),
+    };
+    let o = lds::evaluate_outputs(&retrained, &out, &sub)?;
+    assert_eq!(o.subset, [1, 3, 4]);
+    assert_eq!(o.policy_id, retrained.model_id());
+    assert_eq!(o.features_model_id, meta.model_id);
+    // The values are the model's own at the featurisation's draws.
+    let l = layout();
+    let (wl, cl) = (l.window_len(), l.chunk_len());
+    let roll = features::rollout_samples(&fx.rollouts, &l)?;
+    assert_eq!(o.loss.len(), roll.meta.rows);
+    for r in 0..roll.meta.rows {
+        let (ts, noise) = features::draws(config.seed, SetKind::Rollouts, r, config.draws, 10, cl);
+        let v = retrained
+            .output_values(
+                &roll.windows[r * wl..(r + 1) * wl],
+                &roll.chunks[r * cl..(r + 1) * cl],
+                &ts,
+                &noise,
+            )
+            .unwrap();
+        assert_eq!((o.output[r], o.loss[r]), (v.output, v.loss), "row {r}");
+    }
+    let path = fx.root.join("o.json");
+    lds::write_outputs(&path, &o)?;
+    assert_eq!(lds::read_outputs(&path)?, o);
+    // A dataset holding a demonstration that was not featurised as training data is refused.
+    let err = lds::evaluate_outputs(&retrained, &out, &fx.holdout)
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("featurised training demonstrations"), "{err}");
+
+    // The per-sample influences sum to the table's per-rollout sums.
+    let train = features::read_set(&out, &meta, SetKind::Train)?;
+    let rollouts = features::read_set(&out, &meta, SetKind::Rollouts)?;
+    let kernel = vigil_curate::Kernel::fit(&train, lambda)?;
+    let (train_meta, roll_meta) = (
+        meta.set(SetKind::Train).unwrap(),
+        meta.set(SetKind::Rollouts).unwrap(),
+    );
+    let (demos, infl) = vigil_curate::influence::sample_influences(
+        &kernel,
+        (&rollouts, roll_meta),
+        &[(&train, train_meta)],
+    )?;
+    let n = demos.len();
+    assert_eq!(n, 6);
+    let table = vigil_curate::influence::influence_table(
+        &kernel,
+        (&rollouts, roll_meta),
+        &[(&train, train_meta)],
+    )?;
+    for (t, ep) in roll_meta.episodes.iter().enumerate() {
+        for j in 0..n {
+            let s: f64 = (ep.first_row..ep.first_row + ep.rows)
+                .map(|z| infl[z * n + j])
+                .sum();
+            let want = f64::from(table.sum.data[t * n + j]);
+            assert!(
+                (s - want).abs() <= 1e-5 * want.abs().max(1e-3),
+                "{s} vs {want}"
+            );
+        }
+    }
+
+    // Outputs whose negative loss is exactly the predicted sum over the subset: LDS 1 per sample and
+    // per rollout; with the sign flipped, -1; the shuffled control below 1.
+    let subsets: [&[usize]; 8] = [
+        &[0, 1, 2],
+        &[3, 4, 5],
+        &[0, 2, 4],
+        &[1, 3, 5],
+        &[0, 1, 5],
+        &[2, 3, 4],
+        &[0, 3],
+        &[1, 2, 4, 5],
+    ];
+    let synthetic = |sign: f32| -> Vec<(std::path::PathBuf, OutputsFile)> {
+        subsets
+            .iter()
+            .enumerate()
+            .map(|(s, subset)| {
+                let pred: Vec<f32> = (0..roll_meta.rows)
+                    .map(|z| subset.iter().map(|&j| infl[z * n + j]).sum::<f64>() as f32)
+                    .collect();
+                let file = OutputsFile {
+                    policy_id: format!("model-{s}"),
+                    subset: subset.to_vec(),
+                    loss: pred.iter().map(|p| -sign * p).collect(),
+                    output: pred.clone(),
+                    ..o.clone()
+                };
+                (fx.root.join(format!("s{s}.json")), file)
+            })
+            .collect()
+    };
+    let report = lds::lds(&out, lambda, 0, &synthetic(1.0))?;
+    assert_eq!((report.subsets, report.demonstrations), (8, 6));
+    for f in [&report.per_sample, &report.per_rollout] {
+        assert!((f.neg_loss.mean - 1.0).abs() < 1e-6, "{f:?}");
+        assert!((f.output.mean - 1.0).abs() < 1e-6, "{f:?}");
+        assert!(f.shuffled_neg_loss.mean < 0.95, "{f:?}");
+    }
+    assert_eq!(report.per_sample.neg_loss.units, roll_meta.rows);
+    assert_eq!(report.per_rollout.neg_loss.units, 4);
+    let flipped = lds::lds(&out, lambda, 0, &synthetic(-1.0))?;
+    assert!((flipped.per_sample.neg_loss.mean + 1.0).abs() < 1e-6);
+    // Deterministic, and the errors name what is wrong.
+    assert_eq!(lds::lds(&out, lambda, 0, &synthetic(1.0))?, report);
+    let err = lds::lds(&out, lambda, 0, &synthetic(1.0)[..2])
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("at least 3"), "{err}");
+    let mut twice = synthetic(1.0);
+    twice[1].1.policy_id = twice[0].1.policy_id.clone();
+    let err = lds::lds(&out, lambda, 0, &twice).unwrap_err().to_string();
+    assert!(
+        err.contains("policy_id") && err.contains("s0.json"),
+        "{err}"
+    );
+    let mut other = synthetic(1.0);
+    other[2].1.rollouts_content_id = "feed".into();
+    let err = lds::lds(&out, lambda, 0, &other).unwrap_err().to_string();
+    assert!(
+        err.contains("rollouts_content_id") && err.contains("s2.json"),
+        "{err}"
+    );
     Ok(())
 }

@@ -753,4 +753,46 @@ impl vigil_core::OutputGradient for DiffusionPolicy {
         self.params.flatten_torch(&grads, grad);
         Ok(value)
     }
+
+    fn output_values(
+        &self,
+        obs_window: &[f32],
+        chunk: &[f32],
+        timesteps: &[usize],
+        noise: &[f32],
+    ) -> Result<vigil_core::OutputValues, vigil_core::BoxError> {
+        let draws = timesteps.len();
+        if draws == 0 {
+            return Err(Box::new(PolicyError::Config(
+                "the output function needs at least one draw".into(),
+            )));
+        }
+        let (cond, noisy) = self.output_function_inputs(obs_window, chunk, timesteps, noise)?;
+        let global: Vec<f32> = cond
+            .iter()
+            .copied()
+            .cycle()
+            .take(draws * cond.len())
+            .collect();
+        let ts: Vec<f32> = timesteps.iter().map(|&t| t as f32).collect();
+        let pred = self.net.forward(
+            &self.params,
+            &noisy,
+            &ts,
+            &global,
+            draws,
+            self.config.horizon,
+        )?;
+        // Both are means over the draws of means over the chunk's elements, so one division by all
+        // the elements.
+        let n = pred.len() as f32;
+        let output = pred.iter().map(|v| v * v).sum::<f32>() / n;
+        let loss = pred
+            .iter()
+            .zip(noise)
+            .map(|(p, e)| (p - e) * (p - e))
+            .sum::<f32>()
+            / n;
+        Ok(vigil_core::OutputValues { output, loss })
+    }
 }

@@ -220,6 +220,55 @@ fn detector_hooks_score_given_chunks() {
 }
 
 #[test]
+fn attribution_values_agree_with_the_gradient_pass_and_the_training_loss() {
+    use vigil_core::OutputGradient as _;
+    let tmp = tempfile::tempdir().unwrap();
+    let policy = trained_policy(tmp.path());
+    let window = vec![250f32; 40];
+    let mut rng = vigil_core::rng::seeded(5);
+    let chunk = policy.sample(&window, 1, &mut rng).unwrap();
+    let (ts, noise) = (vec![3, 40, 97], {
+        use rand::Rng as _;
+        (0..3 * 32)
+            .map(|_| rng.sample::<f32, _>(rand_distr::StandardNormal))
+            .collect::<Vec<f32>>()
+    });
+    let mut grad = vec![0f32; policy.num_params()];
+    let output = policy
+        .output_gradient(&window, chunk.as_slice(), &ts, &noise, &mut grad)
+        .unwrap();
+    let v = policy
+        .output_values(&window, chunk.as_slice(), &ts, &noise)
+        .unwrap();
+    assert!(
+        (v.output - output).abs() <= 1e-5 * output.abs(),
+        "{v:?} vs {output}"
+    );
+    // The loss by hand: the network's noise prediction at each draw against the draw's noise.
+    let (_, noisy) = policy
+        .output_function_inputs(&window, chunk.as_slice(), &ts, &noise)
+        .unwrap();
+    let mut loss = 0.0;
+    for (d, &t) in ts.iter().enumerate() {
+        let eps = policy
+            .predict_noise(&window, &noisy[d * 32..(d + 1) * 32], t, 1)
+            .unwrap();
+        loss += eps
+            .iter()
+            .zip(&noise[d * 32..(d + 1) * 32])
+            .map(|(p, e)| (p - e) * (p - e))
+            .sum::<f32>()
+            / 96.0;
+    }
+    assert!((v.loss - loss).abs() <= 1e-5 * loss, "{} vs {loss}", v.loss);
+    assert!(
+        policy
+            .output_values(&window, chunk.as_slice(), &[], &[])
+            .is_err()
+    );
+}
+
+#[test]
 fn rollouts_execute_pred_1_to_9_and_record_the_documented_columns() {
     let tmp = tempfile::tempdir().unwrap();
     let policy = trained_policy(tmp.path());
