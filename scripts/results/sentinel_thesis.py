@@ -5,6 +5,8 @@ Run from the repository root, after recording and evaluating (both resumable scr
     bash scripts/sentinel/record_thesis.sh              # runs/sentinel-thesis (B = 256, scale-id policy)
     PART=sampler bash scripts/sentinel/record_thesis.sh # optional: DDPM-100 vs DDIM-10 at B = 64
     bash scripts/sentinel/evaluate_thesis.sh            # results/sentinel-pusht-thesis/{cal,eval,sweep}
+    PART=extra SEEDS=100000 bash scripts/sentinel/record_thesis.sh   # optional: goal-shift + more OOD,
+    bash scripts/sentinel/evaluate_extra.sh             #   results/sentinel-pusht-thesis/extra
     python3 scripts/results/sentinel_thesis.py
 Needs pyarrow for the datasets' episode tables (scripts/test.sh installs it).
 """
@@ -32,7 +34,10 @@ def wilson(k, n):
 
 
 def recordings():
-    """The recordings' table, and per variation the pooled successes of the B = 256 sets."""
+    """The recordings' table, and per variation the pooled successes of the B = 256 sets.
+
+    Each dataset's size, successes and timing are cached in `OUT/recordings.json`, so the table keeps
+    the datasets that were recorded on another machine (the datasets themselves are not committed)."""
     timings = {}
     path = os.path.join(RUNS, "timings.txt")
     if os.path.exists(path):
@@ -40,6 +45,8 @@ def recordings():
             for line in f:
                 name, _, secs = line.partition(":")
                 timings[name.strip()] = secs.strip()
+    cache_path = os.path.join(OUT, "recordings.json")
+    cache = load("recordings.json", OUT) if os.path.exists(cache_path) else {}
     lines = ["| dataset | variation | B | sampler | episodes | successes | success rate [95 %] | wall time |",
              "|---|---|---|---|---|---|---|---|"]
     pooled = {}
@@ -47,31 +54,38 @@ def recordings():
     names += [f"{p}-{k}-100000" for p in ("ddim64", "ddpm") for k in ("cal", "id", "ood")]
     for name in names:
         d = os.path.join(RUNS, name)
-        if not os.path.isdir(d):
+        if os.path.isdir(d):
+            eps = read_episodes(d)
+            cache[name] = {"episodes": len(eps), "successes": sum(1 for e in eps if e.get("success")),
+                           # the first recording's timing is kept (a re-recording may share the cores)
+                           "wall": cache.get(name, {}).get("wall") or timings.get(name, "-")}
+        if name not in cache:
             continue
-        eps = read_episodes(d)
-        n, ok = len(eps), sum(1 for e in eps if e.get("success"))
+        n, ok = cache[name]["episodes"], cache[name]["successes"]
         kind = name.split("-")[0] if name.startswith(("ddim64", "ddpm")) else ""
         base = name[len(kind) + 1:] if kind else name
         variation = {"cal": "scale-id", "id": "scale-id", "ood": "scale-ood", "goal": "goal-shift"}[base.split("-")[0]]
         batch, sampler = (64, "DDPM-100" if kind == "ddpm" else "DDIM-10") if kind else (256, "DDIM-10")
         lo, hi = wilson(ok, n)
         lines.append(f"| {name} | {variation} | {batch} | {sampler} | {n} | {ok} | {100 * ok / n:.1f} % "
-                     f"[{lo:.1f}, {hi:.1f}] | {timings.get(name, '-')} |")
+                     f"[{lo:.1f}, {hi:.1f}] | {cache[name]['wall']} |")
         if not kind:
             tot = pooled.setdefault(variation, [0, 0])
             tot[0] += ok
             tot[1] += n
+    with open(cache_path + ".tmp", "w") as f:
+        json.dump(cache, f, indent=1)
+    os.replace(cache_path + ".tmp", cache_path)
     return lines, pooled
 
 
-def detection_table(prefixes, seeds, pool="seed", ood="ood"):
+def detection_table(prefixes, seeds, pool="seed", ood="ood", out=OUT):
     lines = ["| score | rule | balanced accuracy | TPR | TNR | AUROC | detection step | before end | TNR (OOD) |",
              "|---|---|---|---|---|---|---|---|---|"]
     best = {}
     for label, prefix in prefixes:
-        rows = pool_rows(prefix, OUT, seeds, pool, ood)
-        more = pool_rows(prefix, OUT, seeds, pool, "ood-more") if ood == "ood" else {}
+        rows = pool_rows(prefix, out, seeds, pool, ood)
+        more = pool_rows(prefix, out, seeds, pool, "ood-more") if ood == "ood" else {}
         for score, e in rows.items():
             p = e["pool"]
             if not p:
@@ -91,6 +105,62 @@ def detection_table(prefixes, seeds, pool="seed", ood="ood"):
                 f"{cell(f('detection_before_end_mean'), 1, n)} | {tnr_ood} |"
             )
     return lines, best
+
+
+def extra_sections():
+    """The PART=extra evaluation of seed 100000 (scripts/sentinel/evaluate_extra.sh), when it exists."""
+    extra = os.path.join(OUT, "extra")
+    if not os.path.exists(os.path.join(extra, "eval/constant-seed-100000.json")):
+        return []
+    lines = []
+    new = load("eval/constant-seed-100000.json", extra)
+    old = load("eval/constant-seed-100000.json", OUT)
+    key = lambda rows: {(r["score"], r["split"]): r["metrics"] for r in rows["results"]
+                        if r["split"] in ("id-100000", "ood-100000")}
+    a, b = key(new), key(old)
+    same = [k for k in a if k in b and a[k] == b[k]]
+    lines += ["", "## Seed 100000 again, with the extra recordings (`scripts/sentinel/evaluate_extra.sh`)", "",
+              "Seed 100000's calibration, in- and out-of-distribution sets re-recorded with the same seeds "
+              "on a fresh machine, beside `goal-shift-100000` and `ood-more-100000` "
+              f"(`SEEDS=100000 bash scripts/sentinel/record_thesis.sh && PART=extra SEEDS=100000 bash "
+              f"scripts/sentinel/record_thesis.sh`). Reproduction: {len(same)} of the {len(b)} (score, split) "
+              "rows of `id-100000` and `ood-100000` equal the committed three-seed evaluation's exactly"
+              + (" (the recordings are the same)." if len(same) == len(b) == len(a) else
+                 f"; the others differ ({sorted(set(b) - set(same))[:4]} ...).")]
+    goal, _ = detection_table([("constant", "constant")], [100000], pool="goal", ood="goal-shift",
+                              out=extra)
+    lines += ["", "### Task-progression failures: in distribution + `goal-shift` (seed 100000, constant threshold)",
+              "", "STAC and the baselines alone: no VLM is reachable from this machine, so the VLM and STAC + VLM "
+              "rows of the thesis's table are not measured here (`vigil rollout pusht --vlm ...` runs them where "
+              "one is). TNR (OOD) here = TNR on the `goal-shift` successes.", ""] + goal
+    rows = []
+    for r in new["results"]:
+        if r["split"] not in ("ood-100000", "ood-more-100000"):
+            continue
+        rows.append(r)
+    per_score = {}
+    for r in rows:
+        m = r["metrics"]
+        t = per_score.setdefault(r["score"], [0, 0, 0, 0])
+        t[0] += m["tn"]
+        t[1] += m["tn"] + m["fp"]
+        t[2] += m.get("tp", 0)
+        t[3] += m.get("tp", 0) + m.get("fn", 0)
+    if per_score:
+        lines += ["", "### Out-of-distribution episodes alone: `ood-100000` + `ood-more-100000` (100 episodes)", "",
+                  "Do the scores tell out-of-distribution successes from out-of-distribution failures, or do they "
+                  "flag every OOD episode? TNR on the OOD successes, TPR on the OOD failures, 95 % Wilson "
+                  "intervals.", "", "| score | TNR on OOD successes | TPR on OOD failures |", "|---|---|---|"]
+        for score, (tn, ok, tp, bad) in per_score.items():
+            cells = []
+            for k, n in [(tn, ok), (tp, bad)]:
+                if n:
+                    lo, hi = wilson(k, n)
+                    cells.append(f"{k} / {n} = {k / n:.2f} [{lo / 100:.2f}, {hi / 100:.2f}]")
+                else:
+                    cells.append("-")
+            lines.append(f"| {score} | {cells[0]} | {cells[1]} |")
+    return lines
 
 
 def main() -> int:
@@ -137,13 +207,7 @@ def main() -> int:
               "detector above 0.90 balanced accuracy on PushT. The thesis's episodes end at success (as in the "
               "reference code), so there length may help every cumulative score; it samples with DDPM-100."]
 
-    goal, _ = detection_table([("constant", "constant"), ("constant", "model-based")], [100000], pool="goal",
-                              ood="goal-shift")
-    if len(goal) > 2:
-        lines += ["", "## Task-progression failures: in distribution + `goal-shift` (seed 100000, constant threshold)",
-                  "", "STAC alone: no VLM is reachable from this machine, so the VLM and STAC + VLM rows of the "
-                  "thesis's table are not measured here (`vigil rollout pusht --vlm ...` runs them where one is).",
-                  ""] + goal
+    lines += extra_sections()
 
     batch_rows = []
     for b in [32, 64, 128, 256]:

@@ -23,6 +23,8 @@
 # Resumable: a dataset that exists is kept (each is written atomically). Wall and CPU seconds per
 # dataset go to timings.txt.
 #
+# SEEDS="100000" limits PART=main and PART=extra to those rollout seeds (default all three).
+#
 #   bash scripts/sentinel/record_thesis.sh [OUT_DIR]      # default runs/sentinel-thesis
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/../.."
@@ -30,6 +32,7 @@ out="${1:-runs/sentinel-thesis}"
 policy="${VIGIL_POLICY:-models/pusht-dp-scale-id}"
 vigil="${VIGIL_BIN:-target/release/vigil}"
 part="${PART:-main}"
+seeds="${SEEDS:-100000 200000 300000}"
 [ -x "$vigil" ] || cargo build --release -p vigil
 mkdir -p "$out"
 record() { # name variation seed episodes batch [extra args]
@@ -48,7 +51,7 @@ record() { # name variation seed episodes batch [extra args]
 }
 case "$part" in
 main)
-    for seed in 100000 200000 300000; do
+    for seed in $seeds; do
         record "cal-$seed" scale-id $((1000000 + seed)) 80 256
         record "id-$seed" scale-id "$seed" 50 256
         record "ood-$seed" scale-ood "$seed" 60 256
@@ -56,7 +59,7 @@ main)
     ;;
 extra)
     record goal-shift-100000 goal-shift 100000 50 256
-    for seed in 100000 200000 300000; do
+    for seed in $seeds; do
         record "ood-more-$seed" scale-ood $((seed + 60)) 40 256
     done
     ;;
