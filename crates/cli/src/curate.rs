@@ -194,7 +194,7 @@ pub struct LdsArgs {
     /// Ridge of the kernel X^T X + lambda I.
     #[arg(long, default_value_t = 0.0)]
     lambda: f64,
-    /// Seed of the control's permutation of the demonstrations.
+    /// Seed of the control's permutations of the demonstrations (one per sample and rollout).
     #[arg(long, default_value_t = 0)]
     seed: u64,
     /// Write the report here as JSON.
@@ -302,7 +302,7 @@ fn lds(a: &LdsArgs) -> anyhow::Result<ExitCode> {
         report.lambda
     );
     println!(
-        "{:<12} {:>22} {:>22} {:>22}",
+        "{:<12} {:>28} {:>28} {:>28}",
         "unit", "LDS (-loss)", "vs output function", "control (shuffled)"
     );
     for (unit, f) in [
@@ -310,10 +310,17 @@ fn lds(a: &LdsArgs) -> anyhow::Result<ExitCode> {
         ("per rollout", &report.per_rollout),
     ] {
         let c = |c: &vigil_curate::lds::Correlation| {
-            format!("{:+.3} ± {:.3} (n {})", c.mean, c.ci95, c.units)
+            if c.units == c.clusters {
+                format!("{:+.3} ± {:.3} (n {})", c.mean, c.ci95, c.units)
+            } else {
+                format!(
+                    "{:+.3} ± {:.3} (n {} in {})",
+                    c.mean, c.ci95, c.units, c.clusters
+                )
+            }
         };
         println!(
-            "{unit:<12} {:>22} {:>22} {:>22}",
+            "{unit:<12} {:>28} {:>28} {:>28}",
             c(&f.neg_loss),
             c(&f.output),
             c(&f.shuffled_neg_loss)

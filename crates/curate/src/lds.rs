@@ -17,8 +17,9 @@
 //! training loss* of the sample (a likelihood proxy): LDS > 0 says the attribution predicts which
 //! subsets fit the sample better. The report also gives the correlation with the featurised output
 //! function itself (`l_square`), whose sign has no such reading, and a control: the same
-//! predictions with the demonstrations shuffled (a seeded permutation of the columns), which should
-//! sit near 0.
+//! predictions with the demonstrations shuffled (each unit its own seeded permutation of the
+//! columns), which should sit near 0. Intervals are cluster-robust: a rollout's samples are not
+//! independent draws ([`Correlation::ci95`]).
 
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
@@ -245,22 +246,34 @@ pub struct Correlation {
     pub mean: f64,
     /// Its population standard deviation over the units.
     pub std: f64,
-    /// Half-width of the normal 95 % interval of the mean (`1.96 std / sqrt(n)`).
+    /// Half-width of the normal 95 % interval of the mean: `1.96` times its cluster-robust
+    /// standard error, `sqrt(sum over clusters of (sum of its deviations from the mean)^2) / n`.
+    /// Samples are clustered by their rollout (the samples of one rollout are not independent
+    /// draws, so treating them as such would make the interval too narrow); a rollout is its own
+    /// cluster, where the error is the usual `std / sqrt(n)`.
     pub ci95: f64,
     /// Units where it is defined (neither side constant over the subsets).
     pub units: usize,
+    /// Clusters (rollouts) those units come from.
+    pub clusters: usize,
 }
 
 impl Correlation {
-    fn of(values: &[f64]) -> Self {
+    /// `values[i]` of cluster `cluster[i]`.
+    fn of(values: &[f64], cluster: &[usize]) -> Self {
         let (mean, std) = vigil_core::stats::mean_std(values).unwrap_or((f64::NAN, f64::NAN));
+        let mut sums: HashMap<usize, f64> = HashMap::new();
+        for (&v, &c) in values.iter().zip(cluster) {
+            *sums.entry(c).or_default() += v - mean;
+        }
         #[allow(clippy::cast_precision_loss)]
-        let ci95 = 1.96 * std / (values.len() as f64).sqrt();
+        let se = sums.values().map(|d| d * d).sum::<f64>().sqrt() / values.len() as f64;
         Self {
             mean,
             std,
-            ci95,
+            ci95: 1.96 * se,
             units: values.len(),
+            clusters: sums.len(),
         }
     }
 }
@@ -283,7 +296,7 @@ pub struct LdsReport {
     pub features: PathBuf,
     /// Ridge of the kernel.
     pub lambda: f64,
-    /// Seed of the control's permutation.
+    /// Seed of the control's permutations (one per unit, derived from it).
     pub seed: u64,
     /// Retrained models (subsets).
     pub subsets: usize,
@@ -375,48 +388,78 @@ pub fn lds(
     let rollouts = features::read_set(dir, &meta, SetKind::Rollouts)?;
     let (_, infl) =
         influence::sample_influences(&kernel, (&rollouts, set), &[(&train, train_meta)])?;
-    let mut shuffle: Vec<usize> = (0..n).collect();
-    shuffle.shuffle(&mut vigil_core::rng::seeded(seed));
     let k = outputs.len();
     let m = set.rows;
-    // [M, k]: predictions, shuffled predictions, -loss, output.
+    // [M, k]: predictions, -loss, output.
     let mut pred = vec![0f64; m * k];
-    let mut pred_shuffled = vec![0f64; m * k];
     let mut neg_loss = vec![0f64; m * k];
     let mut output = vec![0f64; m * k];
     for (s, (_, o)) in outputs.iter().enumerate() {
         for z in 0..m {
             let row = &infl[z * n..(z + 1) * n];
             pred[z * k + s] = o.subset.iter().map(|&j| row[j]).sum();
-            pred_shuffled[z * k + s] = o.subset.iter().map(|&j| row[shuffle[j]]).sum();
             neg_loss[z * k + s] = -f64::from(o.loss[z]);
             output[z * k + s] = f64::from(o.output[z]);
         }
     }
-    let figures = |units: &[std::ops::Range<usize>]| {
+    // Each unit's rows and its rollout; `stream` separates the control's permutations of the two
+    // granularities.
+    let figures = |units: &[(std::ops::Range<usize>, usize)], stream: u64| {
         let sum_rows = |v: &[f64], r: &std::ops::Range<usize>| -> Vec<f64> {
             (0..k)
                 .map(|s| r.clone().map(|z| v[z * k + s]).sum())
                 .collect()
         };
         let corr = |a: &[f64], b: &[f64]| {
-            let values: Vec<f64> = units
+            let (values, cluster): (Vec<f64>, Vec<usize>) = units
                 .iter()
-                .filter_map(|r| vigil_core::stats::spearman(&sum_rows(a, r), &sum_rows(b, r)))
-                .collect();
-            Correlation::of(&values)
+                .filter_map(|(r, c)| {
+                    vigil_core::stats::spearman(&sum_rows(a, r), &sum_rows(b, r)).map(|v| (v, *c))
+                })
+                .unzip();
+            Correlation::of(&values, &cluster)
         };
+        // The control: each unit's own seeded permutation of the demonstrations (one permutation
+        // shared by every unit would give them all the same chance correlation, which their mean
+        // would not average away).
+        let (values, cluster): (Vec<f64>, Vec<usize>) = units
+            .iter()
+            .enumerate()
+            .filter_map(|(u, (r, c))| {
+                let mut perm: Vec<usize> = (0..n).collect();
+                perm.shuffle(&mut vigil_core::rng::seeded(vigil_core::rng::derive_seed(
+                    seed,
+                    stream + u as u64,
+                )));
+                let shuffled: Vec<f64> = outputs
+                    .iter()
+                    .map(|(_, o)| {
+                        r.clone()
+                            .map(|z| {
+                                let row = &infl[z * n..(z + 1) * n];
+                                o.subset.iter().map(|&j| row[perm[j]]).sum::<f64>()
+                            })
+                            .sum()
+                    })
+                    .collect();
+                vigil_core::stats::spearman(&shuffled, &sum_rows(&neg_loss, r)).map(|v| (v, *c))
+            })
+            .unzip();
         LdsFigures {
             neg_loss: corr(&pred, &neg_loss),
             output: corr(&pred, &output),
-            shuffled_neg_loss: corr(&pred_shuffled, &neg_loss),
+            shuffled_neg_loss: Correlation::of(&values, &cluster),
         }
     };
-    let samples: Vec<_> = (0..m).map(|z| z..z + 1).collect();
     let episodes: Vec<_> = set
         .episodes
         .iter()
-        .map(|e| e.first_row..e.first_row + e.rows)
+        .enumerate()
+        .map(|(i, e)| (e.first_row..e.first_row + e.rows, i))
+        .collect();
+    let samples: Vec<_> = episodes
+        .iter()
+        .flat_map(|(r, i)| r.clone().map(move |z| (z..z + 1, *i)))
         .collect();
     #[allow(clippy::cast_precision_loss)]
     let mean_subset_size =
@@ -428,8 +471,8 @@ pub fn lds(
         subsets: k,
         mean_subset_size,
         demonstrations: n,
-        per_sample: figures(&samples),
-        per_rollout: figures(&episodes),
+        per_sample: figures(&samples, 0),
+        per_rollout: figures(&episodes, 1 << 32),
         outputs: outputs.iter().map(|(p, _)| p.clone()).collect(),
     })
 }
@@ -439,11 +482,21 @@ mod tests {
     use super::*;
 
     #[test]
-    fn correlation_interval_shrinks_with_the_units() {
-        let a = Correlation::of(&[0.1, 0.3, 0.2, 0.4]);
+    fn correlation_interval_shrinks_with_the_clusters_not_with_repeats_inside_them() {
+        let v = [0.1, 0.3, 0.2, 0.4];
+        let a = Correlation::of(&v, &[0, 1, 2, 3]);
         assert!((a.mean - 0.25).abs() < 1e-12);
-        assert_eq!(a.units, 4);
-        let b = Correlation::of(&[0.1, 0.3, 0.2, 0.4, 0.1, 0.3, 0.2, 0.4]);
+        assert_eq!((a.units, a.clusters), (4, 4));
+        // One unit per cluster: the usual standard error, std / sqrt(n) (population std).
+        let (_, std) = vigil_core::stats::mean_std(&v).unwrap();
+        assert!((a.ci95 - 1.96 * std / 2.0).abs() < 1e-12);
+        let twice = [v, v].concat();
+        let b = Correlation::of(&twice, &[0, 1, 2, 3, 4, 5, 6, 7]);
         assert!((b.mean - a.mean).abs() < 1e-12 && b.ci95 < a.ci95);
+        // The same eight values as four clusters of two equal copies: no more information than
+        // the four values alone, so the same interval.
+        let c = Correlation::of(&twice, &[0, 1, 2, 3, 0, 1, 2, 3]);
+        assert_eq!(c.clusters, 4);
+        assert!((c.ci95 - a.ci95).abs() < 1e-12, "{} vs {}", c.ci95, a.ci95);
     }
 }

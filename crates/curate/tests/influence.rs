@@ -732,6 +732,7 @@ fn lds_matches_subsets_by_their_samples_and_scores_exact_predictions_as_one() ->
     }
     assert_eq!(report.per_sample.neg_loss.units, roll_meta.rows);
     assert_eq!(report.per_rollout.neg_loss.units, 4);
+    assert_eq!(report.per_sample.neg_loss.clusters, 4);
     let flipped = lds::lds(&out, lambda, 0, &synthetic(-1.0))?;
     assert!((flipped.per_sample.neg_loss.mean + 1.0).abs() < 1e-6);
     // Deterministic, and the errors name what is wrong.
