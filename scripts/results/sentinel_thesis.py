@@ -132,7 +132,9 @@ def extra_sections():
     lines += ["", "### Task-progression failures: in distribution + `goal-shift` (seed 100000, constant threshold)",
               "", "STAC and the baselines alone: no VLM is reachable from this machine, so the VLM and STAC + VLM "
               "rows of the thesis's table are not measured here (`vigil rollout pusht --vlm ...` runs them where "
-              "one is). TNR (OOD) here = TNR on the `goal-shift` successes.", ""] + goal
+              "one is). Every `goal-shift` episode fails (the goal moves where the policy cannot see it), so the "
+              "TPR is the share of those failures each score flags and the TNR is that of `id-100000`; "
+              "TNR (OOD) would be the TNR on `goal-shift` successes.", ""] + goal
     rows = []
     for r in new["results"]:
         if r["split"] not in ("ood-100000", "ood-more-100000"):
@@ -178,6 +180,7 @@ def main() -> int:
         "",
         "Regenerate: `bash scripts/sentinel/record_thesis.sh && PART=sampler bash scripts/sentinel/record_thesis.sh "
         "&& bash scripts/sentinel/evaluate_thesis.sh && python3 scripts/results/sentinel_thesis.py` "
+        "(the extra sets: see their section) "
         f"(date {date}; policy `{POLICY}`; seeds in the scripts; delta = 0.05; h = 16, k = 8).",
         "",
         "Setup (thesis ch. 2 / app. A): in distribution = `scale-id` (the T scaled by U(1.0, 1.3), the policy's "
