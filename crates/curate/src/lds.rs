@@ -361,6 +361,16 @@ pub fn lds(
                 format!("{} (the featurised rollouts)", set.content_id),
             ));
         }
+        if (o.draws, o.seed) != (meta.config.draws, meta.config.seed) {
+            return Err(mismatch(
+                "draws",
+                format!("{} draws of seed {}", o.draws, o.seed),
+                format!(
+                    "{} draws of seed {} (the featurisation's)",
+                    meta.config.draws, meta.config.seed
+                ),
+            ));
+        }
         if o.output.len() != set.rows || o.loss.len() != set.rows {
             return Err(mismatch(
                 "values",

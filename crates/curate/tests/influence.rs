@@ -755,5 +755,9 @@ fn lds_matches_subsets_by_their_samples_and_scores_exact_predictions_as_one() ->
         err.contains("rollouts_content_id") && err.contains("s2.json"),
         "{err}"
     );
+    let mut redrawn = synthetic(1.0);
+    redrawn[1].1.seed += 1;
+    let err = lds::lds(&out, lambda, 0, &redrawn).unwrap_err().to_string();
+    assert!(err.contains("draws") && err.contains("s1.json"), "{err}");
     Ok(())
 }
