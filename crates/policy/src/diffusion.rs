@@ -661,6 +661,35 @@ impl DiffusionPolicy {
 /// The attribution view of the policy (CUPID's TRAK features): the gradient of `l_square`, the mean
 /// over the draws of the mean over the chunk's elements of `eps_theta(noisy, obs, t)^2`, with respect
 /// to every parameter of the noise-prediction network, flattened in PyTorch order and layout.
+impl DiffusionPolicy {
+    /// The network's batch for the output function of one sample, one row per (timestep, noise)
+    /// draw: the noised chunks `[D, h, A]`, the timesteps `[D]` and the conditioning repeated
+    /// `[D, cond]`.
+    fn draw_batch(
+        &self,
+        obs_window: &[f32],
+        chunk: &[f32],
+        timesteps: &[usize],
+        noise: &[f32],
+    ) -> Result<(Vec<f32>, Vec<f32>, Vec<f32>), PolicyError> {
+        let draws = timesteps.len();
+        if draws == 0 {
+            return Err(PolicyError::Config(
+                "the output function needs at least one draw".into(),
+            ));
+        }
+        let (cond, noisy) = self.output_function_inputs(obs_window, chunk, timesteps, noise)?;
+        let global: Vec<f32> = cond
+            .iter()
+            .copied()
+            .cycle()
+            .take(draws * cond.len())
+            .collect();
+        let ts: Vec<f32> = timesteps.iter().map(|&t| t as f32).collect();
+        Ok((noisy, ts, global))
+    }
+}
+
 impl vigil_core::OutputGradient for DiffusionPolicy {
     fn num_params(&self) -> usize {
         self.params.num_scalars()
@@ -722,20 +751,8 @@ impl vigil_core::OutputGradient for DiffusionPolicy {
                 actual: grad.len(),
             }));
         }
-        let draws = timesteps.len();
-        if draws == 0 {
-            return Err(Box::new(PolicyError::Config(
-                "the output function needs at least one draw".into(),
-            )));
-        }
-        let (cond, noisy) = self.output_function_inputs(obs_window, chunk, timesteps, noise)?;
-        let global: Vec<f32> = cond
-            .iter()
-            .copied()
-            .cycle()
-            .take(draws * cond.len())
-            .collect();
-        let ts: Vec<f32> = timesteps.iter().map(|&t| t as f32).collect();
+        let (noisy, ts, global) = self.draw_batch(obs_window, chunk, timesteps, noise)?;
+        let draws = ts.len();
         let (pred, tape) = self.net.forward_train(
             &self.params,
             &noisy,
@@ -761,20 +778,8 @@ impl vigil_core::OutputGradient for DiffusionPolicy {
         timesteps: &[usize],
         noise: &[f32],
     ) -> Result<vigil_core::OutputValues, vigil_core::BoxError> {
-        let draws = timesteps.len();
-        if draws == 0 {
-            return Err(Box::new(PolicyError::Config(
-                "the output function needs at least one draw".into(),
-            )));
-        }
-        let (cond, noisy) = self.output_function_inputs(obs_window, chunk, timesteps, noise)?;
-        let global: Vec<f32> = cond
-            .iter()
-            .copied()
-            .cycle()
-            .take(draws * cond.len())
-            .collect();
-        let ts: Vec<f32> = timesteps.iter().map(|&t| t as f32).collect();
+        let (noisy, ts, global) = self.draw_batch(obs_window, chunk, timesteps, noise)?;
+        let draws = ts.len();
         let pred = self.net.forward(
             &self.params,
             &noisy,
