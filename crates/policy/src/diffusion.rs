@@ -661,17 +661,25 @@ impl DiffusionPolicy {
 /// The attribution view of the policy (CUPID's TRAK features): the gradient of `l_square`, the mean
 /// over the draws of the mean over the chunk's elements of `eps_theta(noisy, obs, t)^2`, with respect
 /// to every parameter of the noise-prediction network, flattened in PyTorch order and layout.
+/// The network's batch for the output function of one sample, one row per (timestep, noise) draw.
+struct DrawBatch {
+    /// The noised chunks, `[D, h, A]`.
+    noisy: Vec<f32>,
+    /// The timesteps, `[D]`.
+    timesteps: Vec<f32>,
+    /// The conditioning repeated, `[D, cond]`.
+    global: Vec<f32>,
+}
+
 impl DiffusionPolicy {
-    /// The network's batch for the output function of one sample, one row per (timestep, noise)
-    /// draw: the noised chunks `[D, h, A]`, the timesteps `[D]` and the conditioning repeated
-    /// `[D, cond]`.
+    /// The [`DrawBatch`] of one sample.
     fn draw_batch(
         &self,
         obs_window: &[f32],
         chunk: &[f32],
         timesteps: &[usize],
         noise: &[f32],
-    ) -> Result<(Vec<f32>, Vec<f32>, Vec<f32>), PolicyError> {
+    ) -> Result<DrawBatch, PolicyError> {
         let draws = timesteps.len();
         if draws == 0 {
             return Err(PolicyError::Config(
@@ -685,8 +693,11 @@ impl DiffusionPolicy {
             .cycle()
             .take(draws * cond.len())
             .collect();
-        let ts: Vec<f32> = timesteps.iter().map(|&t| t as f32).collect();
-        Ok((noisy, ts, global))
+        Ok(DrawBatch {
+            noisy,
+            timesteps: timesteps.iter().map(|&t| t as f32).collect(),
+            global,
+        })
     }
 }
 
@@ -751,7 +762,11 @@ impl vigil_core::OutputGradient for DiffusionPolicy {
                 actual: grad.len(),
             }));
         }
-        let (noisy, ts, global) = self.draw_batch(obs_window, chunk, timesteps, noise)?;
+        let DrawBatch {
+            noisy,
+            timesteps: ts,
+            global,
+        } = self.draw_batch(obs_window, chunk, timesteps, noise)?;
         let draws = ts.len();
         let (pred, tape) = self.net.forward_train(
             &self.params,
@@ -778,7 +793,11 @@ impl vigil_core::OutputGradient for DiffusionPolicy {
         timesteps: &[usize],
         noise: &[f32],
     ) -> Result<vigil_core::OutputValues, vigil_core::BoxError> {
-        let (noisy, ts, global) = self.draw_batch(obs_window, chunk, timesteps, noise)?;
+        let DrawBatch {
+            noisy,
+            timesteps: ts,
+            global,
+        } = self.draw_batch(obs_window, chunk, timesteps, noise)?;
         let draws = ts.len();
         let pred = self.net.forward(
             &self.params,
