@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # The LDS against the kernel's ridge (issue 17): after scripts/curate/lds.sh, `vigil curate lds` at
 # each lambda in LAMBDAS over the same features (d = 4000) and outputs: lds-lambda<l>.json. The mean
-# diagonal of X^T X there is about 2.6, so the default sweep runs from 0.4 % to 4x of it.
+# diagonal of X^T X there is 2.51 (results/cupid.md), so the default sweep runs from 0.4 % to 4x of it.
 # Usage: bash scripts/curate/lds_lambda.sh   (env: OUT as lds.sh, LAMBDAS)
 set -euo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/../.." && pwd)"

@@ -135,19 +135,16 @@ def extra_sections():
               "one is). Every `goal-shift` episode fails (the goal moves where the policy cannot see it), so the "
               "TPR is the share of those failures each score flags and the TNR is that of `id-100000`; "
               "TNR (OOD) would be the TNR on `goal-shift` successes.", ""] + goal
-    rows = []
+    per_score = {}
     for r in new["results"]:
         if r["split"] not in ("ood-100000", "ood-more-100000"):
             continue
-        rows.append(r)
-    per_score = {}
-    for r in rows:
         m = r["metrics"]
         t = per_score.setdefault(r["score"], [0, 0, 0, 0])
         t[0] += m["tn"]
         t[1] += m["tn"] + m["fp"]
-        t[2] += m.get("tp", 0)
-        t[3] += m.get("tp", 0) + m.get("fn", 0)
+        t[2] += m["tp"]
+        t[3] += m["tp"] + m["fn"]
     if per_score:
         lines += ["", "### Out-of-distribution episodes alone: `ood-100000` + `ood-more-100000` (100 episodes)", "",
                   "Do the scores tell out-of-distribution successes from out-of-distribution failures, or do they "

@@ -62,9 +62,7 @@ pub fn influence_for(dir: &Path, meta: &FeaturesMeta, lambda: f64) -> Result<Inf
     let train = features::read_set(dir, meta, SetKind::Train)?;
     let kernel = Kernel::fit(&train, lambda)?;
     let rollouts = features::read_set(dir, meta, SetKind::Rollouts)?;
-    let train_meta = meta
-        .set(SetKind::Train)
-        .expect("a features directory has its training set");
+    let train_meta = meta.train();
     let holdout = match meta.set(SetKind::Holdout) {
         Some(h) => Some((features::read_set(dir, meta, SetKind::Holdout)?, h)),
         None => None,

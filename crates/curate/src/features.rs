@@ -155,6 +155,15 @@ impl FeaturesMeta {
     pub fn set(&self, kind: SetKind) -> Option<&SetMeta> {
         self.sets.iter().find(|s| s.kind == kind)
     }
+
+    /// The training set (`featurize` and `import` always write one).
+    ///
+    /// # Panics
+    /// If the metadata has none.
+    pub fn train(&self) -> &SetMeta {
+        self.set(SetKind::Train)
+            .expect("a features directory has its training set")
+    }
 }
 
 /// The samples of one set in memory: raw windows `[n, n_obs * obs_dim]` and chunks `[n, h * A]`.

@@ -145,9 +145,7 @@ fn rollout_set<'a>(dir: &Path, meta: &'a FeaturesMeta) -> Result<&'a features::S
 /// The positions in the featurised training set of the episodes of `trained_on`, matched by the
 /// fingerprint of each episode's samples.
 fn subset_positions(meta: &FeaturesMeta, trained_on: &Path) -> Result<Vec<usize>> {
-    let train = meta
-        .set(SetKind::Train)
-        .expect("a features directory has its training set");
+    let train = meta.train();
     let full = features::checked_samples(
         &train.dataset,
         SetKind::Train,
@@ -335,9 +333,7 @@ pub fn lds(
         });
     }
     let set = rollout_set(dir, &meta)?;
-    let train_meta = meta
-        .set(SetKind::Train)
-        .expect("a features directory has its training set");
+    let train_meta = meta.train();
     let n = train_meta.episodes.len();
     let mut seen: HashMap<&str, &Path> = HashMap::new();
     for (path, o) in outputs {

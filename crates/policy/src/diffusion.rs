@@ -661,6 +661,11 @@ impl DiffusionPolicy {
 /// The attribution view of the policy (CUPID's TRAK features): the gradient of `l_square`, the mean
 /// over the draws of the mean over the chunk's elements of `eps_theta(noisy, obs, t)^2`, with respect
 /// to every parameter of the noise-prediction network, flattened in PyTorch order and layout.
+/// The attribution's output function of a batch of noise predictions: the mean of their squares.
+fn l_square(pred: &[f32]) -> f32 {
+    pred.iter().map(|v| v * v).sum::<f32>() / pred.len() as f32
+}
+
 /// The network's batch for the output function of one sample, one row per (timestep, noise) draw.
 struct DrawBatch {
     /// The noised chunks, `[D, h, A]`.
@@ -778,7 +783,7 @@ impl vigil_core::OutputGradient for DiffusionPolicy {
         )?;
         // f = (1/D) sum_d mean_e pred^2, so df/dpred = 2 pred / (D * h * A).
         let n = pred.len() as f32;
-        let value = pred.iter().map(|v| v * v).sum::<f32>() / n;
+        let value = l_square(&pred);
         let dy: Vec<f32> = pred.iter().map(|v| 2.0 * v / n).collect();
         let mut grads = self.params.zeros_like();
         self.net.backward(&self.params, &mut grads, tape, &dy);
@@ -810,7 +815,7 @@ impl vigil_core::OutputGradient for DiffusionPolicy {
         // Both are means over the draws of means over the chunk's elements, so one division by all
         // the elements.
         let n = pred.len() as f32;
-        let output = pred.iter().map(|v| v * v).sum::<f32>() / n;
+        let output = l_square(&pred);
         let loss = pred
             .iter()
             .zip(noise)
