@@ -170,6 +170,433 @@ impl StacDetector {
     }
 }
 
+/// The chunk shapes a [`ScoreDetector`] scores: prediction horizon `h`, execution horizon `k` (actions
+/// executed per inference step) and action dimension `A`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct ChunkShape {
+    /// Prediction horizon `h`.
+    pub horizon: usize,
+    /// Actions executed per inference step `k`.
+    pub execution_horizon: usize,
+    /// Action dimension `A`.
+    pub action_dim: usize,
+}
+
+/// One inference step's inputs to a [`ScoreDetector`]: what the policy sampled, executed and saw.
+#[derive(Debug, Clone, Copy)]
+pub struct StepInput<'s> {
+    /// The sampled chunks, `[batch, h, A]` row-major.
+    pub samples: &'s [f32],
+    /// `B`, constant within an episode.
+    pub batch: usize,
+    /// The executed chunk, `[h, A]`: needed by the scores that read `action.chunk` (temporal-min, rnd,
+    /// the temporal model scores).
+    pub executed: Option<&'s [f32]>,
+    /// The observation window the policy conditioned on (flattened, same length every step): needed by
+    /// the scores that read `observation.window` (rnd, the model scores, the embedding baseline).
+    pub obs_window: Option<&'s [f32]>,
+    /// The environment step of this inference step (default: `step * k`).
+    pub env_step: Option<usize>,
+}
+
+impl<'s> StepInput<'s> {
+    /// Sampled chunks alone (what the STAC and output-variance scores read).
+    pub fn samples(samples: &'s [f32], batch: usize) -> Self {
+        Self {
+            samples,
+            batch,
+            executed: None,
+            obs_window: None,
+            env_step: None,
+        }
+    }
+}
+
+/// A streaming detector for any score of the registry: the push-model counterpart of
+/// [`crate::Scorer`] over recorded episodes, as [`StacDetector`] is STAC's.
+///
+/// Each [`ScoreDetector::observe`] appends the step to the episode so far and asks the score for that
+/// step's value ([`crate::StepScore::step_score`]), so the verdicts equal the offline
+/// [`crate::Scorer::step_scores`] and running sum of the same episode, step for step (tested for
+/// every built-in score). It keeps the episode's inputs until [`ScoreDetector::reset`]
+/// (`B * h * A + h * A + window` floats per step); a score without its own `step_score` rescores
+/// the whole episode at every step. The alarm is `cumulative > threshold` (at this step's threshold,
+/// for a time-varying calibration), latched.
+pub struct ScoreDetector<'a> {
+    scorer: crate::Scorer<'a>,
+    shape: ChunkShape,
+    threshold: f64,
+    time_varying: Option<TimeVarying>,
+    episode: crate::RolloutEpisode,
+    episodes: u64,
+    has_window: bool,
+    has_executed: bool,
+    cumulative: f64,
+    first_alarm_step: Option<usize>,
+}
+
+impl std::fmt::Debug for ScoreDetector<'_> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("ScoreDetector")
+            .field("score", &self.scorer.name())
+            .field("shape", &self.shape)
+            .field("threshold", &self.threshold)
+            .field("step", &self.episode.steps())
+            .field("cumulative", &self.cumulative)
+            .finish_non_exhaustive()
+    }
+}
+
+fn shape_error(
+    field: &'static str,
+    value: &dyn std::fmt::Display,
+    reason: impl Into<String>,
+) -> MonitorError {
+    MonitorError::InvalidConfig {
+        field,
+        value: value.to_string(),
+        reason: reason.into(),
+    }
+}
+
+impl<'a> ScoreDetector<'a> {
+    /// A detector with the score, fitted state and threshold of `calibration` (a file of
+    /// `vigil monitor calibrate`, [`crate::Scorer::calibrate`] or [`Calibration::stac`]), built-in
+    /// scores only ([`ScoreDetector::with_registry`] for registered ones). `execution_horizon` is
+    /// needed unless the calibration is a STAC one, which records it (a different one is refused);
+    /// `h` and `A` are read from the first step's batch when the calibration does not record them,
+    /// so [`ScoreDetector::observe`] takes them from `shape` when given.
+    ///
+    /// # Errors
+    /// As [`ScoreDetector::with_registry`].
+    pub fn new(
+        calibration: &Calibration,
+        policy: Option<&'a dyn vigil_core::DiffusionScoring>,
+        shape: Option<ChunkShape>,
+    ) -> Result<Self> {
+        Self::with_registry(&crate::ScoreRegistry::builtin(), calibration, policy, shape)
+    }
+
+    /// [`ScoreDetector::new`] with the scores of `registry`.
+    ///
+    /// # Errors
+    /// [`MonitorError::ConfigMismatch`] when the calibration's config is neither a STAC config nor a
+    /// fitted score; [`MonitorError::UnknownScore`]; [`MonitorError::NeedsPolicy`];
+    /// [`MonitorError::InvalidConfig`] when no shape is given for a calibration that does not record
+    /// one, or a given one contradicts it.
+    pub fn with_registry(
+        registry: &crate::ScoreRegistry,
+        calibration: &Calibration,
+        policy: Option<&'a dyn vigil_core::DiffusionScoring>,
+        shape: Option<ChunkShape>,
+    ) -> Result<Self> {
+        let (scorer, recorded) =
+            if let Ok(stac) = serde_json::from_value::<StacConfig>(calibration.config.clone()) {
+                // `vigil.calibrate` / `Calibration::stac`: the config is the STAC config itself.
+                let config = crate::ScoreConfig {
+                    statistic: Some(stac.statistic),
+                    dims: stac.dims.clone(),
+                    ..crate::ScoreConfig::of(crate::ScoreKind::from_name(stac.statistic.name())?)
+                };
+                (registry.scorer(config, policy)?, Some(stac))
+            } else {
+                let scorer = registry.from_calibration(calibration, policy)?;
+                let recorded = scorer.fitted().stac.clone();
+                (scorer, recorded)
+            };
+        let shape = match (recorded, shape) {
+            (Some(stac), given) => {
+                let recorded = ChunkShape {
+                    horizon: stac.horizon,
+                    execution_horizon: stac.execution_horizon,
+                    action_dim: stac.action_dim,
+                };
+                if let Some(given) = given
+                    && given != recorded
+                {
+                    return Err(shape_error(
+                        "shape",
+                        &format!("{given:?}"),
+                        format!("the calibration was made for {recorded:?}"),
+                    ));
+                }
+                recorded
+            }
+            (None, Some(given)) => given,
+            (None, None) => {
+                return Err(shape_error(
+                    "shape",
+                    &"none",
+                    format!(
+                        "score {} does not record its chunk shape: give h, k and A",
+                        scorer.name()
+                    ),
+                ));
+            }
+        };
+        let mut detector = Self::from_scorer(scorer, shape, calibration.threshold)?;
+        detector.time_varying.clone_from(&calibration.time_varying);
+        Ok(detector)
+    }
+
+    /// A detector for `scorer` (fitted where its score needs it) that alarms when the cumulative score
+    /// exceeds `threshold`.
+    ///
+    /// # Errors
+    /// [`MonitorError::InvalidConfig`] for a NaN threshold or an empty or inconsistent shape
+    /// (`k > h`).
+    pub fn from_scorer(
+        scorer: crate::Scorer<'a>,
+        shape: ChunkShape,
+        threshold: f64,
+    ) -> Result<Self> {
+        if threshold.is_nan() {
+            return Err(shape_error("threshold", &threshold, "must not be NaN"));
+        }
+        if shape.horizon == 0 || shape.action_dim == 0 || shape.execution_horizon == 0 {
+            return Err(shape_error(
+                "shape",
+                &format!("{shape:?}"),
+                "every size at least 1",
+            ));
+        }
+        if shape.execution_horizon > shape.horizon {
+            return Err(shape_error(
+                "shape.execution_horizon",
+                &shape.execution_horizon,
+                format!("at most the horizon {}", shape.horizon),
+            ));
+        }
+        let episode = crate::RolloutEpisode {
+            dataset: "<live>".into(),
+            index: 0,
+            control_period_secs: 0.0,
+            seed: None,
+            variation: String::new(),
+            success: false,
+            horizon: shape.horizon,
+            action_dim: shape.action_dim,
+            batch: 0,
+            window_len: 0,
+            execution_horizon: shape.execution_horizon,
+            env_steps: Vec::new(),
+            obs_windows: Vec::new(),
+            chunks: Vec::new(),
+            samples: Vec::new(),
+            state_dim: 0,
+            states: Vec::new(),
+            coverage: Vec::new(),
+            success_env_step: None,
+            fixed_length: false,
+        };
+        Ok(Self {
+            scorer,
+            shape,
+            threshold,
+            time_varying: None,
+            episode,
+            episodes: 0,
+            has_window: false,
+            has_executed: false,
+            cumulative: 0.0,
+            first_alarm_step: None,
+        })
+    }
+
+    /// The scorer.
+    pub fn scorer(&self) -> &crate::Scorer<'a> {
+        &self.scorer
+    }
+
+    /// The chunk shape.
+    pub fn shape(&self) -> ChunkShape {
+        self.shape
+    }
+
+    /// The alarm threshold (on the margin for a time-varying calibration, as [`StacDetector::threshold`]).
+    pub fn threshold(&self) -> f64 {
+        self.threshold
+    }
+
+    /// The threshold on the cumulative score at inference step `t`.
+    pub fn threshold_at(&self, t: usize) -> f64 {
+        self.time_varying
+            .as_ref()
+            .map_or(self.threshold, |tv| tv.threshold_at(t))
+    }
+
+    /// The cumulative score of the current episode.
+    pub fn cumulative(&self) -> f64 {
+        self.cumulative
+    }
+
+    /// The episode so far, as a recorded episode (what the score sees).
+    pub fn episode(&self) -> &crate::RolloutEpisode {
+        &self.episode
+    }
+
+    /// Scores this inference step.
+    ///
+    /// # Errors
+    /// [`MonitorError::ShapeMismatch`] for a batch, chunk or window of the wrong size (the batch and
+    /// window sizes are fixed by the episode's first step), [`MonitorError::InvalidRollouts`] when
+    /// the score reads an input this step lacks (or that the first step lacked), and the score's own
+    /// errors. The detector's state is then unchanged.
+    pub fn observe(&mut self, input: StepInput<'_>) -> Result<Verdict> {
+        use vigil_data::columns::{ACTION_CHUNK, OBSERVATION_WINDOW};
+        let ChunkShape {
+            horizon: h,
+            execution_horizon: k,
+            action_dim: a,
+        } = self.shape;
+        let t = self.episode.steps();
+        let mismatch = |what: &'static str, shape: Vec<usize>, expected: usize, actual: usize| {
+            MonitorError::ShapeMismatch {
+                what,
+                shape,
+                expected,
+                actual,
+            }
+        };
+        let batch = if t == 0 {
+            input.batch
+        } else {
+            self.episode.batch
+        };
+        if input.batch == 0 || input.batch != batch || input.samples.len() != batch * h * a {
+            return Err(mismatch(
+                "observed batch",
+                vec![input.batch, h, a],
+                batch.max(1) * h * a,
+                input.samples.len(),
+            ));
+        }
+        if let Some(chunk) = input.executed
+            && chunk.len() != h * a
+        {
+            return Err(mismatch("executed chunk", vec![h, a], h * a, chunk.len()));
+        }
+        let (has_window, has_executed) = if t == 0 {
+            (input.obs_window.is_some(), input.executed.is_some())
+        } else {
+            (self.has_window, self.has_executed)
+        };
+        let window_len = if t == 0 {
+            input.obs_window.map_or(0, <[f32]>::len)
+        } else {
+            self.episode.window_len
+        };
+        match input.obs_window {
+            Some(w) if !has_window || w.len() != window_len => {
+                return Err(mismatch(
+                    "observation window",
+                    vec![window_len],
+                    window_len,
+                    w.len(),
+                ));
+            }
+            None if has_window => {
+                return Err(mismatch(
+                    "observation window",
+                    vec![window_len],
+                    window_len,
+                    0,
+                ));
+            }
+            _ => {}
+        }
+        if input.executed.is_none() && has_executed {
+            return Err(mismatch("executed chunk", vec![h, a], h * a, 0));
+        }
+        for column in self.scorer.score().columns() {
+            let missing = match *column {
+                OBSERVATION_WINDOW => !has_window,
+                ACTION_CHUNK => !has_executed,
+                _ => false,
+            };
+            if missing {
+                return Err(MonitorError::InvalidRollouts {
+                    path: self.episode.dataset.clone(),
+                    field: (*column).to_owned(),
+                    reason: format!(
+                        "score {} reads it: pass it at every step",
+                        self.scorer.name()
+                    ),
+                });
+            }
+        }
+        let ep = &mut self.episode;
+        ep.batch = batch;
+        ep.window_len = window_len;
+        ep.env_steps.push(input.env_step.unwrap_or(t * k));
+        ep.samples.extend_from_slice(input.samples);
+        match input.executed {
+            Some(chunk) => ep.chunks.extend_from_slice(chunk),
+            None => ep.chunks.resize(ep.chunks.len() + h * a, 0.0),
+        }
+        if let Some(w) = input.obs_window {
+            ep.obs_windows.extend_from_slice(w);
+        }
+        let score = match self
+            .scorer
+            .score()
+            .step_score(ep, t, &self.scorer.context())
+        {
+            Ok(score) => score,
+            Err(e) => {
+                self.truncate(t);
+                return Err(e);
+            }
+        };
+        if t == 0 {
+            self.has_window = has_window;
+            self.has_executed = has_executed;
+        }
+        self.cumulative += score.unwrap_or(0.0);
+        let margin = self
+            .time_varying
+            .as_ref()
+            .map_or(self.cumulative, |tv| tv.margin(t, self.cumulative));
+        if self.first_alarm_step.is_none() && margin > self.threshold {
+            self.first_alarm_step = Some(t);
+        }
+        Ok(Verdict {
+            step: t,
+            score,
+            cumulative: self.cumulative,
+            alarm: self.first_alarm_step.is_some(),
+            first_alarm_step: self.first_alarm_step,
+        })
+    }
+
+    /// Drops the steps from `t` on (undoing a failed step).
+    fn truncate(&mut self, t: usize) {
+        let ep = &mut self.episode;
+        let (h, a) = (ep.horizon, ep.action_dim);
+        ep.env_steps.truncate(t);
+        ep.samples.truncate(t * ep.batch * h * a);
+        ep.chunks.truncate(t * h * a);
+        ep.obs_windows.truncate(t * ep.window_len);
+        if t == 0 {
+            ep.batch = 0;
+            ep.window_len = 0;
+        }
+    }
+
+    /// Starts a new episode, with the reset seed the model-based scores seed their noise from (as a
+    /// recorded episode's `seed`; `None`: the episode counter).
+    pub fn reset(&mut self, seed: Option<u64>) {
+        self.episodes += 1;
+        self.truncate(0);
+        self.episode.index = usize::try_from(self.episodes).unwrap_or(usize::MAX);
+        self.episode.seed = seed;
+        self.has_window = false;
+        self.has_executed = false;
+        self.cumulative = 0.0;
+        self.first_alarm_step = None;
+    }
+}
+
 /// The cumulative score per inference step from an episode's per-step distances: `distances[i]` is the
 /// distance computed at inference step `i + 1`, and the result has `distances.len() + 1` entries, with
 /// `0.0` at step 0 (no score) and `sum(distances[..t])` at step `t`, as [`Verdict::cumulative`].

@@ -17,7 +17,9 @@
 //! - [`sweep`] re-derives calibrations at cut-offs `T` (only the first `T` inference steps count) and
 //!   evaluates them: detection metrics against `T`, with episode length taken out.
 //! - [`StacDetector`] is the push-model runtime detector: [`StacDetector::observe`] takes each step's batch
-//!   and returns a [`Verdict`] (score, running sum, latched alarm). [`cumulative_scores`] and
+//!   and returns a [`Verdict`] (score, running sum, latched alarm). [`ScoreDetector`] does the same for
+//!   any score of the registry from a [`StepInput`] (samples, executed chunk, observation window),
+//!   step for step equal to the offline [`Scorer`]. [`cumulative_scores`] and
 //!   [`first_exceedance`] are the offline equivalents.
 //! - [`evaluate`] computes [`Metrics`] (TP/TN/FP/FN, rates, balanced accuracy, F1, AUROC, detection
 //!   times) over labelled episodes ([`EpisodeScores`]); [`roc_curve`] gives the curve to plot.
@@ -96,7 +98,10 @@ pub use calibration::{
     Calibration, CalibrationOptions, QuantileRule, SplitCheck, conformal_rank, split_check,
     threshold,
 };
-pub use detector::{StacDetector, Verdict, cumulative_scores, first_exceedance};
+pub use detector::{
+    ChunkShape, ScoreDetector, StacDetector, StepInput, Verdict, cumulative_scores,
+    first_exceedance,
+};
 pub use error::{MonitorError, Result};
 pub use metrics::{EpisodeScores, Metrics, auroc, evaluate, roc_curve};
 pub use rollouts::{RolloutEpisode, read_rollouts};

@@ -330,3 +330,219 @@ fn reading_rollouts_without_samples_names_the_column() {
         "{err}"
     );
 }
+
+/// [`Fake`] whose losses also depend on the noise seed, so that a streamed step must be seeded as the
+/// recorded one.
+struct Seeded;
+
+impl DiffusionScoring for Seeded {
+    fn horizon(&self) -> usize {
+        H
+    }
+    fn action_dim(&self) -> usize {
+        A
+    }
+    fn ddpm_loss(
+        &self,
+        obs_window: &[f32],
+        chunks: &ChunkBatch,
+        draws: usize,
+        seed: u64,
+    ) -> Result<Vec<f32>, BoxError> {
+        let base = Fake.ddpm_loss(obs_window, chunks, draws, seed)?;
+        Ok(base.iter().map(|v| v + (seed % 97) as f32).collect())
+    }
+    fn reconstruction_error(
+        &self,
+        obs_window: &[f32],
+        chunks: &ChunkBatch,
+        depth: usize,
+        seed: u64,
+    ) -> Result<Vec<f32>, BoxError> {
+        let base = Fake.reconstruction_error(obs_window, chunks, depth, seed)?;
+        Ok(base.iter().map(|v| v + (seed % 89) as f32).collect())
+    }
+    fn observation_embedding(&self, obs_window: &[f32]) -> Result<Vec<f32>, BoxError> {
+        Fake.observation_embedding(obs_window)
+    }
+}
+
+fn noisy(t: usize, b: usize, i: usize, d: usize) -> f32 {
+    smooth(t, b, i, d) + ((t * 7 + b * 3 + i * 5 + d) % 11) as f32 * 0.05
+}
+
+#[test]
+fn the_streaming_detector_gives_the_offline_scores_of_every_builtin_score() {
+    use vigil_monitor::{ChunkShape, ScoreDetector, StepInput, running_sum};
+    let calibration_episodes: Vec<RolloutEpisode> = (0..6)
+        .map(|e| {
+            episode(5 + e % 3, true, move |t, b, i, d| {
+                noisy(t, b, i, d) + 0.03 * (e * (i + 1)) as f32
+            })
+        })
+        .collect();
+    let refs: Vec<&RolloutEpisode> = calibration_episodes.iter().collect();
+    let test = episode(7, false, |t, b, i, d| {
+        noisy(t, b, i, d) * (1.0 + 0.1 * t as f32)
+    });
+    let shape = ChunkShape {
+        horizon: H,
+        execution_horizon: K,
+        action_dim: A,
+    };
+    for kind in ScoreKind::ALL {
+        let calibration = Scorer::new(ScoreConfig::of(kind), Some(&Seeded))
+            .unwrap()
+            .calibrate(&refs, 0.2, QuantileRule::Conformal)
+            .unwrap();
+        let offline = Scorer::from_calibration(&calibration, Some(&Seeded)).unwrap();
+        let want = offline.step_scores(&test).unwrap();
+        let want_cumulative = running_sum(&want);
+        let mut detector = ScoreDetector::new(&calibration, Some(&Seeded), Some(shape)).unwrap();
+        detector.reset(test.seed);
+        let mut first_alarm = None;
+        for t in 0..test.steps() {
+            let verdict = detector
+                .observe(StepInput {
+                    samples: test.samples(t),
+                    batch: B,
+                    executed: Some(test.chunk(t)),
+                    obs_window: Some(test.window(t)),
+                    env_step: Some(test.env_steps[t]),
+                })
+                .unwrap();
+            assert_eq!(verdict.step, t);
+            match (verdict.score, want[t]) {
+                (None, None) => {}
+                (Some(got), Some(w)) if kind == ScoreKind::Rnd => {
+                    // One row through the networks instead of T: the kernels may sum in another order.
+                    assert!(
+                        (got - w).abs() <= 1e-6 * w.abs().max(1.0),
+                        "{kind} step {t}: {got} vs {w}"
+                    );
+                }
+                (got, w) => assert_eq!(got, w, "{kind} step {t}"),
+            }
+            assert!(
+                (verdict.cumulative - want_cumulative[t]).abs()
+                    <= 1e-9 * want_cumulative[t].abs().max(1.0),
+                "{kind} step {t}"
+            );
+            if first_alarm.is_none() && want_cumulative[t] > calibration.threshold {
+                first_alarm = Some(t);
+            }
+            assert_eq!(verdict.first_alarm_step, first_alarm, "{kind} step {t}");
+        }
+        // A second episode after a reset scores from scratch.
+        detector.reset(test.seed);
+        let again = detector
+            .observe(StepInput {
+                samples: test.samples(0),
+                batch: B,
+                executed: Some(test.chunk(0)),
+                obs_window: Some(test.window(0)),
+                env_step: None,
+            })
+            .unwrap();
+        assert_eq!(
+            (again.step, again.first_alarm_step.is_some()),
+            (0, first_alarm == Some(0))
+        );
+    }
+}
+
+#[test]
+fn the_streaming_detector_names_missing_inputs_and_bad_shapes_and_keeps_its_state() {
+    use vigil_monitor::{ChunkShape, MonitorError, ScoreDetector, StepInput};
+    let ep = episode(4, true, noisy);
+    let refs = vec![&ep; 5];
+    let shape = ChunkShape {
+        horizon: H,
+        execution_horizon: K,
+        action_dim: A,
+    };
+    let calibration = Scorer::new(ScoreConfig::of(ScoreKind::TemporalMin), None)
+        .unwrap()
+        .calibrate(&refs, 0.2, QuantileRule::Conformal)
+        .unwrap();
+    // temporal-min does not record its shape.
+    let err = ScoreDetector::new(&calibration, None, None).unwrap_err();
+    assert!(err.to_string().contains("give h, k and A"), "{err}");
+    let mut detector = ScoreDetector::new(&calibration, None, Some(shape)).unwrap();
+    let err = detector
+        .observe(StepInput::samples(ep.samples(0), B))
+        .unwrap_err();
+    assert!(
+        matches!(&err, MonitorError::InvalidRollouts { field, .. } if field == "action.chunk"),
+        "{err}"
+    );
+    let step = |t: usize| StepInput {
+        executed: Some(ep.chunk(t)),
+        ..StepInput::samples(ep.samples(t), B)
+    };
+    detector.observe(step(0)).unwrap();
+    // The batch is fixed by the first step; a short chunk is refused; neither counts as a step.
+    let err = detector
+        .observe(StepInput {
+            batch: B - 1,
+            samples: &ep.samples(1)[..(B - 1) * H * A],
+            ..step(1)
+        })
+        .unwrap_err();
+    assert!(
+        matches!(
+            err,
+            MonitorError::ShapeMismatch {
+                what: "observed batch",
+                ..
+            }
+        ),
+        "{err}"
+    );
+    let err = detector
+        .observe(StepInput {
+            executed: Some(&ep.chunk(1)[..3]),
+            ..step(1)
+        })
+        .unwrap_err();
+    assert!(
+        matches!(
+            err,
+            MonitorError::ShapeMismatch {
+                what: "executed chunk",
+                ..
+            }
+        ),
+        "{err}"
+    );
+    let v = detector.observe(step(1)).unwrap();
+    assert_eq!(v.step, 1);
+    let offline = Scorer::from_calibration(&calibration, None)
+        .unwrap()
+        .step_scores(&ep)
+        .unwrap();
+    assert_eq!(v.score, offline[1]);
+    // A STAC calibration records its shape, and a contradicting one is refused.
+    let stac = Scorer::new(ScoreConfig::of(ScoreKind::StacMmd), None)
+        .unwrap()
+        .calibrate(&refs, 0.2, QuantileRule::Conformal)
+        .unwrap();
+    assert_eq!(
+        ScoreDetector::new(&stac, None, None).unwrap().shape(),
+        shape
+    );
+    let other = ChunkShape {
+        execution_horizon: 1,
+        ..shape
+    };
+    assert!(ScoreDetector::new(&stac, None, Some(other)).is_err());
+    // A model-based score needs the policy.
+    let ddpm = Scorer::new(ScoreConfig::of(ScoreKind::DdpmLoss), Some(&Fake))
+        .unwrap()
+        .calibrate(&refs, 0.2, QuantileRule::Conformal)
+        .unwrap();
+    assert!(matches!(
+        ScoreDetector::new(&ddpm, None, Some(shape)).unwrap_err(),
+        MonitorError::NeedsPolicy { .. }
+    ));
+}

@@ -100,3 +100,18 @@ pub fn env(e: &vigil_envs::EnvError) -> PyErr {
         library(e)
     }
 }
+
+/// A [`vigil_models::ModelError`] as a Python exception.
+pub fn models(e: &vigil_models::ModelError) -> PyErr {
+    library(e)
+}
+
+/// An I/O error on `path` as `OSError` (`FileNotFoundError` when it is missing), naming the file.
+pub fn io(path: &std::path::Path, e: &std::io::Error) -> PyErr {
+    let message = format!("{}: {e}", path.display());
+    if e.kind() == std::io::ErrorKind::NotFound {
+        PyFileNotFoundError::new_err(message)
+    } else {
+        PyOSError::new_err(message)
+    }
+}

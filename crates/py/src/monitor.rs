@@ -27,7 +27,7 @@ fn rule_name(rule: QuantileRule) -> &'static str {
     }
 }
 
-fn parse_rule(rule: &str) -> Result<QuantileRule, BindingError> {
+pub(crate) fn parse_rule(rule: &str) -> Result<QuantileRule, BindingError> {
     match rule {
         "conformal" => Ok(QuantileRule::Conformal),
         "plain" => Ok(QuantileRule::Plain),
@@ -197,6 +197,13 @@ fn stac_config(
     };
     config.validate().map_err(|e| error::monitor(&e))?;
     Ok(config)
+}
+
+impl PyStacDetector {
+    /// The Rust detector.
+    pub(crate) fn detector(&self) -> &StacDetector {
+        &self.inner
+    }
 }
 
 #[pymethods]

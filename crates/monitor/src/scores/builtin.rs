@@ -59,6 +59,25 @@ impl StepScore for Stac {
         Ok(out)
     }
 
+    fn step_score(
+        &self,
+        ep: &RolloutEpisode,
+        t: usize,
+        ctx: &ScoreContext<'_>,
+    ) -> Result<Option<f64>> {
+        if t == 0 {
+            return Ok(None);
+        }
+        let nb = ctx.batch(ep);
+        let mut scorer = StacScorer::new(ctx.config().stac_config(ep)?)?;
+        Ok(Some(scorer.distance(
+            ctx.samples(ep, t - 1),
+            nb,
+            ctx.samples(ep, t),
+            nb,
+        )?))
+    }
+
     /// Resolves the STAC config from the first calibration episode's shapes: the streaming detector
     /// runs from it.
     fn fit(
@@ -87,29 +106,42 @@ impl StepScore for OutputVariance {
     }
 
     fn step_scores(&self, ep: &RolloutEpisode, ctx: &ScoreContext<'_>) -> Result<Vec<Option<f64>>> {
-        let (h, a) = (ep.horizon, ep.action_dim);
         let dims = ctx.dims(ep);
+        Ok((0..ep.steps())
+            .map(|t| Some(Self::value(ep, t, ctx, &dims)))
+            .collect())
+    }
+
+    fn step_score(
+        &self,
+        ep: &RolloutEpisode,
+        t: usize,
+        ctx: &ScoreContext<'_>,
+    ) -> Result<Option<f64>> {
+        Ok(Some(Self::value(ep, t, ctx, &ctx.dims(ep))))
+    }
+}
+
+impl OutputVariance {
+    fn value(ep: &RolloutEpisode, t: usize, ctx: &ScoreContext<'_>, dims: &[usize]) -> f64 {
+        let (h, a) = (ep.horizon, ep.action_dim);
         let nb = ctx.batch(ep);
         let n = nb as f64;
-        let mut out = vec![None; ep.steps()];
-        for (t, slot) in out.iter_mut().enumerate() {
-            let s = ctx.samples(ep, t);
-            let mut total = 0.0;
-            for i in 0..h {
-                for &d in &dims {
-                    let (mut sum, mut sq) = (0.0, 0.0);
-                    for b in 0..nb {
-                        let v = f64::from(s[(b * h + i) * a + d]);
-                        sum += v;
-                        sq += v * v;
-                    }
-                    let mean = sum / n;
-                    total += (sq / n - mean * mean).max(0.0);
+        let s = ctx.samples(ep, t);
+        let mut total = 0.0;
+        for i in 0..h {
+            for &d in dims {
+                let (mut sum, mut sq) = (0.0, 0.0);
+                for b in 0..nb {
+                    let v = f64::from(s[(b * h + i) * a + d]);
+                    sum += v;
+                    sq += v * v;
                 }
+                let mean = sum / n;
+                total += (sq / n - mean * mean).max(0.0);
             }
-            *slot = Some(total / (h * dims.len()) as f64);
         }
-        Ok(out)
+        total / (h * dims.len()) as f64
     }
 }
 
@@ -130,28 +162,43 @@ impl StepScore for TemporalMin {
     }
 
     fn step_scores(&self, ep: &RolloutEpisode, ctx: &ScoreContext<'_>) -> Result<Vec<Option<f64>>> {
-        let (h, a, k) = (ep.horizon, ep.action_dim, ep.execution_horizon);
         let dims = ctx.dims(ep);
-        let nb = ctx.batch(ep);
-        let mut out = vec![None; ep.steps()];
-        for t in 1..ep.steps() {
-            let prev = ep.chunk(t - 1);
-            let s = ctx.samples(ep, t);
-            let mut best = f64::INFINITY;
-            for b in 0..nb {
-                let mut sq = 0.0;
-                for i in 0..h - k {
-                    for &d in &dims {
-                        let diff =
-                            f64::from(prev[(k + i) * a + d]) - f64::from(s[(b * h + i) * a + d]);
-                        sq += diff * diff;
-                    }
-                }
-                best = best.min(sq);
-            }
-            out[t] = Some(best.sqrt());
+        Ok((0..ep.steps())
+            .map(|t| Self::value(ep, t, ctx, &dims))
+            .collect())
+    }
+
+    fn step_score(
+        &self,
+        ep: &RolloutEpisode,
+        t: usize,
+        ctx: &ScoreContext<'_>,
+    ) -> Result<Option<f64>> {
+        Ok(Self::value(ep, t, ctx, &ctx.dims(ep)))
+    }
+}
+
+impl TemporalMin {
+    fn value(ep: &RolloutEpisode, t: usize, ctx: &ScoreContext<'_>, dims: &[usize]) -> Option<f64> {
+        if t == 0 {
+            return None;
         }
-        Ok(out)
+        let (h, a, k) = (ep.horizon, ep.action_dim, ep.execution_horizon);
+        let nb = ctx.batch(ep);
+        let prev = ep.chunk(t - 1);
+        let s = ctx.samples(ep, t);
+        let mut best = f64::INFINITY;
+        for b in 0..nb {
+            let mut sq = 0.0;
+            for i in 0..h - k {
+                for &d in dims {
+                    let diff = f64::from(prev[(k + i) * a + d]) - f64::from(s[(b * h + i) * a + d]);
+                    sq += diff * diff;
+                }
+            }
+            best = best.min(sq);
+        }
+        Some(best.sqrt())
     }
 }
 
@@ -194,57 +241,70 @@ impl StepScore for ModelScore {
     }
 
     fn step_scores(&self, ep: &RolloutEpisode, ctx: &ScoreContext<'_>) -> Result<Vec<Option<f64>>> {
+        (0..ep.steps()).map(|t| self.value(ep, t, ctx)).collect()
+    }
+
+    fn step_score(
+        &self,
+        ep: &RolloutEpisode,
+        t: usize,
+        ctx: &ScoreContext<'_>,
+    ) -> Result<Option<f64>> {
+        self.value(ep, t, ctx)
+    }
+}
+
+impl ModelScore {
+    fn value(&self, ep: &RolloutEpisode, t: usize, ctx: &ScoreContext<'_>) -> Result<Option<f64>> {
         let cfg = ctx.config();
         let policy = ctx.policy()?;
         let (h, a, k) = (ep.horizon, ep.action_dim, ep.execution_horizon);
         let temporal = self.temporal();
+        if temporal && t == 0 {
+            return Ok(None);
+        }
         let s_count = cfg.model_samples.clamp(1, ctx.batch(ep));
         let per = h * a;
         let episode_seed = derive_seed(cfg.seed, ep.seed.unwrap_or(ep.index as u64));
-        let mut out = vec![None; ep.steps()];
-        for t in usize::from(temporal)..ep.steps() {
-            let s = &ep.samples(t)[..s_count * per];
-            let (chunks, window) = if temporal {
-                let prev = ep.chunk(t - 1);
-                let mut joined = Vec::with_capacity(s_count * per);
-                for b in 0..s_count {
-                    joined.extend_from_slice(&prev[..k * a]);
-                    joined.extend_from_slice(&s[b * per..b * per + (h - k) * a]);
-                }
-                (joined, ep.window(t - 1))
-            } else {
-                (s.to_vec(), ep.window(t))
-            };
-            let batch = ChunkBatch::new(chunks, s_count, h, a).map_err(|e| {
-                MonitorError::ShapeMismatch {
-                    what: "model-score chunks",
-                    shape: vec![s_count, h, a],
-                    expected: s_count * per,
-                    actual: match e {
-                        vigil_core::Error::ShapeMismatch { actual, .. } => actual,
-                        _ => 0,
-                    },
-                }
+        let s = &ep.samples(t)[..s_count * per];
+        let (chunks, window) = if temporal {
+            let prev = ep.chunk(t - 1);
+            let mut joined = Vec::with_capacity(s_count * per);
+            for b in 0..s_count {
+                joined.extend_from_slice(&prev[..k * a]);
+                joined.extend_from_slice(&s[b * per..b * per + (h - k) * a]);
+            }
+            (joined, ep.window(t - 1))
+        } else {
+            (s.to_vec(), ep.window(t))
+        };
+        let batch =
+            ChunkBatch::new(chunks, s_count, h, a).map_err(|e| MonitorError::ShapeMismatch {
+                what: "model-score chunks",
+                shape: vec![s_count, h, a],
+                expected: s_count * per,
+                actual: match e {
+                    vigil_core::Error::ShapeMismatch { actual, .. } => actual,
+                    _ => 0,
+                },
             })?;
-            let seed = derive_seed(episode_seed, t as u64);
-            let value = if matches!(self.0, ScoreKind::DdpmLoss | ScoreKind::TemporalDdpmLoss) {
-                let losses = policy
-                    .ddpm_loss(window, &batch, cfg.ddpm_draws.max(1), seed)
+        let seed = derive_seed(episode_seed, t as u64);
+        let value = if matches!(self.0, ScoreKind::DdpmLoss | ScoreKind::TemporalDdpmLoss) {
+            let losses = policy
+                .ddpm_loss(window, &batch, cfg.ddpm_draws.max(1), seed)
+                .map_err(|e| ctx.model_error(ep, t, e))?;
+            mean_f32(&losses)
+        } else {
+            let mut sum = 0.0;
+            for (i, &depth) in cfg.recon_depths.iter().enumerate() {
+                let errors = policy
+                    .reconstruction_error(window, &batch, depth, derive_seed(seed, i as u64))
                     .map_err(|e| ctx.model_error(ep, t, e))?;
-                mean_f32(&losses)
-            } else {
-                let mut sum = 0.0;
-                for (i, &depth) in cfg.recon_depths.iter().enumerate() {
-                    let errors = policy
-                        .reconstruction_error(window, &batch, depth, derive_seed(seed, i as u64))
-                        .map_err(|e| ctx.model_error(ep, t, e))?;
-                    sum += mean_f32(&errors);
-                }
-                sum / cfg.recon_depths.len().max(1) as f64
-            };
-            out[t] = Some(value);
-        }
-        Ok(out)
+                sum += mean_f32(&errors);
+            }
+            sum / cfg.recon_depths.len().max(1) as f64
+        };
+        Ok(Some(value))
     }
 }
 
@@ -294,6 +354,23 @@ impl StepScore for EmbeddingMahalanobis {
             .collect())
     }
 
+    fn step_score(
+        &self,
+        ep: &RolloutEpisode,
+        t: usize,
+        ctx: &ScoreContext<'_>,
+    ) -> Result<Option<f64>> {
+        let g = ctx.fitted().gaussian.as_ref().ok_or(MonitorError::Empty {
+            what: "embedding Gaussian (calibrate first)",
+        })?;
+        let e = ctx
+            .policy()?
+            .observation_embedding(ep.window(t))
+            .map_err(|source| ctx.model_error(ep, t, source))?;
+        let e: Vec<f64> = e.iter().map(|v| f64::from(*v)).collect();
+        Ok(Some(g.distance(&e)))
+    }
+
     /// Fits the Gaussian on every step of `episodes`.
     fn fit(
         &self,
@@ -337,6 +414,15 @@ impl StepScore for ElapsedTime {
         _ctx: &ScoreContext<'_>,
     ) -> Result<Vec<Option<f64>>> {
         Ok(vec![Some(1.0); ep.steps()])
+    }
+
+    fn step_score(
+        &self,
+        _ep: &RolloutEpisode,
+        _t: usize,
+        _ctx: &ScoreContext<'_>,
+    ) -> Result<Option<f64>> {
+        Ok(Some(1.0))
     }
 }
 

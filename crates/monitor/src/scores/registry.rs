@@ -182,6 +182,23 @@ pub trait StepScore: Send + Sync {
     /// Whatever the score's computation fails with.
     fn step_scores(&self, ep: &RolloutEpisode, ctx: &ScoreContext<'_>) -> Result<Vec<Option<f64>>>;
 
+    /// The value at inference step `t` of `ep` alone, equal to entry `t` of
+    /// [`StepScore::step_scores`]: what the streaming [`crate::ScoreDetector`] asks at each step, with
+    /// `ep` holding the episode's steps so far. The default scores every step and keeps entry `t`
+    /// (correct for any score, quadratic over a streamed episode); the built-in scores compute step `t`
+    /// only.
+    ///
+    /// # Errors
+    /// As [`StepScore::step_scores`].
+    fn step_score(
+        &self,
+        ep: &RolloutEpisode,
+        t: usize,
+        ctx: &ScoreContext<'_>,
+    ) -> Result<Option<f64>> {
+        Ok(self.step_scores(ep, ctx)?.get(t).copied().flatten())
+    }
+
     /// Whether every value is `>= 0` (default true), so that the final cumulative score is its maximum.
     fn nonnegative(&self) -> bool {
         true

@@ -82,22 +82,25 @@ fn nn_error(what: &str, e: &vigil_nn::NnError) -> MonitorError {
     }
 }
 
-/// `[T, window_len + h * A]`: each step's window and executed chunk, checked to have `d` features
+/// `[steps, window_len + h * A]`: each step's window and executed chunk, checked to have `d` features
 /// per step (`source` says where `d` came from: "<source> <d>" ends the error).
-fn inputs(ep: &RolloutEpisode, d: usize, source: &str) -> Result<Vec<f32>> {
-    let mut x = Vec::with_capacity(ep.steps() * (ep.window_len + ep.horizon * ep.action_dim));
-    for t in 0..ep.steps() {
+fn inputs(
+    ep: &RolloutEpisode,
+    steps: std::ops::Range<usize>,
+    d: usize,
+    source: &str,
+) -> Result<Vec<f32>> {
+    let n = steps.len();
+    let mut x = Vec::with_capacity(n * (ep.window_len + ep.horizon * ep.action_dim));
+    for t in steps {
         x.extend_from_slice(ep.window(t));
         x.extend_from_slice(ep.chunk(t));
     }
-    if x.len() != ep.steps() * d {
+    if x.len() != n * d {
         return Err(MonitorError::InvalidRollouts {
             path: ep.dataset.clone(),
             field: format!("episode {}: observation window + action chunk", ep.index),
-            reason: format!(
-                "{} features per step, {source} {d}",
-                x.len() / ep.steps().max(1)
-            ),
+            reason: format!("{} features per step, {source} {d}", x.len() / n.max(1)),
         });
     }
     Ok(x)
@@ -112,6 +115,44 @@ impl Rnd {
             expected: "RndState",
             source,
         })
+    }
+
+    /// The scores of `steps` of `ep`, one forward pass over them.
+    fn values(
+        ep: &RolloutEpisode,
+        steps: std::ops::Range<usize>,
+        ctx: &ScoreContext<'_>,
+    ) -> Result<Vec<Option<f64>>> {
+        let state = Self::state(ctx.fitted())?;
+        let d = state.input_dim;
+        let mut x = inputs(ep, steps.clone(), d, "the rnd calibration was fitted on")?;
+        StandardNormalizer {
+            mean: state.mean.clone(),
+            std: state.std.clone(),
+        }
+        .normalize(&mut x);
+        let target = Mlp::new(config(d), state.target_seed).map_err(|e| nn_error("target", &e))?;
+        let mut predictor = Mlp::new(config(d), 0).map_err(|e| nn_error("predictor", &e))?;
+        predictor
+            .params_mut()
+            .set_flat(&state.predictor)
+            .map_err(|e| nn_error("predictor weights", &e))?;
+        let n = steps.len();
+        let f = target.forward(&x, n).map_err(|e| nn_error("target", &e))?;
+        let g = predictor
+            .forward(&x, n)
+            .map_err(|e| nn_error("predictor", &e))?;
+        Ok(f.chunks_exact(RND_OUTPUT)
+            .zip(g.chunks_exact(RND_OUTPUT))
+            .map(|(a, b)| {
+                let sq: f64 = a
+                    .iter()
+                    .zip(b)
+                    .map(|(u, v)| f64::from(u - v) * f64::from(u - v))
+                    .sum();
+                Some(sq / RND_OUTPUT as f64)
+            })
+            .collect())
     }
 }
 
@@ -129,36 +170,16 @@ impl StepScore for Rnd {
     }
 
     fn step_scores(&self, ep: &RolloutEpisode, ctx: &ScoreContext<'_>) -> Result<Vec<Option<f64>>> {
-        let state = Self::state(ctx.fitted())?;
-        let d = state.input_dim;
-        let mut x = inputs(ep, d, "the rnd calibration was fitted on")?;
-        StandardNormalizer {
-            mean: state.mean.clone(),
-            std: state.std.clone(),
-        }
-        .normalize(&mut x);
-        let target = Mlp::new(config(d), state.target_seed).map_err(|e| nn_error("target", &e))?;
-        let mut predictor = Mlp::new(config(d), 0).map_err(|e| nn_error("predictor", &e))?;
-        predictor
-            .params_mut()
-            .set_flat(&state.predictor)
-            .map_err(|e| nn_error("predictor weights", &e))?;
-        let n = ep.steps();
-        let f = target.forward(&x, n).map_err(|e| nn_error("target", &e))?;
-        let g = predictor
-            .forward(&x, n)
-            .map_err(|e| nn_error("predictor", &e))?;
-        Ok(f.chunks_exact(RND_OUTPUT)
-            .zip(g.chunks_exact(RND_OUTPUT))
-            .map(|(a, b)| {
-                let sq: f64 = a
-                    .iter()
-                    .zip(b)
-                    .map(|(u, v)| f64::from(u - v) * f64::from(u - v))
-                    .sum();
-                Some(sq / RND_OUTPUT as f64)
-            })
-            .collect())
+        Self::values(ep, 0..ep.steps(), ctx)
+    }
+
+    fn step_score(
+        &self,
+        ep: &RolloutEpisode,
+        t: usize,
+        ctx: &ScoreContext<'_>,
+    ) -> Result<Option<f64>> {
+        Ok(Self::values(ep, t..t + 1, ctx)?.pop().flatten())
     }
 
     /// Standardises the calibration steps and trains the predictor on them (seeded by the config's
@@ -177,7 +198,12 @@ impl StepScore for Rnd {
         let d = first.window_len + first.horizon * first.action_dim;
         let mut x = Vec::new();
         for ep in episodes {
-            x.extend(inputs(ep, d, "the first calibration episode has")?);
+            x.extend(inputs(
+                ep,
+                0..ep.steps(),
+                d,
+                "the first calibration episode has",
+            )?);
         }
         let n = x.len() / d;
         if n == 0 {

@@ -5,6 +5,13 @@
   (``score, cumulative, alarm = verdict``). ``reset()`` between episodes.
 - :func:`calibrate` makes a :class:`Calibration` (a conformal threshold) from successful episodes,
   each a list of per-step batches; :meth:`Calibration.load` reads the JSON of ``vigil monitor calibrate``.
+- The other policy-free scores (``output-variance``, ``temporal-min``, ``rnd``, ``elapsed-time``, and
+  STAC again): :class:`Episode` (an episode's samples, executed chunks and observation windows, or
+  :func:`read_rollouts` of a recorded dataset), :class:`Scorer` (per-step and cumulative scores,
+  ``calibrate``) and :class:`Detector` (any of them streaming, equal step for step to the Scorer).
+- :class:`VlmMonitor` is the VLM task-progress monitor over the CLI's backends (OpenAI-compatible or
+  Anthropic; the key from ``VIGIL_VLM_API_KEY`` / ``OPENAI_API_KEY`` / ``ANTHROPIC_API_KEY``), and
+  :class:`Sentinel` runs STAC OR the VLM in one loop (:class:`JointCalibration` for the joint threshold).
 - :mod:`vigil.envs` holds PushT as a gymnasium env, registered as ``vigil/PushT-v0`` when gymnasium is
   installed (``import vigil`` is enough, as ``import gym_pusht`` is for gym-pusht).
 - :mod:`vigil.data` opens vigil / LeRobot datasets (v2.1 and v3.0 layouts) as numpy arrays and as a
@@ -19,9 +26,39 @@ from __future__ import annotations
 import importlib
 from typing import Any
 
-from ._vigil import Calibration, StacDetector, Verdict, __version__, calibrate
+from ._vigil import (
+    Calibration,
+    Detector,
+    Episode,
+    JointCalibration,
+    Scorer,
+    Sentinel,
+    SentinelVerdict,
+    StacDetector,
+    Verdict,
+    VlmMonitor,
+    __version__,
+    calibrate,
+    read_rollouts,
+)
 
-__all__ = ["Calibration", "StacDetector", "Verdict", "__version__", "calibrate", "data", "envs"]
+__all__ = [
+    "Calibration",
+    "Detector",
+    "Episode",
+    "JointCalibration",
+    "Scorer",
+    "Sentinel",
+    "SentinelVerdict",
+    "StacDetector",
+    "Verdict",
+    "VlmMonitor",
+    "__version__",
+    "calibrate",
+    "data",
+    "envs",
+    "read_rollouts",
+]
 
 
 def _register_gymnasium_envs() -> None:
