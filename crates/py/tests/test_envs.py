@@ -15,7 +15,7 @@ from gymnasium.utils.env_checker import check_env
 
 import vigil  # noqa: F401  (registers vigil/PushT-v0)
 from vigil._vigil import PushTBatch
-from vigil.envs import PushT, PushTVectorEnv, draw_reset_state
+from vigil.envs import PushT, PushTVectorEnv, draw_reset_state, environment_state
 
 
 def gym_pusht_resets(repo: Path) -> list[dict]:
@@ -23,7 +23,9 @@ def gym_pusht_resets(repo: Path) -> list[dict]:
     return json.loads(path.read_text())["resets"]
 
 
-@pytest.mark.parametrize("obs_type", ["state", "keypoints", "pixels", "pixels_agent_pos"])
+@pytest.mark.parametrize(
+    "obs_type", ["state", "environment_state_agent_pos", "keypoints", "pixels", "pixels_agent_pos"]
+)
 def test_check_env_passes(obs_type: str) -> None:
     env = gym.make("vigil/PushT-v0", obs_type=obs_type).unwrapped  # with its spec
     assert isinstance(env, PushT)
@@ -78,6 +80,29 @@ def test_resets_match_gym_pusht_seed_for_seed(repo: Path) -> None:
         assert diff[:4].max() < 1.0 and diff[4] < 0.02, (seed, obs, want)
         close += bool(diff[:4].max() < 1e-3 and diff[4] < 1e-5)
     assert close >= 0.8 * len(resets)
+
+
+def test_environment_state_is_gym_pusht_s(repo: Path) -> None:
+    resets = gym_pusht_resets(repo)
+    # The vertices as gym-pusht lists them, from gym-pusht's own state: the formula, to rounding.
+    for r in resets:
+        got = environment_state(np.array(r["obs_after_reset"]))
+        np.testing.assert_allclose(got, r["environment_state_after_reset"], rtol=0, atol=1e-9)
+    # From our env after the same reset, as close as the state itself is (the engines differ where a
+    # draw overlaps; test_resets_match_gym_pusht_seed_for_seed): within 1e-2 px for 80 % of seeds.
+    env = PushT(obs_type="environment_state_agent_pos")
+    vec = PushTVectorEnv(num_envs=2, obs_type="environment_state_agent_pos")
+    close = 0
+    for r in resets:
+        obs, _ = env.reset(seed=r["seed"])
+        assert obs["environment_state"].dtype == np.float64 and obs["environment_state"].shape == (16,)
+        np.testing.assert_array_equal(obs["agent_pos"], r["obs_after_reset"][:2])
+        close += bool(np.abs(obs["environment_state"] - r["environment_state_after_reset"]).max() < 1e-2)
+    assert close >= 0.8 * len(resets)
+    obs, _ = vec.reset(seed=resets[0]["seed"])
+    assert obs["environment_state"].shape == (2, 16) and obs["agent_pos"].shape == (2, 2)
+    first, _ = env.reset(seed=resets[0]["seed"])
+    np.testing.assert_array_equal(obs["environment_state"][0], first["environment_state"])
 
 
 def test_unseeded_reset_continues_the_seeded_stream() -> None:

@@ -20,10 +20,12 @@ gym-pusht does (the block's position set before its angle).
 Differences from gym-pusht (docs/python.md lists them): the physics is rapier2d (coverage after a
 reset matches to ~1e-7, trajectories are close but not bit-identical to pymunk's); the images are
 vigil's renderer (same layout and colours in spirit, not pygame's pixels); ``obs_type`` is one of
-``state``, ``pixels``, ``pixels_agent_pos`` and vigil's ``keypoints`` (diffusion_policy's 9 block
-keypoints then the agent, 20 values: what ``models/pusht-dp`` observes); gym-pusht's
-``environment_state`` is not offered; there is no
-``human`` render mode, no ``block_cog`` / ``damping`` arguments, and ``info`` has no ``n_contacts``.
+``state``, ``environment_state_agent_pos`` (gym-pusht's: the T's 8 polygon vertices in world pixels,
+in gym-pusht's order, and the agent), ``pixels``, ``pixels_agent_pos`` and vigil's ``keypoints``
+(diffusion_policy's 9 block keypoints then the agent, 20 values: what ``models/pusht-dp`` observes);
+there is no ``human`` render mode (no window on a headless robot computer: ``rgb_array`` frames go to
+any viewer), no ``block_cog`` / ``damping`` arguments (vigil's variations change the physics
+instead), and ``info`` has no ``n_contacts``.
 """
 
 from __future__ import annotations
@@ -39,9 +41,17 @@ from gymnasium.vector.utils import batch_space
 
 from ._vigil import PushTBatch
 
-__all__ = ["OBS_TYPES", "PushT", "PushTVectorEnv", "draw_reset_state"]
+__all__ = ["OBS_TYPES", "PushT", "PushTVectorEnv", "draw_reset_state", "environment_state"]
 
-OBS_TYPES = ("state", "keypoints", "pixels", "pixels_agent_pos")
+OBS_TYPES = ("state", "environment_state_agent_pos", "keypoints", "pixels", "pixels_agent_pos")
+# The T's two rectangles in body coordinates (pixels), each vertex in the order gym-pusht 0.1.8's
+# ``get_keypoints`` lists it (pymunk's ``get_vertices`` of the cross bar, then of the stem).
+_T_VERTICES = np.array(
+    [
+        [-60.0, 0.0], [60.0, 0.0], [60.0, 30.0], [-60.0, 30.0],
+        [-15.0, 30.0], [15.0, 30.0], [15.0, 120.0], [-15.0, 120.0],
+    ]
+)
 _ZERO_ACTION = np.zeros((1, 2))
 
 
@@ -67,21 +77,45 @@ def _state_space() -> spaces.Box:
     )
 
 
+def environment_state(states: np.ndarray) -> np.ndarray:
+    """gym-pusht's ``environment_state`` of ``[..., 5]`` states (agent xy, block xy, block angle): the
+    T's 8 vertices rotated by the angle about the body origin and moved to it, ``[..., 16]``
+    (``[x0, y0, ..., x7, y7]``, float64)."""
+    states = np.asarray(states, dtype=np.float64)
+    c, s = np.cos(states[..., 4]), np.sin(states[..., 4])
+    x, y = _T_VERTICES[:, 0], _T_VERTICES[:, 1]
+    wx = states[..., 2, None] + c[..., None] * x - s[..., None] * y
+    wy = states[..., 3, None] + s[..., None] * x + c[..., None] * y
+    return np.stack([wx, wy], axis=-1).reshape(*states.shape[:-1], 16)
+
+
+def _agent_pos_space() -> spaces.Box:
+    return spaces.Box(
+        low=np.array([0, 0], dtype=np.float64),
+        high=np.array([512, 512], dtype=np.float64),
+        dtype=np.float64,
+    )
+
+
 def _observation_space(obs_type: str, size: int) -> spaces.Space:
     if obs_type == "state":
         return _state_space()
+    if obs_type == "environment_state_agent_pos":
+        return spaces.Dict(
+            {
+                "environment_state": spaces.Box(
+                    low=np.zeros(16), high=np.full((16,), 512.0), dtype=np.float64
+                ),
+                "agent_pos": _agent_pos_space(),
+            }
+        )
     if obs_type == "keypoints":
         return spaces.Box(low=0, high=512, shape=(20,), dtype=np.float64)
     pixels = spaces.Box(low=0, high=255, shape=(size, size, 3), dtype=np.uint8)
     if obs_type == "pixels":
         return pixels
     if obs_type == "pixels_agent_pos":
-        agent_pos = spaces.Box(
-            low=np.array([0, 0], dtype=np.float64),
-            high=np.array([512, 512], dtype=np.float64),
-            dtype=np.float64,
-        )
-        return spaces.Dict({"pixels": pixels, "agent_pos": agent_pos})
+        return spaces.Dict({"pixels": pixels, "agent_pos": _agent_pos_space()})
     raise ValueError(f"obs_type: expected one of {OBS_TYPES}, got {obs_type!r}")
 
 
@@ -143,6 +177,8 @@ class PushT(gym.Env):
     def _obs(self, state: np.ndarray) -> Any:
         if self.obs_type == "state":
             return state
+        if self.obs_type == "environment_state_agent_pos":
+            return {"environment_state": environment_state(state), "agent_pos": state[:2].copy()}
         if self.obs_type == "keypoints":
             return self._sim.keypoints()[0]
         pixels = self._sim.render(0, self.observation_size)
@@ -250,6 +286,11 @@ class PushTVectorEnv(gym.vector.VectorEnv):
     def _obs(self, states: np.ndarray) -> Any:
         if self.obs_type == "state":
             return states
+        if self.obs_type == "environment_state_agent_pos":
+            return {
+                "environment_state": environment_state(states),
+                "agent_pos": np.ascontiguousarray(states[:, :2]),
+            }
         if self.obs_type == "keypoints":
             return self._sim.keypoints()
         pixels = self._sim.render_all(self.observation_size)
