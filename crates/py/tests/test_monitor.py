@@ -233,3 +233,30 @@ def test_deterministic_and_thread_safe() -> None:
         t.join()
     assert all(r == reference for r in results)
     assert math.isfinite(reference[-1]) and reference[-1] > 0
+
+
+def test_two_threads_on_one_detector_get_verdicts_or_a_runtime_error() -> None:
+    # observe releases the GIL while it scores, so a second thread may call the same detector
+    # meanwhile: PyO3 refuses that call with RuntimeError ("Already borrowed") instead of letting two
+    # threads mutate one episode; every call is one or the other, and the episode counts the successes.
+    det = detector()
+    steps = batches(11, 120, b=256)
+    ok = [0, 0]
+    errors: list[str] = []
+
+    def worker(i: int) -> None:
+        for b in steps[i::2]:
+            try:
+                det.observe(b)
+                ok[i] += 1
+            except RuntimeError as e:
+                errors.append(str(e))
+
+    threads = [threading.Thread(target=worker, args=(i,)) for i in range(2)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert sum(ok) + len(errors) == len(steps)
+    assert all("borrow" in e.lower() for e in errors), errors[:3]
+    assert det.observe(steps[0]).step == sum(ok)
