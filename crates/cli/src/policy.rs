@@ -3,14 +3,14 @@
 use std::path::PathBuf;
 use std::process::ExitCode;
 
-use anyhow::Context as _;
+use anyhow::{Context as _, bail};
 use clap::Subcommand;
 use serde_json::json;
 use vigil_core::observer::{Flow, Query};
 use vigil_envs::pusht::PushTEnv;
 use vigil_nn::scheduler::Sampler;
 use vigil_policy::diffusion::DiffusionPolicy;
-use vigil_policy::episodes::{EpisodeSet, EvalSummary, FnObservers, Progress, run_episodes};
+use vigil_policy::episodes::{EpisodeSet, EvalSummary, FnObservers, Progress, run_episode_range};
 use vigil_policy::rollout::{PushTRollout, RolloutOptions};
 use vigil_policy::train::{TrainConfig, train, write_loss_plot};
 
@@ -233,6 +233,15 @@ pub struct RolloutArgs {
     /// Replace an existing dataset at --out.
     #[arg(long)]
     pub overwrite: bool,
+    /// Continue an interrupted recording into the same --out (its staging directory `<out>.partial`,
+    /// where episodes are written a few at a time): the same command with --resume records only the
+    /// missing episodes, and the dataset comes out as if it had run whole. Not with a live monitor.
+    #[arg(long)]
+    pub resume: bool,
+    /// Record at most N new episodes in this run, then stop with the dataset still staged: a later
+    /// `--resume` completes it (spreads a long recording over several sessions).
+    #[arg(long, value_name = "N")]
+    pub stop_after: Option<usize>,
     /// Dataset layout: v3.0 (LeRobot 0.4 and later) or v2.1 (older LeRobot readers).
     #[arg(long, value_name = "VERSION", default_value = "v3.0")]
     pub dataset_version: vigil_data::Version,
@@ -306,6 +315,23 @@ pub(crate) fn run_monitored(
     what: &str,
     live: Option<&LiveSentinel>,
 ) -> anyhow::Result<Vec<(PushTRollout, Option<vigil_monitor::EpisodeRecord>)>> {
+    let bar = progress(set.episodes as u64, what);
+    let out = run_monitored_range(policy, set, 0..set.episodes, threads, live, &|done| {
+        bar.set_position(done as u64);
+    })?;
+    bar.finish_and_clear();
+    Ok(out)
+}
+
+/// [`run_monitored`] for the episodes `indices` of `set`; `on_done` gets the count done in the range.
+fn run_monitored_range(
+    policy: &DiffusionPolicy,
+    set: &EpisodeSet,
+    indices: std::ops::Range<usize>,
+    threads: Option<usize>,
+    live: Option<&LiveSentinel>,
+    on_done: &(dyn Fn(usize) + Sync),
+) -> anyhow::Result<Vec<(PushTRollout, Option<vigil_monitor::EpisodeRecord>)>> {
     let batch = set.options.samples;
     let factory = FnObservers::new(
         |_, seed| Ok(live.map(|l| l.episode(seed)).transpose()?),
@@ -318,11 +344,15 @@ pub(crate) fn run_monitored(
             Ok(m.map(|m| m.finish(i, r.success)).transpose()?)
         },
     );
-    let bar = progress(set.episodes as u64, what);
-    let on_progress = |p: Progress| bar.set_position(p.done as u64);
-    let out = run_episodes(policy, set, threads, &factory, &on_progress)?;
-    bar.finish_and_clear();
-    Ok(out)
+    let on_progress = |p: Progress| on_done(p.done);
+    Ok(run_episode_range(
+        policy,
+        set,
+        indices,
+        threads,
+        &factory,
+        &on_progress,
+    )?)
 }
 
 /// Runs `vigil eval ...`.
@@ -370,17 +400,6 @@ pub fn run_rollout(command: RolloutCommand) -> anyhow::Result<ExitCode> {
     };
     let set = episode_set(&args.run, &opts)?;
     let policy = load_policy(&args.run.policy)?;
-    let mut writer = vigil_policy::rollout::create_rollout_dataset(
-        &args.out,
-        &policy,
-        &set.env,
-        &opts,
-        vigil_data::WriteOptions {
-            overwrite: args.overwrite,
-            version: args.dataset_version,
-            ..vigil_data::WriteOptions::default()
-        },
-    )?;
     let live = LiveSentinel::from_args(
         args.stac.as_deref(),
         args.joint.as_deref(),
@@ -388,31 +407,144 @@ pub fn run_rollout(command: RolloutCommand) -> anyhow::Result<ExitCode> {
         args.stop_on_alarm,
         args.batch,
     )?;
-    let monitored = run_monitored(
-        &policy,
-        &set,
-        args.run.threads,
-        "rolling out",
-        live.as_ref(),
-    )?;
-    let (rollouts, records): (Vec<_>, Vec<_>) = monitored.into_iter().unzip();
+    let staged = vigil_data::staging_dir(&args.out)?;
+    let resuming = args.resume && staged.exists();
+    if (args.resume || args.stop_after.is_some()) && (live.is_some() || args.gif_dir.is_some()) {
+        bail!(
+            "--resume and --stop-after are for recordings without a live monitor (--stac / \
+             --joint-calibration / --vlm) or --gif-dir: those write their records at the end"
+        );
+    }
+    let mut writer = if resuming {
+        vigil_data::DatasetWriter::resume(&args.out)?
+    } else {
+        if staged.exists() && !args.overwrite {
+            bail!(
+                "{} holds an unfinished recording: continue it with --resume (the same command), or \
+                 start again with --overwrite",
+                staged.display()
+            );
+        }
+        vigil_policy::rollout::create_rollout_dataset(
+            &args.out,
+            &policy,
+            &set.env,
+            &opts,
+            vigil_data::WriteOptions {
+                overwrite: args.overwrite,
+                version: args.dataset_version,
+                ..vigil_data::WriteOptions::default()
+            },
+        )?
+    };
+    let run_file = writer.staging_dir().join("meta/vigil_run.json");
+    let run = run_json(&args, &opts, &policy);
+    if resuming {
+        check_same_rollout_run(&run_file, &run)?;
+    }
+    crate::util::write_atomic(&run_file, &serde_json::to_vec_pretty(&run)?)?;
+    let total = set.episodes;
+    let first = writer.num_episodes();
+    let stop_at = args.stop_after.map_or(total, |n| (first + n).min(total));
+    // Episodes a few at a time, each chunk written (journaled) before the next: an interrupted
+    // recording keeps what it wrote, and every episode is seeded by its index, so the chunking
+    // changes nothing in the dataset.
+    let threads = args
+        .run
+        .threads
+        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, std::num::NonZero::get));
+    let chunk = (threads.max(1) * 4).max(8);
+    let bar = progress(total as u64, "rolling out");
+    bar.set_position(first as u64);
+    let mut rollouts = Vec::new();
+    let mut records = Vec::new();
+    let mut done = first;
+    while done < stop_at {
+        let end = (done + chunk).min(stop_at);
+        let monitored = run_monitored_range(
+            &policy,
+            &set,
+            done..end,
+            args.run.threads,
+            live.as_ref(),
+            &|n| bar.set_position((done + n) as u64),
+        )?;
+        let (new, recs): (Vec<_>, Vec<_>) = monitored.into_iter().unzip();
+        vigil_policy::rollout::write_rollouts_from(
+            &mut writer,
+            done,
+            &new,
+            &opts,
+            args.gif_dir.as_deref(),
+        )?;
+        rollouts.extend(new);
+        records.extend(recs);
+        done = end;
+    }
+    bar.finish_and_clear();
+    if done < total {
+        eprintln!(
+            "stopped after {done} of {total} episodes (--stop-after); the recording stays staged in \
+             {}: continue it with --resume",
+            writer.staging_dir().display()
+        );
+        return Ok(ExitCode::SUCCESS);
+    }
     if let Some(live) = &live {
         write_sentinel_records(writer.staging_dir(), live, &records)?;
     }
-    vigil_policy::rollout::write_rollouts(&mut writer, &rollouts, &opts, args.gif_dir.as_deref())?;
-    write_run_file(writer.staging_dir(), &args, &opts, &policy)?;
     writer.finish()?;
     let s = EvalSummary::of(&rollouts, &set, start.elapsed().as_secs_f64());
+    let earlier = if first > 0 {
+        format!(
+            " ({first} from an earlier run; the success rate is this run's {})",
+            rollouts.len()
+        )
+    } else {
+        String::new()
+    };
     eprintln!(
-        "wrote {}: {} episodes, success {:.1} % ({}), {} sampled chunks per inference step, {:.1} s",
+        "wrote {}: {total} episodes{earlier}, success {:.1} % ({}), {} sampled chunks per inference \
+         step, {:.1} s",
         args.out.display(),
-        rollouts.len(),
         100.0 * s.success_rate,
         s.success_criterion,
         args.batch,
         s.seconds,
     );
     Ok(ExitCode::SUCCESS)
+}
+
+/// The settings a resumed recording must share with the staged one: every key of the run file but
+/// the command line and the version.
+const SAME_RUN_KEYS: [&str; 6] = [
+    "policy",
+    "policy_id",
+    "episodes",
+    "seed",
+    "variation",
+    "options",
+];
+
+/// Refuses to resume a staged recording of another run, naming the first setting that differs.
+fn check_same_rollout_run(path: &std::path::Path, now: &serde_json::Value) -> anyhow::Result<()> {
+    let text = std::fs::read_to_string(path)
+        .with_context(|| format!("reading the staged run file {}", path.display()))?;
+    let before: serde_json::Value =
+        serde_json::from_str(&text).with_context(|| format!("parsing {}", path.display()))?;
+    let show =
+        |v: Option<&serde_json::Value>| v.map_or_else(|| "missing".to_owned(), ToString::to_string);
+    for key in SAME_RUN_KEYS {
+        if before.get(key) != now.get(key) {
+            bail!(
+                "{}: --resume continues the same recording, but `{key}` was {} and is now {}",
+                path.display(),
+                show(before.get(key)),
+                show(now.get(key)),
+            );
+        }
+    }
+    Ok(())
 }
 
 /// `meta/sentinel.jsonl`: what the records depend on, then one record per episode.
@@ -432,28 +564,24 @@ fn write_sentinel_records(
 }
 
 /// `meta/vigil_run.json`: the command and the options of a rollout run.
-fn write_run_file(
-    staging: &std::path::Path,
+fn run_json(
     args: &RolloutArgs,
     opts: &RolloutOptions,
     policy: &DiffusionPolicy,
-) -> anyhow::Result<()> {
+) -> serde_json::Value {
     use vigil_core::OutputGradient as _;
     let line = std::env::args().collect::<Vec<_>>().join(" ");
-    crate::util::write_atomic(
-        &staging.join("meta/vigil_run.json"),
-        &serde_json::to_vec_pretty(&json!({
-            "vigil_version": env!("CARGO_PKG_VERSION"),
-            "command": line,
-            "policy": args.run.policy,
-            // The policy's fingerprint: `vigil curate featurize` refuses rollouts of another policy.
-            "policy_id": policy.model_id(),
-            "episodes": args.run.episodes,
-            "seed": args.run.seed,
-            "variation": args.run.variation,
-            "options": opts,
-        }))?,
-    )
+    json!({
+        "vigil_version": env!("CARGO_PKG_VERSION"),
+        "command": line,
+        "policy": args.run.policy,
+        // The policy's fingerprint: `vigil curate featurize` refuses rollouts of another policy.
+        "policy_id": policy.model_id(),
+        "episodes": args.run.episodes,
+        "seed": args.run.seed,
+        "variation": args.run.variation,
+        "options": opts,
+    })
 }
 
 /// `vigil eval pusht-modes`: [`vigil_policy::modes::pusht_modes`], printed.

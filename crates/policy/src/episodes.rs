@@ -193,10 +193,28 @@ pub fn run_episodes<F: ObserverFactory>(
     factory: &F,
     progress: &(dyn Fn(Progress) + Sync),
 ) -> Result<Vec<(PushTRollout, F::Record)>, PolicyError> {
+    run_episode_range(policy, set, 0..set.episodes, threads, factory, progress)
+}
+
+/// [`run_episodes`] for the episodes `indices` of `set` only (each seeded by its index, so running a
+/// set in several ranges gives the same rollouts as running it whole); `progress` counts within the
+/// range.
+///
+/// # Errors
+/// As [`run_episodes`].
+pub fn run_episode_range<F: ObserverFactory>(
+    policy: &DiffusionPolicy,
+    set: &EpisodeSet,
+    indices: std::ops::Range<usize>,
+    threads: Option<usize>,
+    factory: &F,
+    progress: &(dyn Fn(Progress) + Sync),
+) -> Result<Vec<(PushTRollout, F::Record)>, PolicyError> {
     let pool = thread_pool(threads)?;
     let done = AtomicUsize::new(0);
+    let total = indices.len();
     let results: Vec<Result<_, PolicyError>> = pool.install(|| {
-        (0..set.episodes)
+        indices
             .into_par_iter()
             .map(|index| {
                 let seed = set.reset_seed(index);
@@ -208,7 +226,7 @@ pub fn run_episodes<F: ObserverFactory>(
                 let finished = done.fetch_add(1, Ordering::Relaxed) + 1;
                 progress(Progress {
                     done: finished,
-                    total: set.episodes,
+                    total,
                 });
                 r
             })

@@ -578,7 +578,21 @@ pub fn write_rollouts(
     opts: &RolloutOptions,
     gif_dir: Option<&Path>,
 ) -> Result<(), PolicyError> {
-    for (index, r) in rollouts.iter().enumerate() {
+    write_rollouts_from(writer, 0, rollouts, opts, gif_dir)
+}
+
+/// [`write_rollouts`] of the episodes of a set from index `first` on (what errors name).
+///
+/// # Errors
+/// As [`write_rollouts`].
+pub fn write_rollouts_from(
+    writer: &mut DatasetWriter,
+    first: usize,
+    rollouts: &[PushTRollout],
+    opts: &RolloutOptions,
+    gif_dir: Option<&Path>,
+) -> Result<(), PolicyError> {
+    for (index, r) in (first..).zip(rollouts) {
         let episode = |source: PolicyError| PolicyError::Episode {
             index,
             seed: r.seed,
