@@ -34,7 +34,8 @@ record() { # name variation seed episodes
     fi
     local start=$SECONDS
     "$vigil" rollout pusht --policy "$policy" --variation "$variation" --seed "$seed" \
-        --episodes "$episodes" --batch "$batch" --fixed-length --out "$out/$name"
+        --episodes "$episodes" --batch "$batch" --fixed-length --out "$out/$name" \
+        $( [ -d "$out/$name.partial" ] && echo --resume )
     echo "$name: $((SECONDS - start)) s" >> "$out/timings.txt"
 }
 for seed in 100000 200000 300000; do

@@ -3,7 +3,8 @@
 # shipped policy: calibration rollouts in distribution, and three rollout seeds of in-distribution
 # (`default`) and out-of-distribution (`scale-ood`) test rollouts, B sampled chunks per inference step,
 # and the task-progression failure split (`goal-shift`: the goal moves, the keypoint policy cannot see it).
-# Resumable: a dataset that already exists is kept (each is written atomically).
+# Resumable: a dataset that already exists is kept (each is written atomically), and one that was
+# interrupted is continued (`vigil rollout pusht --resume`: its episodes are written a few at a time).
 #
 #   bash scripts/sentinel/record_pusht.sh [OUT_DIR] [BATCH]     # default runs/sentinel-pusht, 128
 set -euo pipefail
@@ -22,7 +23,8 @@ record() { # name variation seed episodes [extra args]
         return
     fi
     "$vigil" rollout pusht --policy "$policy" --variation "$variation" --seed "$seed" \
-        --episodes "$episodes" --batch "$batch" --frames --out "$out/$name" "$@"
+        --episodes "$episodes" --batch "$batch" --frames --out "$out/$name" \
+        $( [ -d "$out/$name.partial" ] && echo --resume ) "$@"
 }
 # Calibration: 80 in-distribution episodes (about 57 succeed at 72 %; the first 50 successes are used).
 record calibration default 900000 80

@@ -439,7 +439,9 @@ pub fn run_rollout(command: RolloutCommand) -> anyhow::Result<ExitCode> {
     };
     let run_file = writer.staging_dir().join("meta/vigil_run.json");
     let run = run_json(&args, &opts, &policy);
-    if resuming {
+    // A staging directory without a run file and without episodes (left by an older vigil, which
+    // wrote both at the end) has nothing to continue or to check.
+    if resuming && (run_file.exists() || writer.num_episodes() > 0) {
         check_same_rollout_run(&run_file, &run)?;
     }
     crate::util::write_atomic(&run_file, &serde_json::to_vec_pretty(&run)?)?;
