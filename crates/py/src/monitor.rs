@@ -355,6 +355,9 @@ impl PyStacDetector {
 
 /// Calibrates a STAC threshold from successful episodes.
 ///
+/// With `vigil.Episode`s, or a score that is not a STAC statistic (`temporal-min`, `rnd`, ...), it is
+/// `vigil.Scorer(score, dims=dims).calibrate(episodes, delta, rule=rule, path=path)`.
+///
 /// `episodes`: a sequence of episodes, each a sequence of per-step float32 arrays `[B, h, A]` (or one
 /// `[T, B, h, A]` array); `h` and `A` are read from the first step. Each episode's final cumulative
 /// score is computed as `StacDetector.observe` would (episodes in parallel, the GIL released), and the
@@ -377,6 +380,16 @@ pub fn calibrate(
     dims: Option<Vec<usize>>,
     path: Option<PathBuf>,
 ) -> PyResult<PyCalibration> {
+    // `vigil.Episode`s (or a score other than STAC): the Scorer's calibration, any policy-free score.
+    let first_is_episode = episodes
+        .try_iter()
+        .ok()
+        .and_then(|mut it| it.next())
+        .and_then(Result::ok)
+        .is_some_and(|e| e.cast::<crate::scores::PyEpisode>().is_ok());
+    if first_is_episode || Statistic::from_name(score).is_err() {
+        return crate::scores::calibrate_episodes(py, episodes, score, delta, rule, dims, path);
+    }
     let rule = parse_rule(rule)?;
     // Borrow every step's array first (this needs the GIL), then score without it.
     let mut borrowed: Vec<Vec<PyReadonlyArrayDyn<'_, f32>>> = Vec::new();

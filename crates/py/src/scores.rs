@@ -276,7 +276,8 @@ fn episodes_arg(episodes: &Bound<'_, PyAny>, argument: &str) -> PyResult<Vec<PyE
             BindingError::argument(
                 format!("{argument}[{i}]"),
                 format!(
-                    "expected a vigil.Episode, got a {}",
+                    "expected a vigil.Episode (the scores other than STAC read the executed chunks and \
+                     windows it holds), got a {}",
                     item.get_type()
                         .name()
                         .map_or_else(|_| "?".to_owned(), |n| n.to_string())
@@ -423,6 +424,25 @@ impl PyScorer {
     fn __repr__(&self) -> String {
         format!("Scorer({:?})", self.inner.name())
     }
+}
+
+/// `vigil.calibrate` with `vigil.Episode`s or a score other than STAC: [`PyScorer`]'s calibration.
+///
+/// # Errors
+/// `ValueError` for an unknown or model-based score, episodes that are not `vigil.Episode`s, and the
+/// calibration's own errors.
+#[allow(clippy::needless_pass_by_value)] // PyO3 extracts arguments as owned values
+pub(crate) fn calibrate_episodes(
+    py: Python<'_>,
+    episodes: &Bound<'_, PyAny>,
+    score: &str,
+    delta: f64,
+    rule: &str,
+    dims: Option<Vec<usize>>,
+    path: Option<PathBuf>,
+) -> PyResult<PyCalibration> {
+    let scorer = PyScorer::new(score, dims, None, 0)?;
+    scorer.calibrate(py, episodes, delta, rule, path)
 }
 
 /// The streaming detector for any policy-free score: `observe` each inference step's samples (and the

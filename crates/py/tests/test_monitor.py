@@ -200,7 +200,7 @@ def test_calibrate_errors_name_episode_and_step(rollouts: Path) -> None:
         vigil.calibrate(nan, delta=0.5)
     with pytest.raises(ValueError, match="conformal threshold undefined: 4 calibration episodes"):
         vigil.calibrate(episodes, delta=0.05)
-    with pytest.raises(ValueError, match=r"statistic = stac-xyz"):
+    with pytest.raises(ValueError, match=r"unknown score function \"stac-xyz\"; known: stac-mmd"):
         vigil.calibrate(episodes, "stac-xyz", delta=0.5)
     with pytest.raises(ValueError, match=r"delta = 1.5 must lie in \(0, 1\)"):
         vigil.calibrate(episodes, delta=1.5)

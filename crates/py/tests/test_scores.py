@@ -71,6 +71,18 @@ def test_temporal_min_and_output_variance_match_numpy() -> None:
     assert list(vigil.Scorer("elapsed-time").cumulative(ep)) == [float(t + 1) for t in range(9)]
 
 
+def test_vigil_calibrate_takes_episodes_and_any_policy_free_score() -> None:
+    episodes = [episode(s)[0] for s in range(12)]
+    a = vigil.calibrate(episodes, score="temporal-min", delta=0.2)
+    b = vigil.Scorer("temporal-min").calibrate(episodes, delta=0.2)
+    assert (a.score_name, a.threshold, a.scores) == (b.score_name, b.threshold, b.scores)
+    stac = vigil.calibrate(episodes, score="stac-mmd", delta=0.2)
+    assert stac.threshold == vigil.Scorer("stac-mmd").calibrate(episodes, delta=0.2).threshold
+    arrays = [[np.zeros((B, H, A), dtype=np.float32)] * 3] * 5
+    with pytest.raises(ValueError, match=r"episodes\[0\]: expected a vigil.Episode"):
+        vigil.calibrate(arrays, score="temporal-min")
+
+
 def test_calibrate_is_the_conformal_quantile_of_each_episodes_maximum(tmp_path: Path) -> None:
     episodes = [episode(s)[0] for s in range(20)]
     scorer = vigil.Scorer("temporal-min")

@@ -103,7 +103,7 @@ class StacDetector:
     def calibration(self) -> Calibration | None: ...
 
 def calibrate(
-    episodes: Sequence[Sequence[_F32] | _F32],
+    episodes: Sequence[Sequence[_F32] | _F32] | Sequence[Episode],
     score: str = "stac-mmd",
     delta: float = 0.05,
     *,
@@ -112,7 +112,8 @@ def calibrate(
     dims: Sequence[int] | None = None,
     path: _Path | None = None,
 ) -> Calibration:
-    """A STAC calibration from successful episodes, each a sequence of ``[B, h, A]`` float32 batches."""
+    """A STAC calibration from successful episodes, each a sequence of ``[B, h, A]`` float32 batches;
+    with ``Episode``s or another score, ``Scorer(score, dims=dims).calibrate(...)``."""
 
 @final
 class Episode:
