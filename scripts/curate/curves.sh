@@ -9,8 +9,13 @@
 # directory of the scores-<method>.json files (default $OUT; results/cupid-mq-30k holds the committed
 # ones, so that a fresh machine curates exactly the same subsets). FULL=1 also trains and evaluates the
 # uncurated policy (all the training demonstrations) under the recipe, as the curves' reference line.
+# Finished points accumulate across machines and sessions: each point's evaluation is also copied to
+# KEEP/<recipe>/evals/ (default KEEP = $SCORES/curves, so with SCORES=results/... it lands in the repo to be
+# committed, with a .host file naming the CPU it was trained on), points found there are not run again,
+# and curves.json is copied to KEEP/<recipe>.json.
 # Usage: OUT=target/cupid-mq-30k bash scripts/curate/curves.sh   (env: METHODS, FILTER_KS, SELECT_KS,
-#        SEEDS, STEPS, DOWN_DIMS, BATCH, POINTS, SCORES, FULL; writes curves.json with every finished point)
+#        SEEDS, STEPS, DOWN_DIMS, BATCH, POINTS, SCORES, FULL, KEEP, MAX_POINTS; writes curves.json with
+#        every finished point; MAX_POINTS=n stops after training n points, to fit a session)
 set -euo pipefail
 log() { printf '[%s] %s\n' "$(date +%T)" "$*" >&2; }
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/../.." && pwd)"
@@ -27,12 +32,20 @@ points="${POINTS:-0/1}"
 full="${FULL:-0}"
 shard="${points%/*}"; nshard="${points#*/}"
 scores="$(cd "${SCORES:-$out}" && pwd)"
+keep="${KEEP:-$scores/curves}"
+max_points="${MAX_POINTS:-0}"
 cd "$out"
 out="$(pwd)"
 recipe="curves-${steps}-${dims//,/-}-b${batch}"
 mkdir -p "$recipe"
 cd "$recipe"
-mkdir -p curated policies evals
+mkdir -p curated policies evals "$keep/$recipe/evals"
+keep="$(cd "$keep" && pwd)"
+for f in "$keep/$recipe/evals"/*.json; do
+    [ -e "$f" ] || continue
+    [ -f "evals/$(basename "$f")" ] || cp "$f" "evals/$(basename "$f")"
+done
+trained=0
 train_eval() { # name data seed
     local name="$1" data="$2" s="$3"
     log "$name: training ($steps steps, $dims, batch $batch)"
@@ -41,6 +54,12 @@ train_eval() { # name data seed
     "$vigil" eval pusht --policy "policies/$name" --episodes 200 --seed 300000 --json \
         > "evals/$name.json.tmp"
     mv "evals/$name.json.tmp" "evals/$name.json"
+    cp "evals/$name.json" "$keep/$recipe/evals/$name.json.tmp"
+    mv "$keep/$recipe/evals/$name.json.tmp" "$keep/$recipe/evals/$name.json"
+    printf '%s; %s cores; avx512f: %s; %s\n' "$(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2 | xargs)" \
+        "$(nproc)" "$(grep -q avx512f /proc/cpuinfo && echo yes || echo no)" "$(date -u +%F)" \
+        > "$keep/$recipe/evals/$name.host"
+    trained=$((trained + 1))
 }
 i=0
 if [ "$full" = 1 ]; then
@@ -50,15 +69,18 @@ if [ "$full" = 1 ]; then
 fi
 for mode in filter select; do
     ks="$filter_ks"; [ "$mode" = select ] && ks="$select_ks"
-    for method in $methods; do
-        for k in $ks; do
+    # k outside, methods inside: a run cut short (MAX_POINTS) leaves every method at the same ks.
+    for k in $ks; do
+        for method in $methods; do
             data="curated/$mode-$method-k$k"
             # (the scores name their datasets relative to the directory they were featurised in: $out)
             [ -d "$data" ] || (cd "$out" && "$vigil" curate "$mode" --scores "$scores/scores-$method.json" \
                 --k "$k" --out "$out/$recipe/$data" >/dev/null)
             for s in $seeds; do
                 name="$mode-$method-k$k-s$s"
-                if [ $((i % nshard)) -eq "$shard" ] && [ ! -f "evals/$name.json" ]; then
+                if [ "$max_points" -gt 0 ] && [ "$trained" -ge "$max_points" ]; then
+                    :
+                elif [ $((i % nshard)) -eq "$shard" ] && [ ! -f "evals/$name.json" ]; then
                     train_eval "$name" "$data" "$s"
                 fi
                 i=$((i + 1))
@@ -81,3 +103,5 @@ for f in sorted(pathlib.Path("evals").glob("*.json")):
 json.dump({"recipe": pathlib.Path.cwd().name, "points": rows}, open("curves.json", "w"), indent=1)
 print(f"{len(rows)} points in curves.json")
 PY
+cp curves.json "$keep/$recipe.json.tmp"
+mv "$keep/$recipe.json.tmp" "$keep/$recipe.json"

@@ -162,6 +162,66 @@ def extra_sections():
     return lines
 
 
+def balanced_accuracy_se(m):
+    """Balanced accuracy of one pool's confusion counts and its binomial standard error."""
+    pos, neg = m["tp"] + m["fn"], m["tn"] + m["fp"]
+    if not pos or not neg:
+        return None
+    tpr, tnr = m["tp"] / pos, m["tn"] / neg
+    se = 0.5 * (tpr * (1 - tpr) / pos + tnr * (1 - tnr) / neg) ** 0.5
+    return (tpr + tnr) / 2, se
+
+
+def sampler_comparison():
+    """Does STAC's accuracy depend on the sampler? The difference of balanced accuracies, DDPM-100 minus
+    DDIM-10, against its standard error (the two pools are disjoint episodes), and the cost per episode."""
+    rows = {p: pool_rows(p, OUT, [100000]) for p in ("ddim64", "ddpm")}
+    lines = ["| score | DDIM-10 | DDPM-100 | DDPM - DDIM | z |", "|---|---|---|---|---|"]
+    verdict = []
+    for score in rows["ddim64"]:
+        a, b = rows["ddim64"][score]["pool"], rows["ddpm"].get(score, {}).get("pool", [])
+        if not a or not b:
+            continue
+        ea, eb = balanced_accuracy_se(a[0]), balanced_accuracy_se(b[0])
+        if ea is None or eb is None:
+            continue
+        diff, se = eb[0] - ea[0], (ea[1] ** 2 + eb[1] ** 2) ** 0.5
+        z = diff / se if se > 0 else float("nan")
+        lines.append(f"| {score} | {ea[0]:.3f} ± {ea[1]:.3f} | {eb[0]:.3f} ± {eb[1]:.3f} | {diff:+.3f} | {z:+.1f} |")
+        if score.startswith("stac-"):
+            verdict.append((score, diff, z, se))
+    text = ("Balanced accuracy ± its binomial standard error, from each pool's confusion counts (id + ood of "
+            "seed 100000).")
+    if verdict:
+        big = [v for v in verdict if abs(v[2]) >= 2]
+        if big:
+            text += (" STAC's accuracy **depends on the sampler** here: "
+                     + ", ".join(f"{s} {d:+.3f} (z = {z:+.1f})" for s, d, z, _ in big)
+                     + " differ by two standard errors or more.")
+        else:
+            text += (" STAC's accuracy **does not measurably depend on the sampler** here: every STAC score "
+                     "differs by less than two standard errors ("
+                     + ", ".join(f"{s} {d:+.3f}, z = {z:+.1f}" for s, d, z, _ in verdict) + "); at this "
+                     f"size a difference below about {2 * max(v[3] for v in verdict):.2f} cannot be seen.")
+    cache = load("recordings.json", OUT) if os.path.exists(os.path.join(OUT, "recordings.json")) else {}
+    secs = {}
+    for prefix in ("ddim64", "ddpm"):
+        tot_s, tot_n = 0, 0
+        for k in ("cal", "id", "ood"):
+            c = cache.get(f"{prefix}-{k}-100000")
+            wall = str(c.get("wall", "-")) if c else "-"
+            if not c or " s wall" not in wall:
+                break
+            tot_s += int(wall.split(" s wall")[0])
+            tot_n += c["episodes"]
+        else:
+            secs[prefix] = tot_s / tot_n
+    if len(secs) == 2:
+        text += (f" Cost: {secs['ddpm']:.1f} s of wall time per 300-step episode under DDPM-100 against "
+                 f"{secs['ddim64']:.1f} s under DDIM-10 ({secs['ddpm'] / secs['ddim64']:.1f}x), 2 cores, B = 64.")
+    return [text, ""] + lines
+
+
 def main() -> int:
     date = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d")
     seeds = [s for s in SEEDS if os.path.exists(os.path.join(OUT, f"eval/constant-seed-{s}.json"))]
@@ -243,7 +303,11 @@ def main() -> int:
     if sampler:
         det, _ = detection_table(sampler, [100000])
         lines += ["", "## The sampler: DDPM-100 beside DDIM-10 (seed 100000, B = 64, constant threshold)", "",
-                  "Same reset and sampling seeds, the same policy; only the sampler differs.", ""] + det
+                  "Same reset and sampling seeds, the same policy; only the sampler differs, so the episodes "
+                  "(and which of them succeed) differ too. Each sampler has its own calibration (the first 50 "
+                  "successes of its `cal` set).", ""] + det
+        if len(sampler) == 2:
+            lines += ["", *sampler_comparison()]
     with open(OUT + ".md", "w") as f:
         f.write("\n".join(lines) + "\n")
     print(f"wrote {OUT}.md")

@@ -15,6 +15,8 @@
 #      which cost denoising passes per chunk (their own pass, kept apart so it can run later).
 #
 #   MODEL_BASED=1 bash scripts/sentinel/evaluate_thesis.sh
+#
+#   With ONLY=sampler it runs step 4 alone (the sampler sets need no other recording).
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/../.."
 runs="${1:-runs/sentinel-thesis}"
@@ -30,6 +32,25 @@ for seed in 100000 200000 300000; do
         seeds+=("$seed")
     fi
 done
+evaluate_sampler() {
+    for prefix in ddim64 ddpm; do
+        dir="$out/cal/$prefix/cal-100000"
+        mkdir -p "$dir" "$out/eval"
+        "$vigil" monitor calibrate --rollouts "$runs/$prefix-cal-100000" --score "$scores" --policy "$policy" \
+            --episodes 50 --delta 0.05 --out "$dir"
+        "$vigil" monitor eval --calibration "$dir" --rollouts "$runs/$prefix-id-100000" "$runs/$prefix-ood-100000" \
+            --pool "seed-100000=$prefix-id-100000,$prefix-ood-100000" --policy "$policy" \
+            --json > "$out/eval/$prefix-seed-100000.json"
+    done
+}
+if [ "${ONLY:-}" = sampler ]; then
+    if [ ! -d "$runs/ddpm-ood-100000" ]; then
+        echo "the sampler sets are not recorded in $runs (run PART=sampler scripts/sentinel/record_thesis.sh)" >&2
+        exit 1
+    fi
+    evaluate_sampler
+    exit 0
+fi
 if [ "${#seeds[@]}" = 0 ]; then
     echo "no rollout seed is fully recorded in $runs (run scripts/sentinel/record_thesis.sh)" >&2
     exit 1
@@ -93,13 +114,5 @@ if [ "${MODEL_BASED:-0}" = 1 ]; then
     done
 fi
 if [ -d "$runs/ddpm-ood-100000" ]; then
-    for prefix in ddim64 ddpm; do
-        dir="$out/cal/$prefix/cal-100000"
-        mkdir -p "$dir"
-        "$vigil" monitor calibrate --rollouts "$runs/$prefix-cal-100000" --score "$scores" --policy "$policy" \
-            --episodes 50 --delta 0.05 --out "$dir"
-        "$vigil" monitor eval --calibration "$dir" --rollouts "$runs/$prefix-id-100000" "$runs/$prefix-ood-100000" \
-            --pool "seed-100000=$prefix-id-100000,$prefix-ood-100000" --policy "$policy" \
-            --json > "$out/eval/$prefix-seed-100000.json"
-    done
+    evaluate_sampler
 fi

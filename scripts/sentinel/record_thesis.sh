@@ -20,7 +20,8 @@
 # measured): for seed 100000, calibration, in- and out-of-distribution
 # sets under DDPM-100 (`ddpm-*`) and the same seeds under DDIM-10 at the same B (`ddim64-*`).
 #
-# Resumable: a dataset that exists is kept (each is written atomically). Wall and CPU seconds per
+# Resumable: a dataset that exists is kept (each is written atomically), and an interrupted one continues
+# from its last written episodes (`vigil rollout pusht --resume`). Wall and CPU seconds per
 # dataset go to timings.txt.
 #
 # SEEDS="100000" limits PART=main and PART=extra to those rollout seeds (default all three).
@@ -43,9 +44,12 @@ record() { # name variation seed episodes batch [extra args]
         return
     fi
     local start=$SECONDS
+    # An interrupted dataset (its staging directory) continues where it stopped, byte-identically.
+    local resume=()
+    [ -d "$out/$name.partial" ] && resume=(--resume)
     /usr/bin/time -o "$out/.cpu" -f "%U %S" "$vigil" rollout pusht --policy "$policy" \
         --variation "$variation" --seed "$seed" --episodes "$episodes" --batch "$batch" --fixed-length \
-        --out "$out/$name" "$@"
+        --out "$out/$name" "${resume[@]}" "$@"
     echo "$name: $((SECONDS - start)) s wall, $(awk '{printf "%.0f", $1 + $2}' "$out/.cpu") s CPU" \
         >> "$out/timings.txt"
 }
