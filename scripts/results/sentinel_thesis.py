@@ -84,7 +84,8 @@ def detection_table(prefixes, seeds, pool="seed", ood="ood", out=OUT):
              "|---|---|---|---|---|---|---|---|---|"]
     best = {}
     for label, prefix in prefixes:
-        rows = pool_rows(prefix, out, seeds, pool, ood)
+        # (`ood` may name the split through its prefix: the sampler sets' splits are `<prefix>-ood-<seed>`)
+        rows = pool_rows(prefix, out, seeds, pool, ood.format(prefix=prefix))
         more = pool_rows(prefix, out, seeds, pool, "ood-more") if ood == "ood" else {}
         for score, e in rows.items():
             p = e["pool"]
@@ -186,7 +187,10 @@ def sampler_comparison():
         if ea is None or eb is None:
             continue
         diff, se = eb[0] - ea[0], (ea[1] ** 2 + eb[1] ** 2) ** 0.5
-        z = diff / se if se > 0 else float("nan")
+        if se == 0:
+            lines.append(f"| {score} | {ea[0]:.3f} | {eb[0]:.3f} | {diff:+.3f} | - |")
+            continue
+        z = diff / se
         lines.append(f"| {score} | {ea[0]:.3f} ± {ea[1]:.3f} | {eb[0]:.3f} ± {eb[1]:.3f} | {diff:+.3f} | {z:+.1f} |")
         if score.startswith("stac-"):
             verdict.append((score, diff, z, se))
@@ -216,6 +220,18 @@ def sampler_comparison():
             tot_n += c["episodes"]
         else:
             secs[prefix] = tot_s / tot_n
+    rates = []
+    for prefix, label in (("ddim64", "DDIM-10"), ("ddpm", "DDPM-100")):
+        sets = [cache.get(f"{prefix}-{k}-100000") for k in ("cal", "id")]
+        if all(sets):
+            k, n = sum(c["successes"] for c in sets), sum(c["episodes"] for c in sets)
+            lo, hi = wilson(k, n)
+            rates.append(f"{label} {k} / {n} = {100 * k / n:.1f} % [{lo:.1f}, {hi:.1f}]")
+    if len(rates) == 2:
+        text += (" The sampler changes the policy too: in distribution (`cal` + `id`, the same reset seeds) it "
+                 "succeeds " + " against ".join(rates[::-1]) + " (130 episodes each, fewer than the 200 "
+                 "behind our policy success figures: an indication), so the two detectors face different failure "
+                 "sets.")
     if len(secs) == 2:
         text += (f" Cost: {secs['ddpm']:.1f} s of wall time per 300-step episode under DDPM-100 against "
                  f"{secs['ddim64']:.1f} s under DDIM-10 ({secs['ddpm'] / secs['ddim64']:.1f}x), 2 cores, B = 64.")
@@ -301,7 +317,7 @@ def main() -> int:
     sampler = [(label, prefix) for label, prefix in [("DDIM-10, B = 64", "ddim64"), ("DDPM-100, B = 64", "ddpm")]
                if os.path.exists(os.path.join(OUT, f"eval/{prefix}-seed-100000.json"))]
     if sampler:
-        det, _ = detection_table(sampler, [100000])
+        det, _ = detection_table(sampler, [100000], ood="{prefix}-ood")
         lines += ["", "## The sampler: DDPM-100 beside DDIM-10 (seed 100000, B = 64, constant threshold)", "",
                   "Same reset and sampling seeds, the same policy; only the sampler differs, so the episodes "
                   "(and which of them succeed) differ too. Each sampler has its own calibration (the first 50 "

@@ -29,7 +29,11 @@
 //! 10,000 candidates through 8 heads cost `8 x 40` cache-resident units and no allocation but the
 //! output. [`Mlp::forward_cached`] (training) runs the same units through all the layers too, writing
 //! every hidden activation into an [`MlpCache`] instead of reusing tile buffers; the two compute
-//! bit-identical outputs (same products on the same rows). [`Mlp::backward`] runs the heads in
+//! bit-identical outputs (same products on the same rows). When every row starts with the same
+//! features (a planner's candidates all leave the same true state), [`Mlp::shared_prefix`] computes
+//! layer 0's share of that prefix once per head and [`Mlp::forward_shared_into`] /
+//! [`Mlp::forward_head_shared_into`] take only the rest of each row (equal to [`Mlp::forward`] up to
+//! float rounding; bit-identical to each other, the same units on the same rows). [`Mlp::backward`] runs the heads in
 //! parallel (each head's products on one thread) or, with one head, splits each large product over
 //! the pool.
 
@@ -222,6 +226,46 @@ impl Clone for BufferPool {
     }
 }
 
+/// Layer 0 of every head applied to an input prefix that all rows share ([`Mlp::shared_prefix`]).
+#[derive(Debug, Clone, PartialEq)]
+pub struct SharedPrefix {
+    /// Features in the prefix `k`.
+    features: usize,
+    /// Layer 0's width.
+    width: usize,
+    /// `[H, n0]`: per head, the bias plus the prefix times the first `k` rows of layer 0's weight.
+    partial: Vec<f32>,
+}
+
+impl SharedPrefix {
+    /// Features in the prefix (the rows passed with it hold the other `in - features`).
+    pub fn features(&self) -> usize {
+        self.features
+    }
+}
+
+/// The rows of one forward: whole rows, or the rest of rows that share a prefix.
+#[derive(Debug, Clone, Copy)]
+enum Rows<'a> {
+    /// `[m, in]`.
+    Full(&'a [f32]),
+    /// `[m, in - k]`, the prefix's share of layer 0 precomputed.
+    Shared(&'a SharedPrefix, &'a [f32]),
+}
+
+impl<'a> Rows<'a> {
+    /// Rows `r0..r0 + rows` (`d_in` = the network's input width).
+    fn tile(self, r0: usize, rows: usize, d_in: usize) -> Self {
+        match self {
+            Self::Full(x) => Self::Full(&x[r0 * d_in..(r0 + rows) * d_in]),
+            Self::Shared(p, rest) => {
+                let w = d_in - p.features;
+                Self::Shared(p, &rest[r0 * w..(r0 + rows) * w])
+            }
+        }
+    }
+}
+
 /// An MLP or an ensemble of `heads` MLPs of one shape; see the [module docs](self).
 #[derive(Debug, Clone)]
 pub struct Mlp {
@@ -355,8 +399,94 @@ impl Mlp {
     pub fn forward_into(&self, x: &[f32], batch: usize, out: &mut [f32]) -> Result<()> {
         self.check_input(x, batch)?;
         self.check_output("out", out.len(), batch)?;
+        self.forward_rows(Rows::Full(x), batch, out);
+        Ok(())
+    }
+
+    /// Layer 0's share of `prefix` (the first `k` input features, `0 < k < in`) for every head, to
+    /// be passed with rows that all start with it ([`Self::forward_shared_into`]).
+    ///
+    /// # Errors
+    /// [`NnError::InvalidConfig`] if the prefix is empty or not shorter than the input.
+    pub fn shared_prefix(&self, prefix: &[f32]) -> Result<SharedPrefix> {
+        let (k, d_in, n0) = (prefix.len(), self.config.input_dim, self.widths[1]);
+        if k == 0 || k >= d_in {
+            return Err(NnError::InvalidConfig {
+                field: "prefix",
+                value: format!("{k} features"),
+                reason: format!("a shared prefix has 1 to {} of the {d_in} inputs", d_in - 1),
+            });
+        }
+        let mut partial = vec![0f32; self.config.heads * n0];
+        for (h, dst) in partial.chunks_exact_mut(n0).enumerate() {
+            let wi = self.weight_index(h, 0);
+            let w = self.params.get(wi); // [in, n0]
+            ops::matmul_serial(prefix, false, &w[..k * n0], false, dst, 1, k, n0, 0.0);
+            for (v, b) in dst.iter_mut().zip(self.params.get(wi + 1)) {
+                *v += b;
+            }
+        }
+        Ok(SharedPrefix {
+            features: k,
+            width: n0,
+            partial,
+        })
+    }
+
+    fn check_shared(&self, prefix: &SharedPrefix, rest: &[f32], batch: usize) -> Result<()> {
+        let (d_in, n0) = (self.config.input_dim, self.widths[1]);
+        if prefix.width != n0 || prefix.partial.len() != self.config.heads * n0 || prefix.features >= d_in {
+            return Err(NnError::InvalidConfig {
+                field: "prefix",
+                value: format!(
+                    "{} features, {} heads of width {}",
+                    prefix.features,
+                    prefix.partial.len() / prefix.width.max(1),
+                    prefix.width
+                ),
+                reason: format!(
+                    "made by another network (this one: {d_in} inputs, {} heads of width {n0})",
+                    self.config.heads
+                ),
+            });
+        }
+        let w = d_in - prefix.features;
+        if rest.len() == batch * w {
+            Ok(())
+        } else {
+            Err(NnError::InputLength {
+                what: "rest",
+                actual: rest.len(),
+                expected: batch * w,
+                layout: format!("B*(in-k) = {batch}*{w}"),
+            })
+        }
+    }
+
+    /// [`Self::forward_into`] on rows `[prefix, rest]` that all share `prefix`: `rest` `[B, in - k]`
+    /// -> `out` `[H, B, out]`. Layer 0 costs `in - k` instead of `in` multiply-adds per output; the
+    /// result equals [`Self::forward`] on the whole rows up to float rounding.
+    ///
+    /// # Errors
+    /// [`NnError::InputLength`] if `rest` or `out` has the wrong length, [`NnError::InvalidConfig`]
+    /// for a prefix of another network's shape.
+    pub fn forward_shared_into(
+        &self,
+        prefix: &SharedPrefix,
+        rest: &[f32],
+        batch: usize,
+        out: &mut [f32],
+    ) -> Result<()> {
+        self.check_shared(prefix, rest, batch)?;
+        self.check_output("out", out.len(), batch)?;
+        self.forward_rows(Rows::Shared(prefix, rest), batch, out);
+        Ok(())
+    }
+
+    /// Every head on `batch` rows into `out` `[H, B, out]` (lengths checked by the caller).
+    fn forward_rows(&self, x: Rows<'_>, batch: usize, out: &mut [f32]) {
         if batch == 0 {
-            return Ok(());
+            return;
         }
         let (d_in, d_out) = (self.config.input_dim, self.config.output_dim);
         let widest = self.config.hidden.iter().copied().max().unwrap_or(0);
@@ -369,12 +499,10 @@ impl Mlp {
                     .enumerate()
                     .for_each(|(t, out_t)| {
                         let rows = out_t.len() / d_out;
-                        let r0 = t * TILE_ROWS;
-                        let x_t = &x[r0 * d_in..(r0 + rows) * d_in]; // [m, in]
+                        let x_t = x.tile(t * TILE_ROWS, rows, d_in); // [m, in]
                         self.unit_all_layers(h, x_t, rows, out_t, widest);
                     });
             });
-        Ok(())
     }
 
     /// Inference of head `h` only: `x` `[B, in]` -> `out` `[B, out]`, bit-identical to head `h`'s rows
@@ -392,6 +520,31 @@ impl Mlp {
         out: &mut [f32],
     ) -> Result<()> {
         self.check_input(x, batch)?;
+        self.check_head_output(h, out.len(), batch)?;
+        self.head_rows(h, Rows::Full(x), out);
+        Ok(())
+    }
+
+    /// [`Self::forward_head_into`] on rows that share `prefix` (as [`Self::forward_shared_into`]):
+    /// bit-identical to head `h`'s rows of [`Self::forward_shared_into`].
+    ///
+    /// # Errors
+    /// As [`Self::forward_head_into`] and [`Self::forward_shared_into`].
+    pub fn forward_head_shared_into(
+        &self,
+        h: usize,
+        prefix: &SharedPrefix,
+        rest: &[f32],
+        batch: usize,
+        out: &mut [f32],
+    ) -> Result<()> {
+        self.check_shared(prefix, rest, batch)?;
+        self.check_head_output(h, out.len(), batch)?;
+        self.head_rows(h, Rows::Shared(prefix, rest), out);
+        Ok(())
+    }
+
+    fn check_head_output(&self, h: usize, len: usize, batch: usize) -> Result<()> {
         if h >= self.config.heads {
             return Err(NnError::InvalidConfig {
                 field: "head",
@@ -399,38 +552,44 @@ impl Mlp {
                 reason: format!("the network has {} heads", self.config.heads),
             });
         }
-        let (d_in, d_out) = (self.config.input_dim, self.config.output_dim);
-        if out.len() != batch * d_out {
-            return Err(NnError::InputLength {
+        let d_out = self.config.output_dim;
+        if len == batch * d_out {
+            Ok(())
+        } else {
+            Err(NnError::InputLength {
                 what: "out",
-                actual: out.len(),
+                actual: len,
                 expected: batch * d_out,
                 layout: format!("B*out = {batch}*{d_out}"),
-            });
+            })
         }
+    }
+
+    /// Head `h` on the rows of `x` into `out` `[B, out]` (lengths checked by the caller).
+    fn head_rows(&self, h: usize, x: Rows<'_>, out: &mut [f32]) {
+        let (d_in, d_out) = (self.config.input_dim, self.config.output_dim);
         let widest = self.config.hidden.iter().copied().max().unwrap_or(0);
         out.par_chunks_mut(TILE_ROWS * d_out)
             .enumerate()
             .for_each(|(t, out_t)| {
                 let rows = out_t.len() / d_out;
-                let r0 = t * TILE_ROWS;
-                self.unit_all_layers(h, &x[r0 * d_in..(r0 + rows) * d_in], rows, out_t, widest);
+                self.unit_all_layers(h, x.tile(t * TILE_ROWS, rows, d_in), rows, out_t, widest);
             });
-        Ok(())
     }
 
     /// One head through every layer on `rows` rows, the hidden activations in two pooled tile buffers.
-    fn unit_all_layers(&self, h: usize, x: &[f32], rows: usize, out: &mut [f32], widest: usize) {
+    fn unit_all_layers(&self, h: usize, x: Rows<'_>, rows: usize, out: &mut [f32], widest: usize) {
         let layers = self.config.layers();
         if layers == 1 {
-            self.layer_rows(h, 0, x, rows, out);
+            self.first_layer(h, x, rows, out);
             return;
         }
         let mut buf = self.pool.take(2 * TILE_ROWS * widest);
         let (mut cur, mut next) = buf.split_at_mut(TILE_ROWS * widest);
-        for l in 0..layers {
+        self.first_layer(h, x, rows, &mut cur[..rows * self.widths[1]]);
+        for l in 1..layers {
             let (k, n) = (self.widths[l], self.widths[l + 1]);
-            let input: &[f32] = if l == 0 { x } else { &cur[..rows * k] };
+            let input: &[f32] = &cur[..rows * k];
             if l + 1 == layers {
                 self.layer_rows(h, l, input, rows, out);
             } else {
@@ -439,6 +598,26 @@ impl Mlp {
             }
         }
         self.pool.give(buf);
+    }
+
+    /// Head `h`'s layer 0 on `rows` rows: [`Self::layer_rows`] on whole rows, or on a shared prefix's
+    /// rows the product of the rest with the weight's last `in - k` rows plus the precomputed share.
+    fn first_layer(&self, h: usize, x: Rows<'_>, rows: usize, dst: &mut [f32]) {
+        match x {
+            Rows::Full(x) => self.layer_rows(h, 0, x, rows, dst),
+            Rows::Shared(prefix, rest) => {
+                let (d_in, n) = (self.widths[0], self.widths[1]);
+                let k = prefix.features;
+                let w = self.params.get(self.weight_index(h, 0)); // [in, n0]
+                ops::matmul_serial(rest, false, &w[k * n..], false, dst, rows, d_in - k, n, 0.0);
+                let share = &prefix.partial[h * n..(h + 1) * n];
+                if self.config.layers() == 1 {
+                    ops::add_bias(dst, share);
+                } else {
+                    ops::add_bias_relu(dst, share);
+                }
+            }
+        }
     }
 
     /// Head `h`'s layer `l` on `rows` rows: `dst = input W + b` (`[m, k] x [k, n]`), ReLU fused on the
@@ -1188,6 +1367,78 @@ mod tests {
                 .forward_head_into(heads, &x, batch, &mut vec![0.0; batch * out_dim])
                 .unwrap_err();
             assert!(e.to_string().contains("head"), "{e}");
+        }
+    }
+
+    /// Rows that share a prefix: the shared forward equals the whole-row forward up to rounding, and
+    /// is itself row- and head-independent bit for bit (so a pruned search over it stays exact).
+    #[test]
+    fn a_shared_prefix_gives_the_whole_rows_outputs() {
+        for (out_dim, heads, hidden) in [(1, 8, vec![256, 256]), (48, 1, vec![64]), (3, 2, vec![])] {
+            let c = MlpConfig {
+                input_dim: 100,
+                hidden,
+                output_dim: out_dim,
+                heads,
+            };
+            let mlp = Mlp::new(c, 4).unwrap();
+            let batch = 600;
+            let prefix = values(96, 6);
+            let rest = values(batch * 4, 7);
+            let x: Vec<f32> = (0..batch)
+                .flat_map(|r| prefix.iter().chain(&rest[r * 4..(r + 1) * 4]).copied())
+                .collect();
+            let whole = mlp.forward(&x, batch).unwrap();
+            let shared = mlp.shared_prefix(&prefix).unwrap();
+            assert_eq!(shared.features(), 96);
+            let mut out = vec![0.0; whole.len()];
+            mlp.forward_shared_into(&shared, &rest, batch, &mut out)
+                .unwrap();
+            for (a, b) in whole.iter().zip(&out) {
+                assert!((a - b).abs() <= 1e-5 * (1.0 + a.abs()), "{a} vs {b}");
+            }
+            assert_ne!(whole, vec![0.0; whole.len()]);
+            let rows: Vec<usize> = (5..batch).step_by(7).collect();
+            let sub: Vec<f32> = rows
+                .iter()
+                .flat_map(|&r| rest[r * 4..(r + 1) * 4].iter().copied())
+                .collect();
+            for h in 0..heads {
+                let mut got = vec![0.0; rows.len() * out_dim];
+                mlp.forward_head_shared_into(h, &shared, &sub, rows.len(), &mut got)
+                    .unwrap();
+                for (i, &r) in rows.iter().enumerate() {
+                    let want = &out[(h * batch + r) * out_dim..(h * batch + r + 1) * out_dim];
+                    assert!(
+                        want.iter()
+                            .zip(&got[i * out_dim..(i + 1) * out_dim])
+                            .all(|(a, b)| a.to_bits() == b.to_bits()),
+                        "head {h}, row {r}"
+                    );
+                }
+            }
+            // Bad input: an empty or whole-input prefix, a rest of the wrong width, another net's prefix.
+            assert!(mlp.shared_prefix(&[]).is_err());
+            assert!(mlp.shared_prefix(&values(100, 1)).is_err());
+            let e = mlp
+                .forward_shared_into(&shared, &rest[..batch * 3], batch, &mut out)
+                .unwrap_err();
+            assert!(e.to_string().contains("rest"), "{e}");
+            let other = Mlp::new(
+                MlpConfig {
+                    input_dim: 100,
+                    hidden: vec![32],
+                    output_dim: 1,
+                    heads: 1,
+                },
+                1,
+            )
+            .unwrap();
+            let foreign = other.shared_prefix(&prefix).unwrap();
+            let e = mlp
+                .forward_shared_into(&foreign, &rest, batch, &mut out)
+                .unwrap_err();
+            assert!(e.to_string().contains("another network"), "{e}");
         }
     }
 }
