@@ -253,7 +253,7 @@ enum Rows<'a> {
     Shared(&'a SharedPrefix, &'a [f32]),
 }
 
-impl<'a> Rows<'a> {
+impl Rows<'_> {
     /// Rows `r0..r0 + rows` (`d_in` = the network's input width).
     fn tile(self, r0: usize, rows: usize, d_in: usize) -> Self {
         match self {
@@ -435,7 +435,10 @@ impl Mlp {
 
     fn check_shared(&self, prefix: &SharedPrefix, rest: &[f32], batch: usize) -> Result<()> {
         let (d_in, n0) = (self.config.input_dim, self.widths[1]);
-        if prefix.width != n0 || prefix.partial.len() != self.config.heads * n0 || prefix.features >= d_in {
+        if prefix.width != n0
+            || prefix.partial.len() != self.config.heads * n0
+            || prefix.features >= d_in
+        {
             return Err(NnError::InvalidConfig {
                 field: "prefix",
                 value: format!(
@@ -1374,7 +1377,8 @@ mod tests {
     /// is itself row- and head-independent bit for bit (so a pruned search over it stays exact).
     #[test]
     fn a_shared_prefix_gives_the_whole_rows_outputs() {
-        for (out_dim, heads, hidden) in [(1, 8, vec![256, 256]), (48, 1, vec![64]), (3, 2, vec![])] {
+        for (out_dim, heads, hidden) in [(1, 8, vec![256, 256]), (48, 1, vec![64]), (3, 2, vec![])]
+        {
             let c = MlpConfig {
                 input_dim: 100,
                 hidden,
