@@ -36,6 +36,28 @@ def env_detection(report, score):
 
 
 
+def calibration_note(directory):
+    """A sentence for results evaluated by an older binary: calibration files of format 1 were made
+    before issue 18, when every score calibrated on the episode's final cumulative value (today: its
+    maximum over the episode)."""
+    versions = set()
+    for root, _, files in os.walk(directory):
+        for name in files:
+            if name.endswith(".json"):
+                try:
+                    with open(os.path.join(root, name)) as f:
+                        v = json.load(f).get("format_version")
+                except (OSError, ValueError, AttributeError):
+                    continue
+                if v is not None:
+                    versions.add(v)
+    if versions and max(versions) < 2:
+        return (" **Not rerun:** calibrated and evaluated by the binary of 2026-12-15 (calibration format 1: "
+                "thresholds on the episode's final cumulative score, not its maximum as today); its recordings "
+                "are not on the machines of later sessions.")
+    return ""
+
+
 def main() -> int:
     with open(os.path.join(OUT, "metrics.json")) as f:
         report = json.load(f)
@@ -94,6 +116,9 @@ def main() -> int:
                      f"{cell(m['tpr'], 2)} | {cell(m['tnr'], 2)} | {cell(m['auroc'])} | "
                      f"{cell(m['detection_time_mean'], 1)} | "
                      f"{cell(m.get('detection_time_env_mean') or env_detection(recon, m['score']), 0)} |")
+    if recon and calibration_note(os.path.join(OUT, "calibration-recon")):
+        lines += ["", "The reconstruction rows (`recon`, `temporal-recon`):"
+                  + calibration_note(os.path.join(OUT, "calibration-recon"))]
     summ = {m["score"]: m for m in report["summary_over_pools"]}
     ba = lambda name: summ[name]["balanced_accuracy"]["mean"] if name in summ else None
     det = lambda name: summ[name]["detection_time_mean"]["mean"] if name in summ else None
@@ -198,7 +223,7 @@ def main() -> int:
             "",
             f"## Ablation: {title}, one rollout seed: seeds 100000.., in distribution + OOD)",
             "",
-            note,
+            note + calibration_note(os.path.join(OUT, f"ablation-{name}")),
             "",
             "Policy success in the test splits (the detectors' task differs with it): " + ", ".join(rates) + ".",
             "",
