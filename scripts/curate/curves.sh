@@ -74,8 +74,10 @@ for mode in filter select; do
         for method in $methods; do
             data="curated/$mode-$method-k$k"
             # (the scores name their datasets relative to the directory they were featurised in: $out)
+            # (--policy gives the sample layout where the features directory is not on this machine;
+            # the demonstrations' sample fingerprints are checked against the scores either way)
             [ -d "$data" ] || (cd "$out" && "$vigil" curate "$mode" --scores "$scores/scores-$method.json" \
-                --k "$k" --out "$out/$recipe/$data" >/dev/null)
+                --k "$k" --policy "${LAYOUT_POLICY:-$root/models/pusht-dp}" --out "$out/$recipe/$data" >/dev/null)
             for s in $seeds; do
                 name="$mode-$method-k$k-s$s"
                 if [ "$max_points" -gt 0 ] && [ "$trained" -ge "$max_points" ]; then

@@ -133,6 +133,11 @@ pub struct CurateArgs {
     /// Replace an existing dataset at --out.
     #[arg(long)]
     overwrite: bool,
+    /// The policy whose sample layout the scores were featurised with, for scores whose features
+    /// directory is not on this machine and that do not record the layout themselves (files written
+    /// before they did); the datasets' sample fingerprints are checked either way.
+    #[arg(long)]
+    policy: Option<PathBuf>,
     /// Print the result as JSON.
     #[arg(long)]
     json: bool,
@@ -439,12 +444,22 @@ fn print_scores(s: &ScoresFile) {
 
 fn curate(a: &CurateArgs, select: bool) -> anyhow::Result<ExitCode> {
     let scores = vigil_curate::curate::read_scores(&a.scores)?;
-    let meta = features::read_meta(&scores.features).with_context(|| {
-        format!(
-            "the features the scores in {} came from",
-            a.scores.display()
-        )
-    })?;
+    // The sample layout: from the features directory when it is here, else from the scores file,
+    // else from --policy (a wrong layout cannot pass: the fingerprints would not match).
+    let layout = match features::read_meta(&scores.features) {
+        Ok(meta) => meta.layout,
+        Err(e) => match (&scores.layout, &a.policy) {
+            (Some(layout), _) => layout.clone(),
+            (None, Some(policy)) => load(policy)?.sample_layout(),
+            (None, None) => {
+                return Err(anyhow::Error::new(e).context(format!(
+                    "the features the scores in {} came from (or pass --policy DIR: the policy \
+                     they were featurised with gives the sample layout)",
+                    a.scores.display()
+                )));
+            }
+        },
+    };
     let curation = if select {
         Curation::Select(a.k)
     } else {
@@ -454,9 +469,8 @@ fn curate(a: &CurateArgs, select: bool) -> anyhow::Result<ExitCode> {
         overwrite: a.overwrite,
         ..vigil_data::ConvertOptions::default()
     };
-    let report =
-        vigil_curate::curate::write_curated(&scores, &meta.layout, curation, &a.out, options)
-            .with_context(|| format!("writing {}", a.out.display()))?;
+    let report = vigil_curate::curate::write_curated(&scores, &layout, curation, &a.out, options)
+        .with_context(|| format!("writing {}", a.out.display()))?;
     if a.json {
         print_json(&report)?;
     } else if select {

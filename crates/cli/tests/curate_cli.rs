@@ -132,6 +132,46 @@ fn featurize_score_filter_and_select_end_to_end() {
     assert!(o.status.success(), "{}", stderr(&o));
     let r: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
     assert_eq!(r["episodes"], 2);
+    // Curation without the features directory (another machine): the scores file's own layout, or
+    // for an older file without one, --policy's; the same episodes either way, and a clear error
+    // when neither is there.
+    let mut moved: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&scores).unwrap()).unwrap();
+    assert!(moved["layout"].is_object(), "{moved}");
+    moved["features"] = serde_json::Value::String(p("features-elsewhere"));
+    let with_layout = p("scores-moved.json");
+    std::fs::write(&with_layout, moved.to_string()).unwrap();
+    moved.as_object_mut().unwrap().remove("layout");
+    let without = p("scores-old.json");
+    std::fs::write(&without, moved.to_string()).unwrap();
+    for (file, extra, out) in [
+        (&with_layout, None, "f-moved"),
+        (&without, Some(policy.as_str()), "f-old"),
+    ] {
+        let mut args = vec!["curate", "filter", "--scores", file, "--k", "1", "--json"];
+        let out = p(out);
+        args.extend(["--out", &out]);
+        if let Some(policy) = extra {
+            args.extend(["--policy", policy]);
+        }
+        let o = vigil(&args);
+        assert!(o.status.success(), "{}", stderr(&o));
+        let r2: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
+        assert_eq!(r2["removed"], r["removed"]);
+        assert_eq!(r2["episodes"], 2);
+    }
+    let o = vigil(&[
+        "curate",
+        "filter",
+        "--scores",
+        &without,
+        "--k",
+        "1",
+        "--out",
+        &p("f-none"),
+    ]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(stderr(&o).contains("--policy"), "{}", stderr(&o));
     let o = vigil(&[
         "curate",
         "select",

@@ -112,6 +112,11 @@ pub struct ScoresFile {
     /// What training Demo-SCORE's classifier did (method `demo-score` only).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub demo_score: Option<baselines::DemoScoreReport>,
+    /// How the samples were cut (the features directory's layout), so that curation can check the
+    /// datasets' sample fingerprints where the features directory is absent. `None` in scores files
+    /// written before it was recorded.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub layout: Option<vigil_core::SampleLayout>,
 }
 
 /// A featurised dataset.
@@ -182,6 +187,7 @@ pub fn score_features(dir: &Path, lambda: f64, config: &ScoreConfig) -> Result<S
         })
     };
     Ok(ScoresFile {
+        layout: Some(meta.layout.clone()),
         features: dir.to_path_buf(),
         model_id: meta.model_id.clone(),
         lambda,
