@@ -90,7 +90,7 @@ for mode in filter select; do
         done
     done
 done
-python3 - "$root/scripts/results" <<'PY'
+python3 - "$root/scripts/results" "$keep/$recipe.json" <<'PY'
 import json, pathlib, sys
 sys.path.insert(0, sys.argv[1])
 from intervals import wilson
@@ -102,6 +102,17 @@ for f in sorted(pathlib.Path("evals").glob("*.json")):
     n, s = e["episodes"], e["successes"]
     rows.append({"mode": mode, "method": method, "k": int(k[1:]), "seed": int(seed[1:]),
                  "success": s / n, "wilson95": list(wilson(s, n)), "episodes": n})
+# Points of the kept curves.json whose evaluation file is not here (measured before evaluations were
+# kept in the repo) stay, marked, until they are run again.
+key = lambda r: (r["mode"], r["method"], r["k"], r["seed"])
+have = {key(r) for r in rows}
+kept = pathlib.Path(sys.argv[2])
+if kept.exists():
+    for r in json.loads(kept.read_text()).get("points", []):
+        if key(r) not in have:
+            r.setdefault("note", "from an earlier curves.json; its evaluation file was not kept")
+            rows.append(r)
+rows.sort(key=key)
 json.dump({"recipe": pathlib.Path.cwd().name, "points": rows}, open("curves.json", "w"), indent=1)
 print(f"{len(rows)} points in curves.json")
 PY
