@@ -58,12 +58,14 @@ def test_observe_matches_an_independent_numpy_mmd() -> None:
 
 def test_verdict_unpacks_and_alarm_latches(stac_calibration: Path) -> None:
     det = vigil.StacDetector(stac_calibration)
-    assert det.threshold == pytest.approx(18.060950500906724)
+    # The file's own threshold (the committed calibration is regenerated with the results).
+    assert det.threshold == pytest.approx(json.loads(stac_calibration.read_text())["threshold"], rel=1e-12)
+    assert det.threshold > 0
     assert (det.horizon, det.execution_horizon, det.action_dim) == (16, 8, 2)
     assert det.statistic == "stac-mmd/median"
     score, cumulative, alarm = det.observe(batches(1, 1)[0])
     assert (score, cumulative, alarm) == (None, 0.0, False)
-    # Batches that jump by 3 standard deviations at every step: MMD ~ 1 per step, so the sum crosses 18.
+    # Batches that jump by 3 standard deviations at every step: MMD ~ 1 per step, so the sum crosses the threshold (16-18).
     verdict = None
     for t, b in enumerate(batches(2, 200)):
         b += np.float32(3 * (t % 2))
