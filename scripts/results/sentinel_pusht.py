@@ -116,9 +116,9 @@ def main() -> int:
                      f"{cell(m['tpr'], 2)} | {cell(m['tnr'], 2)} | {cell(m['auroc'])} | "
                      f"{cell(m['detection_time_mean'], 1)} | "
                      f"{cell(m.get('detection_time_env_mean') or env_detection(recon, m['score']), 0)} |")
-    if recon and calibration_note(os.path.join(OUT, "calibration-recon")):
-        lines += ["", "The reconstruction rows (`recon`, `temporal-recon`):"
-                  + calibration_note(os.path.join(OUT, "calibration-recon"))]
+    recon_note = calibration_note(os.path.join(OUT, "calibration-recon")) if recon else ""
+    if recon_note:
+        lines += ["", "The reconstruction rows (`recon`, `temporal-recon`):" + recon_note]
     summ = {m["score"]: m for m in report["summary_over_pools"]}
     ba = lambda name: summ[name]["balanced_accuracy"]["mean"] if name in summ else None
     det = lambda name: summ[name]["detection_time_mean"]["mean"] if name in summ else None
