@@ -21,9 +21,9 @@
 use rand::Rng;
 use serde::{Deserialize, Serialize};
 use vigil_envs::table::{POLICY_STATE_DIM, Primitive, TableConfig, TableState};
-use vigil_nn::mlp::TILE_ROWS;
+use vigil_nn::mlp::{SharedPrefix, TILE_ROWS};
 use vigil_skills::Skill;
-use vigil_skills::models::{ACTION_DIM, Q_HEADS, SA_DIM, SkillModel, apply_delta};
+use vigil_skills::models::{ACTION_DIM, DYNAMICS_DIM, Q_HEADS, SA_DIM, SkillModel, apply_delta};
 
 use crate::layout::WorldLayout;
 use crate::library::SkillLibrary;
@@ -123,6 +123,9 @@ pub struct Problem<'a> {
     state: TableState,
     table: TableConfig,
     warm_start: Option<Vec<[f32; ACTION_DIM]>>,
+    /// Step 0's policy state is the same for every candidate: its share of the first layer of step
+    /// 0's Q ensemble and dynamics model, computed once (`Mlp::shared_prefix`).
+    step0: (SharedPrefix, SharedPrefix),
 }
 
 /// The result of evaluating a batch of candidates.
@@ -194,23 +197,23 @@ impl TopK {
 
 type Selected = (Vec<f32>, Vec<f32>, Vec<f32>, Vec<f32>);
 
-/// The rows `rows` of the inputs `x` `[m, 100]`, states `s` `[m, 96]`, world vectors `[m, d]` and
+/// The rows `rows` of the inputs `x` `[m, width]`, states `s` `[m, 96]`, world vectors `[m, d]` and
 /// partial products `[m]`.
 fn select_rows(
     rows: &[usize],
-    x: &[f32],
+    (x, width): (&[f32], usize),
     s: &[f32],
     world: &[f32],
     partial: &[f32],
     d: usize,
 ) -> Selected {
     let k = rows.len();
-    let mut xs = Vec::with_capacity(k * SA_DIM);
+    let mut xs = Vec::with_capacity(k * width);
     let mut ss = Vec::with_capacity(k * POLICY_STATE_DIM);
     let mut w2 = Vec::with_capacity(k * d);
     let mut p2 = Vec::with_capacity(k);
     for &r in rows {
-        xs.extend_from_slice(&x[r * SA_DIM..(r + 1) * SA_DIM]);
+        xs.extend_from_slice(&x[r * width..(r + 1) * width]);
         ss.extend_from_slice(&s[r * POLICY_STATE_DIM..(r + 1) * POLICY_STATE_DIM]);
         w2.extend_from_slice(&world[r * d..(r + 1) * d]);
         p2.push(partial[r]);
@@ -271,11 +274,26 @@ impl<'a> Problem<'a> {
             skills.push(skill);
             ood_thresholds.push(thr);
         }
+        let world0 = layout.encode(state);
+        let step0 = {
+            let model = library.get(skills[0]).ok_or_else(|| PlanError::Skeleton {
+                step: 0,
+                call: skeleton[0].to_string(),
+                reason: format!("the skill library has no `{}` model", skills[0]),
+            })?;
+            let mut s0 = vec![0.0; POLICY_STATE_DIM];
+            layout.gather(0, &world0, 1, &mut s0);
+            (
+                model.q.shared_prefix(&s0)?,
+                model.dynamics.shared_prefix(&s0)?,
+            )
+        };
         Ok(Self {
             library,
             skeleton: skeleton.to_vec(),
             skills,
-            world0: layout.encode(state),
+            world0,
+            step0,
             layout,
             score,
             ood_thresholds,
@@ -510,16 +528,65 @@ impl<'a> Problem<'a> {
         Ok(())
     }
 
-    /// `[s, a_t]` rows of the candidates `alive` (`s` their step-`t` states), `[m, 100]`.
-    fn inputs(&self, s: &[f32], actions: &[f32], alive: &[usize], t: usize) -> Vec<f32> {
+    /// The model inputs of the candidates `alive` (`s` their step-`t` states) and their width:
+    /// `[s, a_t]` rows `[m, 100]`, or at `t == 0` the actions alone `[m, 4]` (the state is the
+    /// shared prefix `step0`).
+    fn inputs(&self, s: &[f32], actions: &[f32], alive: &[usize], t: usize) -> (Vec<f32>, usize) {
         let t_steps = self.steps();
-        let mut x = Vec::with_capacity(alive.len() * SA_DIM);
+        let width = if t == 0 { ACTION_DIM } else { SA_DIM };
+        let mut x = Vec::with_capacity(alive.len() * width);
         for (r, &c) in alive.iter().enumerate() {
-            x.extend_from_slice(&s[r * POLICY_STATE_DIM..(r + 1) * POLICY_STATE_DIM]);
+            if t > 0 {
+                x.extend_from_slice(&s[r * POLICY_STATE_DIM..(r + 1) * POLICY_STATE_DIM]);
+            }
             let a = (c * t_steps + t) * ACTION_DIM;
             x.extend_from_slice(&actions[a..a + ACTION_DIM]);
         }
-        x
+        (x, width)
+    }
+
+    /// Every Q head on `m` rows `[H, m]` (step 0: through the shared prefix).
+    fn q_all(&self, model: &SkillModel, x: &[f32], m: usize, t: usize) -> Result<Vec<f32>> {
+        if t == 0 {
+            let mut out = vec![0.0; Q_HEADS * m];
+            model.q.forward_shared_into(&self.step0.0, x, m, &mut out)?;
+            Ok(out)
+        } else {
+            Ok(model.q.forward(x, m)?)
+        }
+    }
+
+    /// Q head `h` on `m` rows into `out` `[m]` (step 0: through the shared prefix).
+    fn q_head(
+        &self,
+        model: &SkillModel,
+        h: usize,
+        x: &[f32],
+        t: usize,
+        out: &mut [f32],
+    ) -> Result<()> {
+        let m = out.len();
+        if t == 0 {
+            model
+                .q
+                .forward_head_shared_into(h, &self.step0.0, x, m, out)?;
+        } else {
+            model.q.forward_head_into(h, x, m, out)?;
+        }
+        Ok(())
+    }
+
+    /// The dynamics model's deltas `[k, 96]` (step 0: through the shared prefix).
+    fn dynamics(&self, model: &SkillModel, x: &[f32], k: usize, t: usize) -> Result<Vec<f32>> {
+        if t == 0 {
+            let mut out = vec![0.0; k * DYNAMICS_DIM];
+            model
+                .dynamics
+                .forward_shared_into(&self.step0.1, x, k, &mut out)?;
+            Ok(out)
+        } else {
+            Ok(model.dynamics.forward(x, k)?)
+        }
     }
 
     /// Evaluates candidates `idx`, dropping a candidate once its bound falls below `tau`.
@@ -545,7 +612,7 @@ impl<'a> Problem<'a> {
             let model = self.model(t);
             s.resize(m * POLICY_STATE_DIM, 0.0);
             self.layout.gather(t, &world, m, &mut s);
-            let x = self.inputs(&s, actions, &alive, t);
+            let (x, width) = self.inputs(&s, actions, &alive, t);
             // Per-head statistics of the rows still alive within this step (`rows` index into
             // this step's `alive`).
             let mut rows: Vec<usize> = (0..m).collect();
@@ -555,7 +622,7 @@ impl<'a> Problem<'a> {
             if tau <= 0.0 || m < 2 * TILE_ROWS {
                 // Nothing can be pruned, or too few rows to keep both cores busy one head at a
                 // time: all heads in one batched call.
-                let logits = model.q.forward(&x, m)?; // [H, m]
+                let logits = self.q_all(model, &x, m, t)?; // [H, m]
                 ev.q_head_rows += Q_HEADS * m;
                 for h in 0..Q_HEADS {
                     for r in 0..m {
@@ -574,7 +641,7 @@ impl<'a> Problem<'a> {
                         break;
                     }
                     out.resize(k, 0.0);
-                    model.q.forward_head_into(h, &xh, k, &mut out)?;
+                    self.q_head(model, h, &xh, t, &mut out[..k])?;
                     ev.q_head_rows += k;
                     let mut kept = Vec::with_capacity(k);
                     for (j, &r) in rows.iter().enumerate() {
@@ -589,7 +656,7 @@ impl<'a> Problem<'a> {
                     if kept.len() < k && h + 1 < Q_HEADS {
                         xh.clear();
                         for &r in &kept {
-                            xh.extend_from_slice(&x[r * SA_DIM..(r + 1) * SA_DIM]);
+                            xh.extend_from_slice(&x[r * width..(r + 1) * width]);
                         }
                     }
                     rows = kept;
@@ -621,8 +688,9 @@ impl<'a> Problem<'a> {
             }
             // Dynamics of the survivors.
             let k = next_rows.len();
-            let (xs, ss, mut w2, p2) = select_rows(&next_rows, &x, &s, &world, &partial, d);
-            let delta = model.dynamics.forward(&xs, k)?;
+            let (xs, ss, mut w2, p2) =
+                select_rows(&next_rows, (&x, width), &s, &world, &partial, d);
+            let delta = self.dynamics(model, &xs, k, t)?;
             ev.dynamics_rows += k;
             let next = apply_delta(&ss, &delta, &model.card.dynamics_scale);
             self.layout.scatter(t, &next, k, &mut w2);

@@ -96,6 +96,48 @@ fn pruned_evaluation_keeps_exactly_the_unpruned_best_candidates() {
     }
 }
 
+/// The planner computes step 0's state share of the first layers once for all candidates
+/// (`Mlp::shared_prefix`); its step scores must equal the skill models' own whole-row functions
+/// applied along the models' predicted states.
+#[test]
+fn evaluation_equals_the_models_applied_along_the_predicted_states() {
+    let lib = library();
+    let table = TableConfig::default();
+    let task = builtin_task("hook_reach_0").unwrap();
+    let skeleton = skeleton_of(&task, None).unwrap();
+    let state = sample_instance(&task, 5, &table).unwrap();
+    let problem = Problem::new(&lib, &state, &skeleton, StepScore::default(), &table).unwrap();
+    let (n, t_steps) = (40, skeleton.len());
+    let actions = candidates(&problem, n, 11);
+    let full = problem.evaluate(&actions, n, None).unwrap();
+    let mut s = vec![0f32; vigil_envs::table::POLICY_STATE_DIM];
+    let mut worst = 0f32;
+    for i in 0..n {
+        let a = &actions[i * t_steps * 4..(i + 1) * t_steps * 4];
+        let worlds = problem.predicted_states(a).unwrap();
+        for t in 0..t_steps {
+            problem.layout().gather(t, &worlds[t], 1, &mut s);
+            let model = lib.get(problem.skills()[t]).unwrap();
+            let stats = model.q_stats(&s, &a[t * 4..(t + 1) * 4]).unwrap()[0];
+            let got = full.step_mean_q[i * t_steps + t];
+            worst = worst.max((got - stats.mean).abs());
+            assert!(
+                (got - stats.mean).abs() < 1e-4,
+                "candidate {i} step {t}: mean Q {got} vs the model's {}",
+                stats.mean
+            );
+            let score = full.step_scores[i * t_steps + t];
+            assert!(
+                (score - stats.min.clamp(0.0, 1.0)).abs() < 1e-4,
+                "candidate {i} step {t}: step score {score} vs min Q {}",
+                stats.min
+            );
+        }
+    }
+    // Not bit-equal (the shared prefix sums in another order), but far closer than the bound.
+    assert!(worst < 1e-4, "largest difference {worst}");
+}
+
 #[test]
 fn planners_are_deterministic_and_pruning_does_not_change_the_plan() {
     let lib = library();
