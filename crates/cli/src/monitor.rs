@@ -91,6 +91,9 @@ pub struct FprArgs {
     /// Threshold rules, comma-separated: constant, per-step, band.
     #[arg(long, value_delimiter = ',', default_value = "constant,band,per-step")]
     pub rules: Vec<String>,
+    /// The band's scale floor, a fraction of its mean scale over steps.
+    #[arg(long, default_value_t = vigil_monitor::threshold::SCALE_FLOOR)]
+    pub band_floor: f64,
     /// The per-episode statistic of the constant rule: `max` or `final`.
     #[arg(long, default_value = "max")]
     pub calibrate_on: String,
@@ -183,6 +186,10 @@ pub struct CalibrateArgs {
     /// guarantee).
     #[arg(long, default_value = "constant")]
     pub threshold_rule: String,
+    /// The band's scale floor, a fraction of its mean scale over steps (band only): a larger floor
+    /// flattens the band's early part; any value keeps the guarantee.
+    #[arg(long, default_value_t = vigil_monitor::threshold::SCALE_FLOOR)]
+    pub band_floor: f64,
     #[command(flatten)]
     pub vlm: VlmArgs,
     /// With --vlm and one score: also calibrate STAC OR VLM jointly (one conformal quantile over both,
@@ -387,6 +394,7 @@ fn calibrate(args: &CalibrateArgs) -> anyhow::Result<ExitCode> {
             .with_context(|| format!("--threshold-rule {}", args.threshold_rule))?,
         statistic: episode_statistic(&args.calibrate_on)?,
         cutoff: None,
+        band_floor: args.band_floor,
     };
     let registry = ScoreRegistry::builtin();
     let names = score_names(&registry, &args.score)?;
@@ -722,6 +730,7 @@ fn fpr(args: &FprArgs) -> anyhow::Result<ExitCode> {
                 delta: args.delta,
                 threshold: rule,
                 statistic,
+                band_floor: args.band_floor,
                 ..CalibrationOptions::default()
             };
             let calibrations = sets

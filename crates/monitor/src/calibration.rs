@@ -53,6 +53,9 @@ pub struct CalibrationOptions {
     pub statistic: EpisodeStatistic,
     /// Only the first this many inference steps of each episode count (default: all).
     pub cutoff: Option<usize>,
+    /// The band's scale floor as a fraction of its mean scale (default
+    /// [`SCALE_FLOOR`](crate::threshold::SCALE_FLOOR), 0.1); used by the band only.
+    pub band_floor: f64,
 }
 
 impl Default for CalibrationOptions {
@@ -63,6 +66,7 @@ impl Default for CalibrationOptions {
             threshold: ThresholdRule::Constant,
             statistic: EpisodeStatistic::MaxCumulative,
             cutoff: None,
+            band_floor: crate::threshold::SCALE_FLOOR,
         }
     }
 }
@@ -218,6 +222,10 @@ pub struct Calibration {
     /// Only the first this many inference steps counted (absent: all).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub cutoff: Option<usize>,
+    /// The band's scale floor, a fraction of its mean scale (band only; absent: the default
+    /// [`SCALE_FLOOR`](crate::threshold::SCALE_FLOOR), which every earlier band file used).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub band_floor: Option<f64>,
     /// The fitted time-varying threshold (per step or band); `threshold` is then the threshold on its
     /// margins.
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -257,7 +265,13 @@ impl Calibration {
                 )
             }
             rule => {
-                let f = TimeVarying::fit(rule, &cuts, options.delta, options.quantile)?;
+                let f = TimeVarying::fit(
+                    rule,
+                    &cuts,
+                    options.delta,
+                    options.quantile,
+                    options.band_floor,
+                )?;
                 (f.margin_threshold, f.scores, Some(f.time_varying))
             }
         };
@@ -273,6 +287,7 @@ impl Calibration {
             statistic: Some(options.statistic),
             threshold_rule: options.threshold,
             cutoff: options.cutoff,
+            band_floor: (options.threshold == ThresholdRule::Band).then_some(options.band_floor),
             time_varying,
             series: Some(series),
         })
@@ -287,6 +302,7 @@ impl Calibration {
             threshold: self.threshold_rule,
             statistic: self.statistic.unwrap_or(EpisodeStatistic::FinalCumulative),
             cutoff: self.cutoff,
+            band_floor: self.band_floor.unwrap_or(crate::threshold::SCALE_FLOOR),
         }
     }
 
@@ -360,6 +376,7 @@ impl Calibration {
             statistic: None,
             threshold_rule: ThresholdRule::Constant,
             cutoff: None,
+            band_floor: None,
             time_varying: None,
             series: None,
         })

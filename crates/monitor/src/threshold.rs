@@ -17,7 +17,8 @@
 //! - [`ThresholdRule::Band`]: a simultaneous band by split functional conformal prediction (as the
 //!   time-varying bands of FAIL-Detect). The first `floor(M / 2)` calibration episodes fit a centre
 //!   `mu_t` (mean of `eta_t`) and a scale `sigma_t` (population standard deviation, floored at
-//!   [`SCALE_FLOOR`] times its mean over steps, and at `1e-9`); the other episodes give the scores
+//!   a fraction of its mean over steps, [`SCALE_FLOOR`] unless the calibration says otherwise
+//!   (`CalibrationOptions::band_floor`), and at `1e-9`); the other episodes give the scores
 //!   `s_i = max_t (eta^i_t - mu_t) / sigma_t`, and `q` is their conformal quantile at `delta`. The band
 //!   is `tau_t = mu_t + q sigma_t`. **Guarantee: per episode.** `mu` and `sigma` are fixed functions of
 //!   `t` once the first half is drawn, so for a new success exchangeable with the second half,
@@ -40,8 +41,11 @@ use serde::{Deserialize, Serialize};
 use crate::calibration::{check_scores, conformal_rank, threshold};
 use crate::{MonitorError, QuantileRule, Result};
 
-/// The floor of the band's scale, relative to its mean over steps: keeps the first steps (where every
-/// success's sum is near 0) from dividing by almost nothing.
+/// The default floor of the band's scale, relative to its mean over steps: keeps the first steps
+/// (where every success's sum is near 0) from dividing by almost nothing. A larger floor flattens
+/// the band's early part towards `mu_t + q * floor`; a floor far above 1 makes the band the centre
+/// `mu_t` shifted by a constant. Any floor keeps the band's guarantee (the scale stays a fixed
+/// function of `t` once the fitting half is drawn).
 pub const SCALE_FLOOR: f64 = 0.1;
 
 /// How the alarm threshold depends on the inference step (see the [module docs](self)).
@@ -157,12 +161,14 @@ impl TimeVarying {
     /// [`MonitorError::Empty`] without episodes or with an empty series; [`MonitorError::NonFinite`];
     /// [`MonitorError::TooFewCalibrationEpisodes`] when even the first step (per step) or the second half
     /// (band) is too small for the conformal rank; [`MonitorError::InvalidConfig`] for
-    /// [`ThresholdRule::Constant`], which has no time-varying fit.
+    /// [`ThresholdRule::Constant`], which has no time-varying fit, and for a band floor (relative to
+    /// the mean scale) that is negative or not finite.
     pub(crate) fn fit(
         rule: ThresholdRule,
         series: &[Vec<f64>],
         delta: f64,
         quantile: QuantileRule,
+        band_floor: f64,
     ) -> Result<Fitted> {
         if series.is_empty() {
             return Err(MonitorError::Empty {
@@ -174,7 +180,10 @@ impl TimeVarying {
         }
         match rule {
             ThresholdRule::PerStep => per_step(series, delta, quantile),
-            ThresholdRule::Band => band(series, delta, quantile),
+            ThresholdRule::Band => {
+                check_band_floor(band_floor)?;
+                band(series, delta, quantile, band_floor)
+            }
             ThresholdRule::Constant => Err(MonitorError::InvalidConfig {
                 field: "threshold rule",
                 value: "constant".to_owned(),
@@ -230,7 +239,20 @@ fn max_of(v: &[f64]) -> f64 {
         .unwrap_or(f64::NEG_INFINITY)
 }
 
-fn band(series: &[Vec<f64>], delta: f64, quantile: QuantileRule) -> Result<Fitted> {
+/// A band floor must be a finite fraction `>= 0` of the mean scale.
+pub(crate) fn check_band_floor(floor: f64) -> Result<()> {
+    if floor.is_finite() && floor >= 0.0 {
+        Ok(())
+    } else {
+        Err(MonitorError::InvalidConfig {
+            field: "band_floor",
+            value: floor.to_string(),
+            reason: "the band's scale floor is a fraction >= 0 of its mean scale".to_owned(),
+        })
+    }
+}
+
+fn band(series: &[Vec<f64>], delta: f64, quantile: QuantileRule, floor: f64) -> Result<Fitted> {
     let fit_episodes = series.len() / 2;
     let (fit, rest) = series.split_at(fit_episodes);
     if fit.len() < 2 {
@@ -252,7 +274,7 @@ fn band(series: &[Vec<f64>], delta: f64, quantile: QuantileRule) -> Result<Fitte
         scale.push(var.sqrt());
     }
     let mean_scale = scale.iter().sum::<f64>() / scale.len() as f64;
-    let floor = (SCALE_FLOOR * mean_scale).max(1e-9);
+    let floor = (floor * mean_scale).max(1e-9);
     for s in &mut scale {
         *s = s.max(floor);
     }
@@ -303,6 +325,7 @@ mod tests {
             &series,
             0.05,
             QuantileRule::Conformal,
+            SCALE_FLOOR,
         )
         .unwrap();
         // rank ceil(41 * 0.95) = 39: the rate of episode 38 = 1.95.
@@ -326,6 +349,7 @@ mod tests {
             &series,
             0.05,
             QuantileRule::Conformal,
+            SCALE_FLOOR,
         )
         .unwrap();
         assert_eq!(f.time_varying.thresholds.len(), 3);
@@ -339,7 +363,8 @@ mod tests {
                 ThresholdRule::PerStep,
                 &too_few,
                 0.05,
-                QuantileRule::Conformal
+                QuantileRule::Conformal,
+                SCALE_FLOOR
             ),
             Err(MonitorError::TooFewCalibrationEpisodes { .. })
         ));
@@ -348,8 +373,14 @@ mod tests {
     #[test]
     fn the_band_is_centre_plus_q_scales_and_alarms_exactly_above_it() {
         let series = ramps(50, 8);
-        let f =
-            TimeVarying::fit(ThresholdRule::Band, &series, 0.05, QuantileRule::Conformal).unwrap();
+        let f = TimeVarying::fit(
+            ThresholdRule::Band,
+            &series,
+            0.05,
+            QuantileRule::Conformal,
+            SCALE_FLOOR,
+        )
+        .unwrap();
         let tv = &f.time_varying;
         assert_eq!(tv.fit_episodes, 25);
         assert_eq!(f.scores.len(), 25);
@@ -395,7 +426,8 @@ mod tests {
                 (ThresholdRule::Band, &mut band_fpr),
                 (ThresholdRule::PerStep, &mut step_fpr),
             ] {
-                let f = TimeVarying::fit(rule, &cal, 0.05, QuantileRule::Conformal).unwrap();
+                let f = TimeVarying::fit(rule, &cal, 0.05, QuantileRule::Conformal, SCALE_FLOOR)
+                    .unwrap();
                 let alarms = test
                     .iter()
                     .filter(|s| max_of(&f.time_varying.margins(s)) > f.margin_threshold)

@@ -111,6 +111,66 @@ fn series_calibrations_round_trip_and_are_rederived_at_load() -> anyhow::Result<
 }
 
 #[test]
+fn the_band_floor_is_stored_raises_the_early_scale_and_is_checked() -> anyhow::Result<()> {
+    let dir = tempfile::tempdir()?;
+    let band = |floor: f64| CalibrationOptions {
+        threshold: ThresholdRule::Band,
+        band_floor: floor,
+        ..CalibrationOptions::default()
+    };
+    let default = Calibration::from_series("toy", serde_json::Value::Null, series(), &band(0.1))?;
+    let flat = Calibration::from_series("toy", serde_json::Value::Null, series(), &band(1.0))?;
+    let (d, f) = (
+        default.time_varying.as_ref().unwrap(),
+        flat.time_varying.as_ref().unwrap(),
+    );
+    // The unfloored scale grows linearly from 0 (step 0's is 0, every later one above floor 0.1):
+    // floor 1.0 lifts every early step to the mean scale and leaves the late ones alone.
+    let mean = d.scale[1..].iter().sum::<f64>() / 8.0;
+    assert!(f.scale[0] > d.scale[0] && f.scale[1] > d.scale[1]);
+    assert!(f.scale.iter().all(|&s| s >= mean - 1e-12));
+    assert_eq!(f.scale[7], d.scale[7]);
+    // Stored, reloaded, and re-derived from the file's own floor.
+    let path = dir.path().join("band.json");
+    flat.save(&path)?;
+    let text = std::fs::read_to_string(&path)?;
+    assert!(text.contains("\"band_floor\": 1.0"), "{text}");
+    assert_eq!(Calibration::load(&path)?, flat);
+    assert_eq!(flat.options(), band(1.0));
+    assert_eq!(flat.recalibrate(&band(0.1))?, default);
+    // Files written before the option (no field) read the default floor.
+    let mut v: serde_json::Value = serde_json::from_str(&text)?;
+    v.as_object_mut().unwrap().remove("band_floor");
+    std::fs::write(&path, serde_json::to_string(&v)?)?;
+    let msg = Calibration::load(&path).unwrap_err().to_string();
+    assert!(
+        msg.contains("time_varying") || msg.contains("threshold"),
+        "{msg}"
+    );
+    default.save(&path)?;
+    let mut v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&path)?)?;
+    v.as_object_mut().unwrap().remove("band_floor");
+    std::fs::write(&path, serde_json::to_string(&v)?)?;
+    assert_eq!(Calibration::load(&path)?.options(), band(0.1));
+    // A negative or non-finite floor is named.
+    for bad in [-0.5, f64::NAN] {
+        let err = Calibration::from_series("toy", serde_json::Value::Null, series(), &band(bad))
+            .unwrap_err();
+        assert!(
+            matches!(
+                err,
+                MonitorError::InvalidConfig {
+                    field: "band_floor",
+                    ..
+                }
+            ),
+            "{err}"
+        );
+    }
+    Ok(())
+}
+
+#[test]
 fn the_maximum_and_the_final_value_differ_for_a_score_that_goes_down() -> anyhow::Result<()> {
     use vigil_monitor::EpisodeStatistic;
     // Cumulative sums that rise to 2 and fall back to 1: the final-value rule thresholds at 1 and lets
