@@ -12,11 +12,10 @@ import os
 import sys
 
 SETTINGS = {
-    "thesis-ddim64": "thesis setup (scale-id policy, fixed length 300 steps), DDIM-10, B = 64, seed 100000: "
-    "50 calibration successes, 100 test episodes (one pool)",
+    "thesis-ddim64": "thesis setup (scale-id policy, fixed length 300 steps), DDIM-10, B = 64, seed 100000",
     "thesis-ddpm": "thesis setup, DDPM-100, B = 64, seed 100000 (same seeds as DDIM-10)",
-    "variable": "variable-length episodes (models/pusht-dp, B = 128), three pools of 100 test episodes "
-    "(seeds 100000 / 200000 / 300000), one calibration of 50 successes",
+    "variable": "variable-length episodes (models/pusht-dp, B = 128), one pool per rollout seed "
+    "(100000 / 200000 / 300000), one calibration",
 }
 
 
@@ -76,6 +75,11 @@ def main():
             pools = len(d["pools"])
             for s in d["summary_over_pools"]:
                 table.setdefault(s["score"], {})[r] = s
+        # Test episodes per pool, from the evaluation itself (one score's rows).
+        first = d["results"][0]["score"]
+        per_split = {x["split"]: x["metrics"]["n_episodes"] for x in d["results"] if x["score"] == first}
+        sizes = sorted({sum(per_split[sp] for sp in p["splits"]) for p in d["pools"]})
+        what += f"; {pools} pool(s) of {' / '.join(map(str, sizes))} test episodes, calibrated on 50 successes (`--episodes 50`)"
         out += [f"## {setting}", "", what + ".", "", "Balanced accuracy" + (" (mean ± sd over pools)" if pools > 1 else "") + ":", ""]
         out.append(header(rules))
         for score, row in table.items():
