@@ -240,7 +240,7 @@ fn max_of(v: &[f64]) -> f64 {
 }
 
 /// A band floor must be a finite fraction `>= 0` of the mean scale.
-pub(crate) fn check_band_floor(floor: f64) -> Result<()> {
+fn check_band_floor(floor: f64) -> Result<()> {
     if floor.is_finite() && floor >= 0.0 {
         Ok(())
     } else {

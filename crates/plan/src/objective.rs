@@ -123,9 +123,17 @@ pub struct Problem<'a> {
     state: TableState,
     table: TableConfig,
     warm_start: Option<Vec<[f32; ACTION_DIM]>>,
-    /// Step 0's policy state is the same for every candidate: its share of the first layer of step
-    /// 0's Q ensemble and dynamics model, computed once (`Mlp::shared_prefix`).
-    step0: (SharedPrefix, SharedPrefix),
+    /// Step 0's policy state is the same for every candidate: its share of the first layers of
+    /// step 0's models, computed once.
+    step0: Step0,
+}
+
+/// Step 0's policy state's share of the first layer of step 0's Q ensemble and dynamics model
+/// (`Mlp::shared_prefix`); step 0's rows then carry only the action.
+#[derive(Debug)]
+struct Step0 {
+    q: SharedPrefix,
+    dynamics: SharedPrefix,
 }
 
 /// The result of evaluating a batch of candidates.
@@ -247,8 +255,10 @@ impl<'a> Problem<'a> {
             });
         }
         let layout = WorldLayout::new(state, skeleton)?;
+        let world0 = layout.encode(state);
         let mut skills = Vec::with_capacity(skeleton.len());
         let mut ood_thresholds = Vec::with_capacity(skeleton.len());
+        let mut step0 = None;
         for (t, call) in skeleton.iter().enumerate() {
             let skill = Skill::parse(call.name())?;
             let model = library.get(skill).ok_or_else(|| PlanError::Skeleton {
@@ -271,22 +281,20 @@ impl<'a> Problem<'a> {
                 }
                 (_, None) => f32::INFINITY,
             };
+            if t == 0 {
+                let mut s0 = vec![0.0; POLICY_STATE_DIM];
+                layout.gather(0, &world0, 1, &mut s0);
+                step0 = Some(Step0 {
+                    q: model.q.shared_prefix(&s0)?,
+                    dynamics: model.dynamics.shared_prefix(&s0)?,
+                });
+            }
             skills.push(skill);
             ood_thresholds.push(thr);
         }
-        let world0 = layout.encode(state);
-        let step0 = {
-            let model = library.get(skills[0]).ok_or_else(|| PlanError::Skeleton {
-                step: 0,
-                call: skeleton[0].to_string(),
-                reason: format!("the skill library has no `{}` model", skills[0]),
-            })?;
-            let mut s0 = vec![0.0; POLICY_STATE_DIM];
-            layout.gather(0, &world0, 1, &mut s0);
-            (
-                model.q.shared_prefix(&s0)?,
-                model.dynamics.shared_prefix(&s0)?,
-            )
+        // The skeleton is not empty (checked above), so step 0 was seen.
+        let Some(step0) = step0 else {
+            unreachable!("a non-empty skeleton has a step 0")
         };
         Ok(Self {
             library,
@@ -549,7 +557,7 @@ impl<'a> Problem<'a> {
     fn q_all(&self, model: &SkillModel, x: &[f32], m: usize, t: usize) -> Result<Vec<f32>> {
         if t == 0 {
             let mut out = vec![0.0; Q_HEADS * m];
-            model.q.forward_shared_into(&self.step0.0, x, m, &mut out)?;
+            model.q.forward_shared_into(&self.step0.q, x, m, &mut out)?;
             Ok(out)
         } else {
             Ok(model.q.forward(x, m)?)
@@ -569,7 +577,7 @@ impl<'a> Problem<'a> {
         if t == 0 {
             model
                 .q
-                .forward_head_shared_into(h, &self.step0.0, x, m, out)?;
+                .forward_head_shared_into(h, &self.step0.q, x, m, out)?;
         } else {
             model.q.forward_head_into(h, x, m, out)?;
         }
@@ -582,7 +590,7 @@ impl<'a> Problem<'a> {
             let mut out = vec![0.0; k * DYNAMICS_DIM];
             model
                 .dynamics
-                .forward_shared_into(&self.step0.1, x, k, &mut out)?;
+                .forward_shared_into(&self.step0.dynamics, x, k, &mut out)?;
             Ok(out)
         } else {
             Ok(model.dynamics.forward(x, k)?)
