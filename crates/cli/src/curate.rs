@@ -444,21 +444,23 @@ fn print_scores(s: &ScoresFile) {
 
 fn curate(a: &CurateArgs, select: bool) -> anyhow::Result<ExitCode> {
     let scores = vigil_curate::curate::read_scores(&a.scores)?;
-    // The sample layout: from the features directory when it is here, else from the scores file,
-    // else from --policy (a wrong layout cannot pass: the fingerprints would not match).
-    let layout = match features::read_meta(&scores.features) {
-        Ok(meta) => meta.layout,
-        Err(e) => match (&scores.layout, &a.policy) {
-            (Some(layout), _) => layout.clone(),
-            (None, Some(policy)) => load(policy)?.sample_layout(),
-            (None, None) => {
-                return Err(anyhow::Error::new(e).context(format!(
-                    "the features the scores in {} came from (or pass --policy DIR: the policy \
-                     they were featurised with gives the sample layout)",
-                    a.scores.display()
-                )));
-            }
-        },
+    // The sample layout: the scores file's own; for older files the features directory's when it
+    // is here (a broken one is an error, not a fallback), else --policy's. A wrong layout cannot
+    // pass: the datasets' sample fingerprints would not match.
+    let layout = match (&scores.layout, &a.policy) {
+        (Some(layout), _) => layout.clone(),
+        (None, Some(policy)) if !scores.features.exists() => load(policy)?.sample_layout(),
+        (None, _) => {
+            features::read_meta(&scores.features)
+                .with_context(|| {
+                    format!(
+                        "the features the scores in {} came from (or pass --policy DIR: the \
+                         policy they were featurised with gives the sample layout)",
+                        a.scores.display()
+                    )
+                })?
+                .layout
+        }
     };
     let curation = if select {
         Curation::Select(a.k)
