@@ -5,6 +5,7 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Instant;
 
+use anyhow::Context as _;
 use clap::Subcommand;
 use vigil_envs::pusht::expert::{ExpertConfig, Quality};
 use vigil_envs::pusht::{PushTConfig, Variation};
@@ -36,9 +37,14 @@ pub struct EpisodeArgs {
     /// Seed of the first episode; episode i resets with seed + i.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
-    /// Expert quality tier: high, medium or low.
-    #[arg(long, default_value = "high")]
-    pub quality: String,
+    /// Expert quality tier: high, medium or low [default: high, or the `--expert-config` file's].
+    #[arg(long)]
+    pub quality: Option<String>,
+    /// The expert's settings as a TOML file: any fields of `ExpertConfig` (listed in docs/pusht.md),
+    /// unset fields at their defaults, unknown fields an error. Saved in the dataset's
+    /// `meta/vigil_run.json`.
+    #[arg(long, value_name = "FILE")]
+    pub expert_config: Option<PathBuf>,
     /// PushT variation (see `vigil pusht variations`).
     #[arg(long, default_value = "default")]
     pub variation: String,
@@ -90,16 +96,31 @@ fn expert_run(args: &EpisodeArgs, images: bool) -> anyhow::Result<ExpertRun> {
         ..PushTConfig::default()
     };
     env.validate()?;
-    let expert = ExpertConfig {
-        quality: Quality::from_name(&args.quality)?,
-        ..ExpertConfig::default()
+    let mut expert = match &args.expert_config {
+        Some(path) => read_expert_config(path)?,
+        None => ExpertConfig::default(),
     };
+    if let Some(quality) = &args.quality {
+        expert.quality = Quality::from_name(quality)?;
+    }
     Ok(ExpertRun {
         episodes: args.episodes,
         seed: args.seed,
         env,
         expert,
     })
+}
+
+/// Reads and checks an expert settings file (TOML, the fields of [`ExpertConfig`]).
+fn read_expert_config(path: &std::path::Path) -> anyhow::Result<ExpertConfig> {
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let config: ExpertConfig = toml::from_str(&text)
+        .with_context(|| format!("parsing the expert settings {}", path.display()))?;
+    config
+        .validate()
+        .with_context(|| format!("the expert settings {}", path.display()))?;
+    Ok(config)
 }
 
 /// Collects `args.episodes` episodes into the dataset at `args.out` ([`vigil_policy::collect::collect`]);

@@ -84,7 +84,8 @@ fn collect_demos(args: &Args) -> anyhow::Result<PathBuf> {
         episodes: EpisodeArgs {
             episodes: args.episodes,
             seed: args.seed,
-            quality: "high".into(),
+            quality: Some("high".into()),
+            expert_config: None,
             variation: "default".into(),
             threads: None,
         },

@@ -258,6 +258,104 @@ fn collection_is_seeded_and_deterministic() {
 }
 
 #[test]
+fn an_expert_settings_file_reaches_the_expert_is_saved_and_is_checked() {
+    let tmp = tempfile::tempdir().unwrap();
+    let normal = write(
+        tmp.path(),
+        "normal.toml",
+        "direction_spread_deg = 0.0\ncorner_fraction = 0.0\ncandidates = 16\nquality = \"medium\"\n",
+    );
+    // (16 candidates instead of 96 keep the debug build's expert quick)
+    let few = write(
+        tmp.path(),
+        "few.toml",
+        "candidates = 16\nquality = \"medium\"\n",
+    );
+    let collect = |name: &str, extra: &[&str]| {
+        let out = tmp.path().join(name);
+        let mut args = vec![
+            "collect",
+            "pusht",
+            "--episodes",
+            "1",
+            "--seed",
+            "3",
+            "--threads",
+            "1",
+        ];
+        args.extend_from_slice(extra);
+        let out_s = out.to_string_lossy().into_owned();
+        args.extend_from_slice(&["--out", &out_s]);
+        let o = vigil(&args);
+        assert!(o.status.success(), "{}", stderr(&o));
+        let run: serde_json::Value = serde_json::from_str(
+            &std::fs::read_to_string(out.join("meta/vigil_run.json")).unwrap(),
+        )
+        .unwrap();
+        let actions = vigil_data::Dataset::open(&out)
+            .unwrap()
+            .read_episode(0)
+            .unwrap()
+            .f32_column("action")
+            .unwrap()
+            .to_vec();
+        (run, actions)
+    };
+    let (run, from_file) = collect("file", &["--expert-config", &normal]);
+    assert_eq!(run["expert"]["direction_spread_deg"], 0.0);
+    assert_eq!(run["expert"]["corner_fraction"], 0.0);
+    assert_eq!(run["expert"]["quality"], "medium");
+    assert_eq!(run["expert"]["candidates"], 16);
+    assert_eq!(
+        run["expert"]["refine_top"], 6,
+        "unset fields keep their defaults"
+    );
+    // --quality overrides the file's tier; the rest of the file still applies.
+    let (run, _) = collect("high", &["--expert-config", &normal, "--quality", "high"]);
+    assert_eq!(run["expert"]["quality"], "high");
+    assert_eq!(run["expert"]["direction_spread_deg"], 0.0);
+    // The settings reach the expert: the same seed, tier and candidates with oblique pushes allowed act
+    // differently.
+    let (run, oblique) = collect("few", &["--expert-config", &few]);
+    assert_eq!(run["expert"]["direction_spread_deg"], 40.0);
+    assert_ne!(from_file, oblique);
+
+    // An out-of-range value and an unknown field: errors naming the file, the field and the value.
+    for (name, text, expect) in [
+        (
+            "wide.toml",
+            "direction_spread_deg = 95.0\n",
+            ["direction_spread_deg", "95"],
+        ),
+        (
+            "typo.toml",
+            "spread_deg = 1.0\n",
+            ["spread_deg", "unknown field"],
+        ),
+    ] {
+        let file = write(tmp.path(), name, text);
+        let out = tmp.path().join(name).with_extension("out");
+        let o = vigil(&[
+            "collect",
+            "pusht",
+            "--episodes",
+            "1",
+            "--expert-config",
+            &file,
+            "--out",
+            &out.to_string_lossy(),
+        ]);
+        assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
+        let err = stderr(&o);
+        assert!(err.contains(name), "{err}");
+        for e in expect {
+            assert!(err.contains(e), "{e} missing from {err}");
+        }
+        assert!(!out.exists(), "nothing is written on a bad settings file");
+    }
+}
+
+#[test]
 fn an_interrupted_collection_resumes_to_the_same_dataset() {
     let tmp = tempfile::tempdir().unwrap();
     let straight = tmp.path().join("straight");
