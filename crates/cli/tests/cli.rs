@@ -23,7 +23,8 @@ fn variations_lists_every_variation() {
             "scale-ood",
             "mass-shift",
             "friction-shift",
-            "goal-shift"
+            "goal-shift",
+            "cog-shift"
         ]
     );
 }

@@ -1,7 +1,7 @@
 //! Behaviour of the PushT physics: pushing moves the block, nothing moves it otherwise, determinism.
 
 use vigil_core::Env as _;
-use vigil_envs::pusht::{PhysicsConfig, PushTConfig, PushTEnv};
+use vigil_envs::pusht::{PhysicsConfig, PushTConfig, PushTEnv, Variation};
 
 fn env_with(skip: bool) -> PushTEnv {
     PushTEnv::new(PushTConfig {
@@ -164,4 +164,60 @@ fn the_control_rate_follows_the_config() {
         ..default
     };
     assert!((PushTEnv::new(coarse).control_hz() - 20.0).abs() < 1e-9);
+}
+
+#[test]
+fn a_shifted_centre_of_mass_turns_the_block_but_resets_it_where_the_default_does() {
+    let env_on = |variation| {
+        PushTEnv::new(PushTConfig {
+            variation,
+            ..PushTConfig::default()
+        })
+    };
+    let (mut nominal, mut shifted) = (env_on(Variation::Default), env_on(Variation::CogShift));
+    // Resets (gym-pusht's legacy placement) are the same but for rapier's f32 rounding of the settling
+    // substep about another centre: the offset is invisible at reset.
+    for seed in [0, 7, 1234] {
+        let (a, b) = (nominal.reset(seed).state, shifted.reset(seed).state);
+        let gap = a
+            .iter()
+            .zip(&b)
+            .map(|(x, y)| (x - y).abs())
+            .fold(0.0, f64::max);
+        assert!(gap < 1e-3, "seed {seed}: {a:?} vs {b:?}");
+    }
+    // The stem push through the nominal centre (256, 345) that translates the default block straight
+    // (`pushing_moves_the_block_and_free_motion_does_not`) turns the shifted one, each way by the sign of
+    // its offset.
+    let turn = |env: &mut PushTEnv, seed| {
+        env.reset_to_state([256.0, 470.0, 256.0, 300.0, 0.0], false, seed)
+            .unwrap();
+        let offset = env.variation_params().cog_offset_px[0];
+        let mut angle = 0.0;
+        for _ in 0..15 {
+            angle = env.step(&[256.0, 380.0]).unwrap().info.block_pose.angle_rad;
+        }
+        (offset, angle)
+    };
+    let (offset, angle) = turn(&mut nominal, 0);
+    assert!(offset == 0.0 && angle.abs() < 0.02, "{offset} {angle}");
+    let mut signs = std::collections::BTreeSet::new();
+    for seed in 0..8 {
+        let (offset, angle) = turn(&mut shifted, seed);
+        assert!(
+            (20.0..45.0).contains(&offset.abs()),
+            "seed {seed}: offset {offset}"
+        );
+        assert!(
+            angle.abs() > 0.05,
+            "seed {seed}: offset {offset} turned it by {angle} only"
+        );
+        assert_eq!(
+            offset.signum(),
+            angle.signum(),
+            "seed {seed}: {offset} {angle}"
+        );
+        signs.insert(offset > 0.0);
+    }
+    assert_eq!(signs.len(), 2, "both ends drawn in 8 seeds");
 }

@@ -140,9 +140,11 @@ impl Physics {
         );
 
         let shape: TShape = variation.shape;
+        // (placement uses the nominal centre; the dynamics the shifted one: `VariationParams::cog_offset_px`)
         let local_cog = shape.local_center_of_gravity();
+        let [dx, dy] = variation.cog_offset_px;
         let mass_props = MassProperties::new(
-            v(local_cog[0], local_cog[1]),
+            v(local_cog[0] + dx, local_cog[1] + dy),
             variation.block_mass as f32,
             shape.reference_inertia(variation.block_mass) as f32,
         );

@@ -23,10 +23,23 @@ pub struct VariationParams {
     /// not part of the policy's keypoint observation.
     #[serde(default = "default_goal")]
     pub goal: Pose2,
+    /// Where the block's centre of mass sits relative to the reference's `(0, 45)`, in the block frame,
+    /// pixels (`[0, 0]` except in `cog-shift`). Only the dynamics see it: the mass and moment of inertia
+    /// stay the same (the mass is redistributed), resets place the block as without the offset (gym-pusht's
+    /// placement rotates about the *nominal* centre; the settling substep differs by `f32` rounding), and
+    /// neither the keypoint observation
+    /// nor the rendered frames show it. Omitted from JSON when zero.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub cog_offset_px: [f64; 2],
 }
 
 fn default_goal() -> Pose2 {
     GOAL_POSE
+}
+
+#[allow(clippy::trivially_copy_pass_by_ref)] // (serde's skip_serializing_if passes a reference)
+fn is_zero(v: &[f64; 2]) -> bool {
+    *v == [0.0, 0.0]
 }
 
 impl Default for VariationParams {
@@ -36,6 +49,7 @@ impl Default for VariationParams {
             block_mass: 1.0,
             agent_block_friction: 0.0,
             goal: GOAL_POSE,
+            cog_offset_px: [0.0, 0.0],
         }
     }
 }
@@ -59,17 +73,22 @@ pub enum Variation {
     /// by `U(pi/2, 3pi/2)`) and success is coverage of the new goal. The frames show it; a keypoint policy
     /// does not see it, so it confidently pushes the block to the usual goal.
     GoalShift,
+    /// The block's centre of mass moved `U(20, 45)` px along the bar towards one of its ends (either,
+    /// 50/50), mass and inertia unchanged: the same pushes turn the block differently, and a keypoint
+    /// policy cannot see why (the thesis's TuckBox shift, a changed mass distribution, on PushT).
+    CogShift,
 }
 
 impl Variation {
     /// Every variation, in display order.
-    pub const ALL: [Self; 6] = [
+    pub const ALL: [Self; 7] = [
         Self::Default,
         Self::ScaleId,
         Self::ScaleOod,
         Self::MassShift,
         Self::FrictionShift,
         Self::GoalShift,
+        Self::CogShift,
     ];
 
     /// The command-line name.
@@ -81,6 +100,7 @@ impl Variation {
             Self::MassShift => "mass-shift",
             Self::FrictionShift => "friction-shift",
             Self::GoalShift => "goal-shift",
+            Self::CogShift => "cog-shift",
         }
     }
 
@@ -96,6 +116,9 @@ impl Variation {
             Self::FrictionShift => "agent-block friction U(0.3, 0.8)",
             Self::GoalShift => {
                 "goal moved 80-140 px and turned by U(pi/2, 3pi/2) (a task-progression failure split)"
+            }
+            Self::CogShift => {
+                "block's centre of mass moved U(20, 45) px along the bar, either way (mass, inertia unchanged)"
             }
         }
     }
@@ -161,6 +184,11 @@ impl Variation {
                     (GOAL_POSE.angle_rad + turn_rad).rem_euclid(std::f64::consts::TAU),
                 );
             }
+            Self::CogShift => {
+                let along_bar_px: f64 = rng.random_range(20.0..45.0);
+                let sign = if rng.random_bool(0.5) { 1.0 } else { -1.0 };
+                p.cog_offset_px = [sign * along_bar_px, 0.0];
+            }
         }
         p
     }
@@ -212,6 +240,14 @@ mod tests {
             let turn = (g.angle_rad - GOAL_POSE.angle_rad).rem_euclid(std::f64::consts::TAU);
             assert!((1.5..4.8).contains(&turn), "{g:?}");
             assert_eq!(Variation::GoalShift.sample(seed).shape, TShape::default());
+            let cog = Variation::CogShift.sample(seed);
+            assert!(
+                (20.0..45.0).contains(&cog.cog_offset_px[0].abs()) && cog.cog_offset_px[1] == 0.0
+            );
+            assert_eq!(cog.shape, TShape::default());
         }
+        // Zero offsets stay out of JSON (older records read back unchanged).
+        let json = serde_json::to_value(VariationParams::default()).unwrap();
+        assert!(json.get("cog_offset_px").is_none(), "{json}");
     }
 }
