@@ -4,7 +4,8 @@
 # Strategy "oblique": the default expert (pushes up to 40 degrees off a face's normal, a quarter of them on
 # corners: it relies on the agent sliding along the block). Strategy "normal": the same expert restricted
 # to pushes along faces' normals (scripts/curate/expert-normal-pushes.toml). The shift: agent-block
-# friction (`friction-shift`, U(0.3, 0.8); the demonstrations are frictionless), which the keypoint policy
+# friction (`friction-shift`, U(0.3, 0.8); the demonstrations are frictionless) and the block's centre of mass
+# (`cog-shift`, moved 20-45 px along the bar: the TuckBox shift, a changed mass distribution), which the keypoint policy
 # cannot observe. Per strategy: N high-tier demonstrations (the same reset seeds), a policy trained on
 # them (the curves' recipe), evaluated on 200 episodes of `default` and of each shifted variation.
 # Every step is skipped when its output exists (training resumes inside a step).
@@ -17,7 +18,7 @@ n="${N:-150}"
 steps="${STEPS:-30000}"
 dims="${DOWN_DIMS:-32,64,128}"
 batch="${BATCH:-64}"
-shifts="${SHIFTS:-friction-shift}"
+shifts="${SHIFTS:-friction-shift cog-shift}"
 mkdir -p "$out"
 out="$(cd "$out" && pwd)"
 cd "$out"
@@ -25,7 +26,7 @@ mkdir -p policies evals
 log() { printf '[%s] %s\n' "$(date +%T)" "$*" >&2; }
 config_of() { # strategy -> expert settings flag
     case "$1" in
-        oblique) ;;
+        oblique) echo "--expert-config $root/scripts/curate/expert-oblique.toml" ;;
         normal) echo "--expert-config $root/scripts/curate/expert-normal-pushes.toml" ;;
         *) echo "unknown strategy $1" >&2; exit 2 ;;
     esac

@@ -111,6 +111,10 @@ pub struct ScoreArgs {
     /// Seed of the random method and the oracle's tie-break.
     #[arg(long, default_value_t = 0)]
     seed: u64,
+    /// The oracle ranks by the demonstrations' recorded `strategy` labels in this order, best first
+    /// (e.g. `normal-pushes,oblique`), instead of by their quality tiers.
+    #[arg(long, value_name = "LABEL,...", value_delimiter = ',')]
+    oracle_strategies: Option<Vec<String>>,
     /// Write the scores file here (what filter / select read).
     #[arg(long)]
     out: Option<PathBuf>,
@@ -399,6 +403,7 @@ fn score(a: &ScoreArgs) -> anyhow::Result<ExitCode> {
         aggregation: a.aggregation,
         baseline: a.baseline,
         seed: a.seed,
+        oracle_strategies: a.oracle_strategies.clone(),
     };
     let scores = vigil_curate::curate::score_features(&a.features, a.lambda, &config)
         .with_context(|| format!("scoring {}", a.features.display()))?;
@@ -425,19 +430,23 @@ fn print_scores(s: &ScoresFile) {
     let mut demos: Vec<_> = s.demos.iter().collect();
     demos.sort_by(|a, b| b.score.total_cmp(&a.score));
     println!(
-        "{:>8} {:>8} {:>12} {:>12} {:>12} {:>12}  quality",
+        "{:>8} {:>8} {:>12} {:>12} {:>12} {:>12}  quality / strategy",
         "set", "episode", "score", "performance", "max_of_min", "min_of_max"
     );
     for d in demos {
         println!(
-            "{:>8} {:>8} {:>12.4e} {:>12.4e} {:>12.4e} {:>12.4e}  {}",
+            "{:>8} {:>8} {:>12.4e} {:>12.4e} {:>12.4e} {:>12.4e}  {}{}",
             d.set.name(),
             d.episode_index,
             d.score,
             d.performance,
             d.max_of_min,
             d.min_of_max,
-            d.quality.as_deref().unwrap_or("-")
+            d.quality.as_deref().unwrap_or("-"),
+            d.strategy
+                .as_deref()
+                .map(|s| format!(" / {s}"))
+                .unwrap_or_default()
         );
     }
 }

@@ -264,7 +264,8 @@ fn an_expert_settings_file_reaches_the_expert_is_saved_and_is_checked() {
     let normal = write(
         tmp.path(),
         "normal.toml",
-        "direction_spread_deg = 0.0\ncorner_fraction = 0.0\ncandidates = 16\nquality = \"medium\"\n",
+        "direction_spread_deg = 0.0\ncorner_fraction = 0.0\ncandidates = 16\nquality = \"medium\"\n\
+         strategy = \"normal-pushes\"\n",
     );
     // (16 candidates instead of 96 keep the debug build's expert quick)
     let few = write(
@@ -293,19 +294,26 @@ fn an_expert_settings_file_reaches_the_expert_is_saved_and_is_checked() {
             &std::fs::read_to_string(out.join("meta/vigil_run.json")).unwrap(),
         )
         .unwrap();
-        let actions = vigil_data::Dataset::open(&out)
-            .unwrap()
+        let ds = vigil_data::Dataset::open(&out).unwrap();
+        let actions = ds
             .read_episode(0)
             .unwrap()
             .f32_column("action")
             .unwrap()
             .to_vec();
+        // (the strategy label, when the settings name one, is in every episode's metadata)
+        assert_eq!(
+            ds.episodes()[0].extra.get("strategy"),
+            run["expert"].get("strategy"),
+            "{name}"
+        );
         (run, actions)
     };
     let (run, from_file) = collect("file", &["--expert-config", &normal]);
     assert_eq!(run["expert"]["direction_spread_deg"], 0.0);
     assert_eq!(run["expert"]["corner_fraction"], 0.0);
     assert_eq!(run["expert"]["quality"], "medium");
+    assert_eq!(run["expert"]["strategy"], "normal-pushes");
     assert_eq!(run["expert"]["candidates"], 16);
     assert_eq!(
         run["expert"]["refine_top"], 6,

@@ -72,6 +72,10 @@ pub struct EpisodeRows {
     /// Its recorded `quality` label if any (the expert's tier: the oracle baseline's input).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub quality: Option<String>,
+    /// Its recorded `strategy` label if any (a name the collection's expert settings gave: the oracle's
+    /// input in strategy experiments).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub strategy: Option<String>,
 }
 
 /// One featurised set.
@@ -221,6 +225,11 @@ pub fn demo_samples(dir: &Path, kind: SetKind, layout: &SampleLayout) -> Result<
                 .get("quality")
                 .and_then(|q| q.as_str())
                 .map(str::to_owned),
+            strategy: em
+                .extra
+                .get("strategy")
+                .and_then(|q| q.as_str())
+                .map(str::to_owned),
         });
     }
     meta.content_id = content_id(&windows, &chunks);
@@ -272,6 +281,7 @@ pub fn rollout_samples(dir: &Path, layout: &SampleLayout) -> Result<Samples> {
             rows,
             success: Some(success),
             quality: None,
+            strategy: None,
         });
         meta.rows += rows;
     }
@@ -800,7 +810,7 @@ pub struct ImportSet {
     /// `[rows, d]` float32 (or float64) `.npy` features, one row per sample.
     pub features: PathBuf,
     /// A JSON list with one object per episode, in row order: `episode_index`, `rows` and, for
-    /// rollouts, `success` (optionally `quality`).
+    /// rollouts, `success` (optionally `quality` and `strategy`).
     pub episodes: PathBuf,
     /// The dataset the rows come from (what filter-k / select-k copy episodes of).
     pub dataset: PathBuf,
@@ -815,6 +825,8 @@ struct ImportEpisode {
     success: Option<bool>,
     #[serde(default)]
     quality: Option<String>,
+    #[serde(default)]
+    strategy: Option<String>,
 }
 
 /// Imports features computed elsewhere (for instance by a PyTorch user's own TRAK featuriser) into a
@@ -856,7 +868,8 @@ pub fn import(sets: &[ImportSet], out: &Path) -> Result<FeaturesMeta> {
                 path: set.episodes.clone(),
                 field: format!("line {}", e.line()),
                 value: e.to_string(),
-                reason: "expected a list of {episode_index, rows, success?, quality?}".into(),
+                reason: "expected a list of {episode_index, rows, success?, quality?, strategy?}"
+                    .into(),
             })?;
         let mut meta = SetMeta {
             kind: set.kind,
@@ -881,6 +894,7 @@ pub fn import(sets: &[ImportSet], out: &Path) -> Result<FeaturesMeta> {
                 rows: e.rows,
                 success: e.success,
                 quality: e.quality,
+                strategy: e.strategy,
             });
             meta.rows += e.rows;
         }

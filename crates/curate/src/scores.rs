@@ -13,7 +13,8 @@
 //!   `[0, 1]` over the demonstrations scored; a term that is constant is left out and the weights
 //!   renormalised.
 //! - **Random**: seeded uniform scores. **Oracle**: the demonstrations' recorded `quality` tier
-//!   (`high` 2, `medium` 1, `low` 0), ties broken by a seeded draw.
+//!   (`high` 2, `medium` 1, `low` 0), or with [`ScoreConfig::oracle_strategies`] their recorded
+//!   `strategy` labels in that order (best first); ties broken by a seeded draw.
 //!
 //! Higher is better throughout: filter-k removes the `k` lowest-scored training demonstrations,
 //! select-k adds the `k` highest-scored holdout ones.
@@ -115,6 +116,10 @@ pub struct ScoreConfig {
     pub baseline: bool,
     /// Seed of the random scores and the oracle's tie-break (default 0).
     pub seed: u64,
+    /// The oracle ranks by the demonstrations' `strategy` labels in this order, best first, instead
+    /// of by their quality tiers (default: absent, the tiers).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub oracle_strategies: Option<Vec<String>>,
 }
 
 impl Default for ScoreConfig {
@@ -124,6 +129,7 @@ impl Default for ScoreConfig {
             aggregation: Aggregation::Sum,
             baseline: false,
             seed: 0,
+            oracle_strategies: None,
         }
     }
 }
@@ -146,6 +152,9 @@ pub struct DemoScore {
     /// Its recorded quality tier, if any.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub quality: Option<String>,
+    /// Its recorded strategy label, if any.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub strategy: Option<String>,
 }
 
 /// Every demonstration's influence parts (performance influence under `config`'s aggregation and
@@ -201,6 +210,7 @@ pub fn parts(table: &InfluenceTable, config: &ScoreConfig) -> Result<Vec<DemoSco
             max_of_min: mom / mf,
             min_of_max: mam / mf,
             quality: demo.rows.quality.clone(),
+            strategy: demo.rows.strategy.clone(),
         });
     }
     Ok(out)
@@ -241,6 +251,31 @@ pub fn score(table: &InfluenceTable, config: &ScoreConfig) -> Result<Vec<DemoSco
             }
         }
         Method::Random => out.iter_mut().for_each(|d| d.score = rng.random()),
+        Method::Oracle if config.oracle_strategies.is_some() => {
+            let order = config.oracle_strategies.as_deref().unwrap_or_default();
+            for d in &mut out {
+                let Some(rank) = d
+                    .strategy
+                    .as_deref()
+                    .and_then(|s| order.iter().position(|o| o == s))
+                else {
+                    return Err(CurateError::Argument {
+                        name: "oracle strategies".into(),
+                        value: order.join(","),
+                        reason: format!(
+                            "{} episode {} has strategy {:?}, not one of them",
+                            d.set.name(),
+                            d.episode_index,
+                            d.strategy
+                        ),
+                    });
+                };
+                // Earlier in the order is better; a tie-break below the ranks' spacing.
+                #[allow(clippy::cast_precision_loss)]
+                let best_first = (order.len() - rank) as f64;
+                d.score = best_first + 0.5 * rng.random::<f64>();
+            }
+        }
         Method::Oracle => {
             for d in &mut out {
                 let tier = match d.quality.as_deref() {

@@ -120,6 +120,8 @@ fn write_demos(dir: &Path, episodes: usize, seed: f32) -> Result<()> {
         let mut b = EpisodeBuffer::new("push");
         b.extra
             .insert("quality".into(), ["high", "medium", "low"][e % 3].into());
+        b.extra
+            .insert("strategy".into(), ["slide", "lift"][e % 2].into());
         b.set(OBS, obs).set(ACT, act);
         w.add_episode(&b)?;
     }
@@ -492,6 +494,29 @@ fn curation_writes_the_kept_and_selected_episodes_and_checks_its_inputs() -> Res
     )?;
     assert_eq!(report.added, [0], "holdout episode 0 is the high tier");
     assert_eq!(vigil_data::Dataset::open(&selected)?.num_episodes(), 7);
+    // The oracle by strategy labels, best first: "lift" (odd episodes) before "slide".
+    let by_strategy = |order: &[&str]| {
+        vigil_curate::curate::score_features(
+            &out,
+            0.01,
+            &ScoreConfig {
+                method: Method::Oracle,
+                oracle_strategies: Some(order.iter().map(|s| (*s).to_owned()).collect()),
+                ..ScoreConfig::default()
+            },
+        )
+    };
+    let strategies = by_strategy(&["lift", "slide"])?;
+    let report = vigil_curate::curate::write_curated(
+        &strategies,
+        &l,
+        vigil_curate::curate::Curation::Filter(3),
+        &fx.root.join("lift-only"),
+        vigil_data::ConvertOptions::default(),
+    )?;
+    assert_eq!(report.removed, [0, 2, 4], "the slide episodes go first");
+    let err = by_strategy(&["lift"]).unwrap_err().to_string();
+    assert!(err.contains("slide") && err.contains("lift"), "{err}");
     // Bad k, and a changed dataset.
     let err = vigil_curate::curate::write_curated(
         &scores,

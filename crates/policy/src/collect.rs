@@ -192,6 +192,9 @@ pub fn record_episode(
     extra.insert("variation".into(), env_config.variation.name().into());
     extra.insert("variation_params".into(), to_json(env.variation_params())?);
     extra.insert("quality".into(), expert_config.quality.name().into());
+    if let Some(strategy) = &expert_config.strategy {
+        extra.insert("strategy".into(), strategy.as_str().into());
+    }
     extra.insert("expert".into(), "pusht-sampling-planner".into());
     // Which way the expert went around the block, primitive by primitive (its multimodality).
     extra.insert("approach_sides".into(), to_json(&expert.side_counts())?);

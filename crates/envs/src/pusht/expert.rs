@@ -286,6 +286,11 @@ pub struct ExpertConfig {
     /// plan predicted it (10), in the tiers that do ([`TierParams::replan_on_drift`]: `high`). Exact
     /// replays never drift; this catches envs moved by someone else.
     pub replan_deviation_px: f64,
+    /// A name for the strategy these settings give (none): no effect on the expert; collections write it
+    /// into every episode's metadata as `strategy`, where curation's oracle can rank by it
+    /// (`vigil curate score --method oracle --oracle-strategies ..`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub strategy: Option<String>,
 }
 
 impl Default for ExpertConfig {
@@ -304,6 +309,7 @@ impl Default for ExpertConfig {
             corner_fraction: 0.25,
             direction_spread_deg: 40.0,
             replan_deviation_px: 10.0,
+            strategy: None,
         }
     }
 }
