@@ -2,14 +2,17 @@
 """How each CUPID method's scores order the expert's quality tiers (scripts/curate/mixed_quality.sh):
 per method and set, the mean score rank of each tier (0 = lowest, 1 = highest) and the AUROC of the
 score for telling high-tier from low-tier demonstrations (1 = every high above every low, 0.5 =
-chance). Prints one JSON object.
+chance). Prints one JSON object. Optional arguments FIELD GOOD BAD compare another label instead
+(e.g. `strategy normal-pushes oblique` for scripts/curate/strategy.sh): the key `auroc_high_vs_low` then
+means GOOD vs BAD.
 """
 import json
 import sys
 from pathlib import Path
 
 out = Path(sys.argv[1])
-result = {"dir": str(out), "methods": {}}
+field, good, bad = sys.argv[2:5] if len(sys.argv) >= 5 else ("quality", "high", "low")
+result = {"dir": str(out), "label": field, "good": good, "bad": bad, "methods": {}}
 for f in sorted(out.glob("scores-*.json")):
     s = json.loads(f.read_text())
     name = f.stem[len("scores-"):]
@@ -22,9 +25,9 @@ for f in sorted(out.glob("scores-*.json")):
         rank = {id(d): i / max(1, len(order) - 1) for i, d in enumerate(order)}
         tiers = {}
         for d in demos:
-            tiers.setdefault(d.get("quality") or "unknown", []).append(rank[id(d)])
-        hi = [d["score"] for d in demos if d.get("quality") == "high"]
-        lo = [d["score"] for d in demos if d.get("quality") == "low"]
+            tiers.setdefault(d.get(field) or "unknown", []).append(rank[id(d)])
+        hi = [d["score"] for d in demos if d.get(field) == good]
+        lo = [d["score"] for d in demos if d.get(field) == bad]
         pairs = [(a > b) + 0.5 * (a == b) for a in hi for b in lo]
         per_set[set_name] = {
             "demos": len(demos),
