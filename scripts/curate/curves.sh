@@ -12,9 +12,12 @@
 # Finished points accumulate across machines and sessions: each point's evaluation is also copied to
 # KEEP/<recipe>/evals/ (default KEEP = $SCORES/curves, so with SCORES=results/... it lands in the repo to be
 # committed, with a .host file naming the CPU it was trained on), points found there are not run again,
-# and curves.json is copied to KEEP/<recipe>.json.
+# and curves.json is copied to KEEP/<recipe>.json. VARIATIONS (default "default") names the PushT variations
+# every policy is evaluated on: the first one's evaluations are evals/ (what curves.json summarises and what
+# marks a point done), each other one's go to evals-<variation>/ (kept the same way; a finished point whose
+# policy is still on this machine gets the missing ones without retraining).
 # Usage: OUT=target/cupid-mq-30k bash scripts/curate/curves.sh   (env: METHODS, FILTER_KS, SELECT_KS,
-#        SEEDS, STEPS, DOWN_DIMS, BATCH, POINTS, SCORES, FULL, KEEP, MAX_POINTS; writes curves.json with
+#        SEEDS, STEPS, DOWN_DIMS, BATCH, POINTS, SCORES, FULL, KEEP, MAX_POINTS, VARIATIONS; writes curves.json with
 #        every finished point; MAX_POINTS=n stops after training n points, to fit a session)
 set -euo pipefail
 log() { printf '[%s] %s\n' "$(date +%T)" "$*" >&2; }
@@ -34,28 +37,43 @@ shard="${points%/*}"; nshard="${points#*/}"
 scores="$(cd "${SCORES:-$out}" && pwd)"
 keep="${KEEP:-$scores/curves}"
 max_points="${MAX_POINTS:-0}"
+variations="${VARIATIONS:-default}"
+main_variation="${variations%% *}"
 cd "$out"
 out="$(pwd)"
 recipe="curves-${steps}-${dims//,/-}-b${batch}"
 mkdir -p "$recipe"
 cd "$recipe"
-mkdir -p curated policies evals "$keep/$recipe/evals"
-keep="$(cd "$keep" && pwd)"
-for f in "$keep/$recipe/evals"/*.json; do
-    [ -e "$f" ] || continue
-    [ -f "evals/$(basename "$f")" ] || cp "$f" "evals/$(basename "$f")"
+eval_dir() { if [ "$1" = "$main_variation" ]; then echo evals; else echo "evals-$1"; fi; }
+for variation in $variations; do
+    mkdir -p curated policies "$(eval_dir "$variation")" "$keep/$recipe/$(eval_dir "$variation")"
 done
+keep="$(cd "$keep" && pwd)"
+for variation in $variations; do
+    d="$(eval_dir "$variation")"
+    for f in "$keep/$recipe/$d"/*.json; do
+        [ -e "$f" ] || continue
+        [ -f "$d/$(basename "$f")" ] || cp "$f" "$d/$(basename "$f")"
+    done
+done
+evaluate() { # name variation: evaluate a trained policy, keep the file
+    local name="$1" variation="$2" d
+    d="$(eval_dir "$2")"
+    "$vigil" eval pusht --policy "policies/$name" --variation "$variation" --episodes 200 --seed 300000 \
+        --json > "$d/$name.json.tmp"
+    mv "$d/$name.json.tmp" "$d/$name.json"
+    cp "$d/$name.json" "$keep/$recipe/$d/$name.json.tmp"
+    mv "$keep/$recipe/$d/$name.json.tmp" "$keep/$recipe/$d/$name.json"
+}
 trained=0
 train_eval() { # name data seed
     local name="$1" data="$2" s="$3"
     log "$name: training ($steps steps, $dims, batch $batch)"
     "$vigil" train pusht-dp --data "$data" --out "policies/$name" --steps "$steps" \
         --down-dims "$dims" --batch-size "$batch" --lr 3e-4 --seed "$s" >/dev/null
-    "$vigil" eval pusht --policy "policies/$name" --episodes 200 --seed 300000 --json \
-        > "evals/$name.json.tmp"
-    mv "evals/$name.json.tmp" "evals/$name.json"
-    cp "evals/$name.json" "$keep/$recipe/evals/$name.json.tmp"
-    mv "$keep/$recipe/evals/$name.json.tmp" "$keep/$recipe/evals/$name.json"
+    for variation in $variations; do
+        evaluate "$name" "$variation"
+    done
     printf '%s; %s cores; avx512f: %s; %s\n' "$(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2 | xargs)" \
         "$(nproc)" "$(grep -q avx512f /proc/cpuinfo && echo yes || echo no)" "$(date -u +%F)" \
         > "$keep/$recipe/evals/$name.host"
@@ -84,6 +102,11 @@ for mode in filter select; do
                     :
                 elif [ $((i % nshard)) -eq "$shard" ] && [ ! -f "evals/$name.json" ]; then
                     train_eval "$name" "$data" "$s"
+                fi
+                if [ -f "evals/$name.json" ] && [ -f "policies/$name/model.safetensors" ]; then
+                    for variation in $variations; do
+                        [ -f "$(eval_dir "$variation")/$name.json" ] || evaluate "$name" "$variation"
+                    done
                 fi
                 i=$((i + 1))
             done
