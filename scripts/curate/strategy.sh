@@ -46,14 +46,7 @@ if [ ! -d demos-all ]; then
 fi
 if [ ! -d demos-train ]; then
     total="$("$vigil" dataset info demos-all --json | python3 -c 'import json,sys; print(json.load(sys.stdin)["total_episodes"])')"
-    read -r train_list holdout_list < <(python3 - "$total" "$split_seed" <<'PY'
-import random, sys
-n, seed = int(sys.argv[1]), int(sys.argv[2])
-idx = list(range(n)); random.Random(seed).shuffle(idx)
-cut = round(n * 2 / 3)
-print(",".join(map(str, sorted(idx[:cut]))), ",".join(map(str, sorted(idx[cut:]))))
-PY
-)
+    read -r train_list holdout_list < <(python3 "$root/scripts/curate/split.py" "$total" "$split_seed")
     "$vigil" dataset merge "demos-all:$train_list" --out demos-train
     "$vigil" dataset merge "demos-all:$holdout_list" --out demos-holdout
 fi
