@@ -11,7 +11,10 @@
 #   4. every method's scores, the oracle ranking the minority strategy first;
 #   5. tier_separation.py on the strategy labels: how each method's scores order the two strategies.
 # Usage: SHIFT=cog-shift bash scripts/curate/strategy.sh   (env: PROBE, OUT, DOMINANT, MINORITY, N, SHIFT,
-#        STEPS, DOWN_DIMS, ROLLOUTS, DRAWS, PROJ_DIM, LAMBDA, SPLIT_SEED, VIGIL)
+#        STEPS, DOWN_DIMS, ROLLOUTS, DRAWS, PROJ_DIM, LAMBDA, SPLIT_SEED, VIGIL; DEMOS_ONLY=1 stops after
+#        step 1: on a fresh machine `DEMOS_ONLY=1 bash scripts/curate/strategy_probe.sh` then
+#        `DEMOS_ONLY=1 SHIFT=cog-shift bash scripts/curate/strategy.sh` rebuild the datasets that the
+#        committed scores in results/cupid-strategy-mix/ name, and curves.sh can run on them)
 set -euo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/../.." && pwd)"
 vigil="${VIGIL:-$root/target/release/vigil}"
@@ -49,6 +52,10 @@ if [ ! -d demos-train ]; then
     read -r train_list holdout_list < <(python3 "$root/scripts/curate/split.py" "$total" "$split_seed")
     "$vigil" dataset merge "demos-all:$train_list" --out demos-train
     "$vigil" dataset merge "demos-all:$holdout_list" --out demos-holdout
+fi
+if [ "${DEMOS_ONLY:-0}" = 1 ]; then
+    log "demonstrations ready (DEMOS_ONLY=1: stopping before the base policy)"
+    exit 0
 fi
 if [ ! -f base/.done ]; then
     log "training the base policy ($steps steps, $dims)"

@@ -9,7 +9,8 @@
 # cannot observe. Per strategy: N high-tier demonstrations (the same reset seeds), a policy trained on
 # them (the curves' recipe), evaluated on 200 episodes of `default` and of each shifted variation.
 # Every step is skipped when its output exists (training resumes inside a step).
-# Usage: bash scripts/curate/strategy_probe.sh   (env: OUT, N, STEPS, DOWN_DIMS, BATCH, SHIFTS, VIGIL)
+# Usage: bash scripts/curate/strategy_probe.sh   (env: OUT, N, STEPS, DOWN_DIMS, BATCH, SHIFTS, VIGIL;
+#        DEMOS_ONLY=1 only collects the demonstrations, ~2 min: what strategy.sh needs on a fresh machine)
 set -euo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/../.." && pwd)"
 vigil="${VIGIL:-$root/target/release/vigil}"
@@ -38,6 +39,7 @@ for strategy in ${STRATEGIES:-oblique normal}; do
         "$vigil" collect pusht --episodes "$n" --seed 0 $(config_of "$strategy") --out "demos-$strategy" \
             $( [ -d "demos-$strategy.partial" ] && echo --resume ) >/dev/null
     fi
+    [ "${DEMOS_ONLY:-0}" = 1 ] && continue
     if [ ! -f "policies/$strategy/.done" ]; then
         log "$strategy: training ($steps steps, $dims, batch $batch)"
         "$vigil" train pusht-dp --data "demos-$strategy" --out "policies/$strategy" --steps "$steps" \
@@ -53,6 +55,7 @@ for strategy in ${STRATEGIES:-oblique normal}; do
         mv "$f.tmp" "$f"
     done
 done
+[ "${DEMOS_ONLY:-0}" = 1 ] && exit 0
 python3 - "$root/scripts/results" evals <<'PY'
 import json, pathlib, sys
 sys.path.insert(0, sys.argv[1])
