@@ -329,7 +329,8 @@ fn an_expert_settings_file_reaches_the_expert_is_saved_and_is_checked() {
     assert_eq!(run["expert"]["direction_spread_deg"], 40.0);
     assert_ne!(from_file, oblique);
 
-    // An out-of-range value and an unknown field: errors naming the file, the field and the value.
+    // An out-of-range value, an unknown field and a blank strategy label: errors naming the file, the
+    // field and the value.
     for (name, text, expect) in [
         (
             "wide.toml",
@@ -340,6 +341,11 @@ fn an_expert_settings_file_reaches_the_expert_is_saved_and_is_checked() {
             "typo.toml",
             "spread_deg = 1.0\n",
             ["spread_deg", "unknown field"],
+        ),
+        (
+            "blank.toml",
+            "strategy = \" \"\n",
+            ["strategy", "must name"],
         ),
     ] {
         let file = write(tmp.path(), name, text);

@@ -215,21 +215,20 @@ pub fn demo_samples(dir: &Path, kind: SetKind, layout: &SampleLayout) -> Result<
             );
             meta.rows += 1;
         }
+        // (recorded per-episode labels: the oracle's inputs)
+        let label = |key: &str| {
+            em.extra
+                .get(key)
+                .and_then(|v| v.as_str())
+                .map(str::to_owned)
+        };
         meta.episodes.push(EpisodeRows {
             episode_index: em.episode_index,
             first_row,
             rows: meta.rows - first_row,
             success: em.success,
-            quality: em
-                .extra
-                .get("quality")
-                .and_then(|q| q.as_str())
-                .map(str::to_owned),
-            strategy: em
-                .extra
-                .get("strategy")
-                .and_then(|q| q.as_str())
-                .map(str::to_owned),
+            quality: label("quality"),
+            strategy: label("strategy"),
         });
     }
     meta.content_id = content_id(&windows, &chunks);

@@ -251,51 +251,39 @@ pub fn score(table: &InfluenceTable, config: &ScoreConfig) -> Result<Vec<DemoSco
             }
         }
         Method::Random => out.iter_mut().for_each(|d| d.score = rng.random()),
-        Method::Oracle if config.oracle_strategies.is_some() => {
-            let order = config.oracle_strategies.as_deref().unwrap_or_default();
+        Method::Oracle => {
+            // The labels best first: the quality tiers, or the given strategy order.
+            type Label = fn(&DemoScore) -> Option<&str>;
+            let (field, order, label_of): (&str, Vec<&str>, Label) = match &config.oracle_strategies
+            {
+                Some(order) => (
+                    "strategy",
+                    order.iter().map(String::as_str).collect(),
+                    |d| d.strategy.as_deref(),
+                ),
+                None => ("quality", vec!["high", "medium", "low"], |d| {
+                    d.quality.as_deref()
+                }),
+            };
             for d in &mut out {
-                let Some(rank) = d
-                    .strategy
-                    .as_deref()
-                    .and_then(|s| order.iter().position(|o| o == s))
-                else {
+                let label = label_of(d);
+                let Some(rank) = label.and_then(|l| order.iter().position(|o| *o == l)) else {
                     return Err(CurateError::Argument {
-                        name: "oracle strategies".into(),
-                        value: order.join(","),
+                        name: "method".into(),
+                        value: "oracle".into(),
                         reason: format!(
-                            "{} episode {} has strategy {:?}, not one of them",
+                            "needs each demonstration's `{field}` label, one of {}; {} episode {} has {label:?}",
+                            order.join(" / "),
                             d.set.name(),
-                            d.episode_index,
-                            d.strategy
+                            d.episode_index
                         ),
                     });
                 };
-                // Earlier in the order is better; a tie-break below the ranks' spacing.
+                // Earlier in the order scores higher (the last label 0); a tie-break below the
+                // labels' spacing.
                 #[allow(clippy::cast_precision_loss)]
-                let best_first = (order.len() - rank) as f64;
+                let best_first = (order.len() - 1 - rank) as f64;
                 d.score = best_first + 0.5 * rng.random::<f64>();
-            }
-        }
-        Method::Oracle => {
-            for d in &mut out {
-                let tier = match d.quality.as_deref() {
-                    Some("high") => 2.0,
-                    Some("medium") => 1.0,
-                    Some("low") => 0.0,
-                    other => {
-                        return Err(CurateError::Argument {
-                            name: "method".into(),
-                            value: "oracle".into(),
-                            reason: format!(
-                                "needs each demonstration's `quality` tier (high / medium / low); {} episode {} has {other:?}",
-                                d.set.name(),
-                                d.episode_index
-                            ),
-                        });
-                    }
-                };
-                // A tie-break below the tiers' spacing.
-                d.score = tier + 0.5 * rng.random::<f64>();
             }
         }
         Method::SuccessSimilarity | Method::DemoScore => {

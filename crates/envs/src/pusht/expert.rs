@@ -389,6 +389,13 @@ impl ExpertConfig {
                 "must be in [0, 90)",
             );
         }
+        if let Some(strategy) = self.strategy.as_deref().filter(|s| s.trim().is_empty()) {
+            return bad(
+                "strategy",
+                format!("{strategy:?}"),
+                "must name the strategy (or be left out)",
+            );
+        }
         Ok(())
     }
 }

@@ -25,10 +25,10 @@ pub struct VariationParams {
     pub goal: Pose2,
     /// Where the block's centre of mass sits relative to the reference's `(0, 45)`, in the block frame,
     /// pixels (`[0, 0]` except in `cog-shift`). Only the dynamics see it: the mass and moment of inertia
-    /// stay the same (the mass is redistributed), resets place the block as without the offset (gym-pusht's
-    /// placement rotates about the *nominal* centre; the settling substep differs by `f32` rounding), and
-    /// neither the keypoint observation
-    /// nor the rendered frames show it. Omitted from JSON when zero.
+    /// stay the same (the mass is redistributed), resets place the block as without the offset
+    /// (gym-pusht's placement rotates about the *nominal* centre; the settling substep differs by `f32`
+    /// rounding), and neither the keypoint observation nor the rendered frames show it. Omitted from
+    /// JSON when zero.
     #[serde(default, skip_serializing_if = "is_zero")]
     pub cog_offset_px: [f64; 2],
 }
