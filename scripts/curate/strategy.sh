@@ -35,12 +35,11 @@ mkdir -p "$out"
 out="$(cd "$out" && pwd)"
 cd "$out"
 log() { printf '[%s] %s\n' "$(date +%T)" "$*" >&2; }
-label_of() { # probe strategy -> the label its expert settings write
-    case "$1" in
-        oblique) echo oblique ;;
-        normal) echo normal-pushes ;;
-        *) echo "unknown strategy $1" >&2; exit 2 ;;
-    esac
+label_of() { # probe strategy -> the `strategy` label its settings file writes into every episode
+    local file="$root/scripts/curate/expert-$1.toml" label
+    label="$(sed -n 's/^strategy = "\(.*\)"$/\1/p' "$file")"
+    [ -n "$label" ] || { echo "no strategy label in $file" >&2; exit 2; }
+    echo "$label"
 }
 cut=$((n * 2 / 3))
 if [ ! -d demos-all ]; then
@@ -80,9 +79,13 @@ log "featurising (d = $dim, $draws draws; resumes)"
     --out features --proj-dim "$dim" --draws "$draws"
 for method in cupid cupid-quality quality random success-similarity demo-score; do
     [ -f "scores-$method.json" ] && continue
-    "$vigil" curate score --features features --method "$method" --lambda "$lambda" \
-        --out "scores-$method.json" --json > /dev/null \
-        || log "$method: no scores (see the message above; Demo-SCORE needs successes and failures)"
+    if ! "$vigil" curate score --features features --method "$method" --lambda "$lambda" \
+        --out "scores-$method.json" --json > /dev/null; then
+        # (Demo-SCORE cannot run when the rollouts under the shift are all failures, as in the thesis's
+        # TuckBox; any other method failing is an error)
+        [ "$method" = demo-score ] || exit 1
+        log "demo-score: no scores (the message above; it needs successes and failures)"
+    fi
 done
 [ -f scores-oracle.json ] || "$vigil" curate score --features features --method oracle --lambda "$lambda" \
     --oracle-strategies "$(label_of "$minority"),$(label_of "$dominant")" --out scores-oracle.json --json > /dev/null

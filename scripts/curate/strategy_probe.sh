@@ -3,7 +3,7 @@
 # deployment shift under which one strategy fails and the other still works, before any attribution.
 # Strategy "oblique": the default expert (pushes up to 40 degrees off a face's normal, a quarter of them on
 # corners: it relies on the agent sliding along the block). Strategy "normal": the same expert restricted
-# to pushes along faces' normals (scripts/curate/expert-normal-pushes.toml). The shift: agent-block
+# to pushes along faces' normals (scripts/curate/expert-normal.toml). The shift: agent-block
 # friction (`friction-shift`, U(0.3, 0.8); the demonstrations are frictionless) and the block's centre of mass
 # (`cog-shift`, moved 20-45 px along the bar: the TuckBox shift, a changed mass distribution), which the keypoint policy
 # cannot observe. Per strategy: N high-tier demonstrations (the same reset seeds), a policy trained on
@@ -25,18 +25,12 @@ out="$(cd "$out" && pwd)"
 cd "$out"
 mkdir -p policies evals
 log() { printf '[%s] %s\n' "$(date +%T)" "$*" >&2; }
-config_of() { # strategy -> expert settings flag
-    case "$1" in
-        oblique) echo "--expert-config $root/scripts/curate/expert-oblique.toml" ;;
-        normal) echo "--expert-config $root/scripts/curate/expert-normal-pushes.toml" ;;
-        *) echo "unknown strategy $1" >&2; exit 2 ;;
-    esac
-}
 for strategy in ${STRATEGIES:-oblique normal}; do
     if [ ! -d "demos-$strategy" ]; then
         log "collecting $n $strategy demonstrations (seeds 0..$n)"
-        # shellcheck disable=SC2046
-        "$vigil" collect pusht --episodes "$n" --seed 0 $(config_of "$strategy") --out "demos-$strategy" \
+        # (each strategy is an expert settings file, scripts/curate/expert-<strategy>.toml)
+        "$vigil" collect pusht --episodes "$n" --seed 0 --expert-config "$root/scripts/curate/expert-$strategy.toml" \
+            --out "demos-$strategy" \
             $( [ -d "demos-$strategy.partial" ] && echo --resume ) >/dev/null
     fi
     [ "${DEMOS_ONLY:-0}" = 1 ] && continue

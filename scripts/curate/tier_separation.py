@@ -4,11 +4,14 @@ per method and set, the mean score rank of each tier (0 = lowest, 1 = highest) a
 score for telling high-tier from low-tier demonstrations (1 = every high above every low, 0.5 =
 chance). Prints one JSON object. Optional arguments FIELD GOOD BAD compare another label instead
 (e.g. `strategy normal-pushes oblique` for scripts/curate/strategy.sh): the key `auroc_high_vs_low` then
-means GOOD vs BAD.
+means GOOD vs BAD. `auroc_se` is its Hanley-McNeil standard error.
 """
 import json
 import sys
 from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "results"))
+from ranks import auroc  # noqa: E402
 
 out = Path(sys.argv[1])
 field, good, bad = sys.argv[2:5] if len(sys.argv) >= 5 else ("quality", "high", "low")
@@ -28,12 +31,13 @@ for f in sorted(out.glob("scores-*.json")):
             tiers.setdefault(d.get(field) or "unknown", []).append(rank[id(d)])
         hi = [d["score"] for d in demos if d.get(field) == good]
         lo = [d["score"] for d in demos if d.get(field) == bad]
-        pairs = [(a > b) + 0.5 * (a == b) for a in hi for b in lo]
+        a, se = auroc(hi, lo)
         per_set[set_name] = {
             "demos": len(demos),
             "mean_rank_by_tier": {k: sum(v) / len(v) for k, v in sorted(tiers.items())},
             "count_by_tier": {k: len(v) for k, v in sorted(tiers.items())},
-            "auroc_high_vs_low": sum(pairs) / len(pairs) if pairs else None,
+            "auroc_high_vs_low": a,
+            "auroc_se": se,
         }
     result["methods"][name] = {"rollouts": s["rollouts"], "successes": s["successes"], **per_set}
 print(json.dumps(result, indent=1))
